@@ -1,0 +1,242 @@
+"""Scan folder reader/writer, calibration.yaml and PLY I/O (src/structured_light/io.py)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+from PIL import Image
+from plyfile import PlyData
+
+from src.structured_light.io import (
+    Exposure,
+    PhaseShiftSpec,
+    Projector,
+    Scan,
+    ScanFormatError,
+    read_image,
+    read_scan,
+    write_image,
+    write_scan,
+)
+from src.structured_light.patterns import (
+    complementary_intensity,
+    gray_code_intensity,
+    phase_shift_intensity,
+)
+from src.structured_light.ply import write_ply
+
+H, W = 24, 40
+PERIOD, BITS, PROJ_W = 10, 4, 160
+
+
+def ramp_scan(bit_depth: int = 8, exposures: bool = False, offset: float = 0.0) -> Scan:
+    """A camera looking at a projector ramp x = 4 * column (+ a small row term), no calibration."""
+    cols = torch.arange(W, dtype=torch.float64)
+    x = (cols * 4 + 0.5 + 0.05 * torch.arange(H, dtype=torch.float64)[:, None]).expand(H, W)
+
+    def capture(gain: float) -> dict:
+        def img(p):
+            return (0.1 + 0.6 * gain * p).clamp(0, 1).float()
+
+        return {
+            "phase_shift": {
+                "ps4": img(phase_shift_intensity(x, 4, PERIOD, offset)),
+                "ps3": img(phase_shift_intensity(x, 3, PERIOD, offset)),
+            },
+            "gray": img(gray_code_intensity(x, BITS, PERIOD)),
+            "gray_inverse": img(gray_code_intensity(x, BITS, PERIOD, inverse=True)),
+            "complementary": img(complementary_intensity(x, BITS, PERIOD)),
+            "white": img(torch.ones(H, W, dtype=torch.float64)),
+            "black": img(torch.zeros(H, W, dtype=torch.float64)),
+        }
+
+    truth_phase = (2 * math.pi * x / PERIOD).float().numpy()
+    return Scan(
+        **capture(1.0),
+        projector=Projector(width=PROJ_W, height=90, axis="x"),
+        sequences={"ps4": PhaseShiftSpec(period=PERIOD, offset=offset), "ps3": PhaseShiftSpec(period=PERIOD, offset=offset)},
+        exposures=[Exposure(time=0.5, prefix="e050/", **capture(0.5))] if exposures else [],
+        truth={"phase": truth_phase, "mask": np.ones((H, W), bool)},
+        bit_depth=bit_depth,
+    )
+
+
+@pytest.fixture
+def scan_dir(tmp_path: Path) -> Path:
+    return write_scan(tmp_path / "scan", ramp_scan())
+
+
+def edit_yaml(directory: Path, change) -> None:
+    meta = yaml.safe_load((directory / "scan.yaml").read_text())
+    change(meta)
+    (directory / "scan.yaml").write_text(yaml.safe_dump(meta, sort_keys=False))
+
+
+# ----------------------------------------------------------------------------- round trips
+
+
+@pytest.mark.parametrize("bit_depth,fmt", [(8, "png"), (16, "png"), (16, "tiff"), (8, "bmp")])
+def test_write_read_round_trip(tmp_path: Path, bit_depth: int, fmt: str) -> None:
+    scan = ramp_scan(bit_depth=bit_depth, exposures=True)
+    write_scan(tmp_path / "s", scan, image_format=fmt)
+    back = read_scan(tmp_path / "s")
+    full = 2**bit_depth - 1
+    assert back.bit_depth == bit_depth and back.full_scale == full
+    assert back.projector == scan.projector and back.bits == BITS
+    assert back.sequences["ps4"].period == PERIOD and back.sequences["ps4"].files[0].endswith("." + fmt)
+    for name in ("ps4", "ps3"):
+        assert back.phase_shift[name].dtype == torch.float32
+        torch.testing.assert_close(back.phase_shift[name], scan.phase_shift[name], atol=0.5 / full, rtol=0)
+    for kind in ("gray", "gray_inverse", "complementary", "white", "black"):
+        torch.testing.assert_close(getattr(back, kind), getattr(scan, kind), atol=0.5 / full, rtol=0)
+    assert len(back.exposures) == 1 and back.exposures[0].time == 0.5 and back.exposures[0].prefix == "e050/"
+    torch.testing.assert_close(back.exposures[0].gray, scan.exposures[0].gray, atol=0.5 / full, rtol=0)
+    np.testing.assert_array_equal(back.truth["phase"], scan.truth["phase"])
+    assert back.truth["mask"].dtype == bool and back.truth["mask"].all()
+    # quantised values survive a second round exactly
+    write_scan(tmp_path / "again", back, image_format=fmt)
+    assert torch.equal(read_scan(tmp_path / "again").phase_shift["ps4"], back.phase_shift["ps4"])
+
+
+def test_read_image_full_scale_16_bit(tmp_path: Path) -> None:
+    codes = np.array([[0, 1, 65535], [32768, 4095, 100]], dtype=np.uint16)
+    Image.fromarray(codes).save(tmp_path / "a.png")
+    image, depth = read_image(tmp_path / "a.png")
+    assert depth == 16 and image.dtype == np.float32
+    np.testing.assert_allclose(image, codes / 65535.0, rtol=1e-6)
+
+
+def test_write_scan_refuses_non_empty_and_leaves_no_temp(tmp_path: Path, scan_dir: Path) -> None:
+    before = sorted(p.name for p in scan_dir.iterdir())
+    with pytest.raises(FileExistsError, match="not empty"):
+        write_scan(scan_dir, ramp_scan())
+    assert sorted(p.name for p in scan_dir.iterdir()) == before
+    assert [p.name for p in tmp_path.iterdir()] == ["scan"]
+
+
+def test_write_scan_invalid_scan_publishes_nothing(tmp_path: Path) -> None:
+    scan = ramp_scan()
+    scan.sequences["ps4"].period = 5  # 5 * 2**4 < 160: the re-read check refuses it
+    with pytest.raises(ScanFormatError, match="gray_code.bits"):
+        write_scan(tmp_path / "out" / "s", scan)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_write_scan_overwrite_replaces(tmp_path: Path, scan_dir: Path) -> None:
+    scan = ramp_scan()
+    scan.white = torch.full((H, W), 0.5)
+    write_scan(scan_dir, scan, overwrite=True)
+    assert torch.allclose(read_scan(scan_dir).white, torch.full((H, W), 0.5), atol=1 / 255)
+    assert [p.name for p in tmp_path.iterdir()] == ["scan"]
+
+
+def test_ply_binary_little_endian_readable(tmp_path: Path) -> None:
+    points = np.random.default_rng(0).normal(size=(50, 3)).astype(np.float32) * 100
+    write_ply(tmp_path / "p.ply", points, intensity=np.linspace(0, 1, 50), confidence=np.full(50, 0.25))
+    header = (tmp_path / "p.ply").read_bytes()[:200]
+    assert header.startswith(b"ply\nformat binary_little_endian 1.0\nelement vertex 50\nproperty float x\n")
+    ply = PlyData.read(str(tmp_path / "p.ply"))
+    vertex = ply["vertex"]
+    assert [p.name for p in vertex.properties] == ["x", "y", "z", "intensity", "confidence"]
+    np.testing.assert_array_equal(np.stack([vertex["x"], vertex["y"], vertex["z"]], 1), points)
+    np.testing.assert_allclose(vertex["confidence"], 0.25)
+    trimesh = pytest.importorskip("trimesh")  # an independent reader
+    assert trimesh.load(tmp_path / "p.ply").vertices.shape == (50, 3)
+
+
+def test_ply_refuses_nan_and_bad_shapes(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="NaN"):
+        write_ply(tmp_path / "p.ply", np.array([[0, 0, np.nan]]))
+    with pytest.raises(ValueError, match=r"\(M, 3\)"):
+        write_ply(tmp_path / "p.ply", np.zeros((4, 2)))
+    with pytest.raises(ValueError, match="confidence has 3 values"):
+        write_ply(tmp_path / "p.ply", np.zeros((4, 3)), confidence=np.zeros(3))
+    assert list(tmp_path.iterdir()) == []
+
+
+# ----------------------------------------------------------------------------- bad scans
+
+
+def _colour(d: Path) -> None:
+    Image.new("RGB", (W, H), (10, 20, 30)).save(d / "ps4_01.png")
+
+
+def _truncate(d: Path) -> None:
+    data = (d / "gc_02.png").read_bytes()
+    (d / "gc_02.png").write_bytes(data[: len(data) // 2])
+
+
+def _resize(d: Path) -> None:
+    Image.new("L", (W + 1, H)).save(d / "white.png")
+
+
+def _mixed_depth(d: Path) -> None:
+    Image.fromarray(np.zeros((H, W), np.uint16)).save(d / "black.png")
+
+
+BAD_SCANS = {
+    "no scan.yaml": (lambda d: (d / "scan.yaml").unlink(), r"scan\.yaml not found"),
+    "missing file": (lambda d: (d / "ps3_02.png").unlink(), r"ps3_02\.png: phase_shift\.ps3\.files\[2\]: file not found"),
+    "different sizes": (_resize, r"white\.png: white: image size 41x24 differs"),
+    "colour image": (_colour, r"ps4_01\.png: phase_shift\.ps4\.files\[1\]: image mode 'RGB'"),
+    "truncated image": (_truncate, r"gc_02\.png: gray_code\.files\[2\]: cannot read image \(image file is truncated"),
+    "mixed bit depth": (_mixed_depth, r"black\.png: black: 16-bit image, but .* is 8-bit"),
+    "too few gray bits": (
+        lambda d: edit_yaml(d, lambda m: (m["gray_code"].update(bits=3), m["gray_code"]["files"].pop(),
+                                          m["gray_code"]["inverse_files"].pop())),
+        r"scan\.yaml: gray_code\.bits: 3 bits x period 10 .* < coded width 160 \(projector\.width\)",
+    ),
+    "steps < 3": (
+        lambda d: edit_yaml(d, lambda m: m["phase_shift"]["ps3"].update(steps=2, files=m["phase_shift"]["ps3"]["files"][:2])),
+        r"scan\.yaml: phase_shift\.ps3\.steps: must be >= 3",
+    ),
+    "file count != steps": (
+        lambda d: edit_yaml(d, lambda m: m["phase_shift"]["ps4"]["files"].pop()),
+        r"scan\.yaml: phase_shift\.ps4\.files: lists 3 file\(s\) but steps is 4",
+    ),
+    "unknown format version": (lambda d: edit_yaml(d, lambda m: m.update(format=2)),
+                               r"scan\.yaml: format: unknown format version 2"),
+    "unknown key": (lambda d: edit_yaml(d, lambda m: m.update(calibraton="c.yaml")),
+                    r"scan\.yaml: unknown key\(s\) \['calibraton'\]"),
+    "missing required key": (lambda d: edit_yaml(d, lambda m: m.pop("gray_code")),
+                             r"scan\.yaml: gray_code: required key is missing"),
+    "file outside the folder": (lambda d: edit_yaml(d, lambda m: m.update(white="../white.png")),
+                                r"scan\.yaml: white: file '\.\./white\.png' must be inside"),
+    "same file twice": (lambda d: edit_yaml(d, lambda m: m.update(black="white.png")),
+                        r"scan\.yaml: black: file 'white\.png' is also listed as white"),
+    "non-finite period": (lambda d: edit_yaml(d, lambda m: m["phase_shift"]["ps4"].update(period=float("nan"))),
+                          r"scan\.yaml: phase_shift\.ps4\.period: must be finite"),
+    "bad axis": (lambda d: edit_yaml(d, lambda m: m["projector"].update(axis="z")),
+                 r"scan\.yaml: projector\.axis: expected 'x' or 'y'"),
+    "truth of another shape": (lambda d: np.save(d / "truth_phase.npy", np.zeros((H, W + 2), np.float32)),
+                               r"truth_phase\.npy: truth\.phase: expected a float array of shape \(24, 40\)"),
+    "exposure time of the main capture": (
+        lambda d: edit_yaml(d, lambda m: m.update(exposures=[{"time": 1.0, "prefix": "e/"}])),
+        r"scan\.yaml: exposures\[0\]\.time: time 1\.0 is the main capture's",
+    ),
+    "exposure files missing": (
+        lambda d: edit_yaml(d, lambda m: m.update(exposures=[{"time": 0.5, "prefix": "e050/"}])),
+        r"e050/ps\d_00\.png: phase_shift\.ps\d\.files\[0\]: file not found",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_SCANS))
+def test_bad_scan_is_refused_naming_file_and_key(scan_dir: Path, case: str) -> None:
+    corrupt, message = BAD_SCANS[case]
+    corrupt(scan_dir)
+    with pytest.raises(ScanFormatError, match=message) as info:
+        read_scan(scan_dir)
+    assert isinstance(info.value, ValueError) and "\n" not in str(info.value)
+
+
+def test_write_image_refuses_16_bit_bmp_and_nan(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="BMP"):
+        write_image(tmp_path / "a.bmp", np.zeros((2, 2)), 16)
+    with pytest.raises(ValueError, match="NaN"):
+        write_image(tmp_path / "a.png", np.full((2, 2), np.nan))
