@@ -1,0 +1,108 @@
+"""LightningDataModule for paired shiny/diffuse fringe scenes.
+
+The scene source (synthetic renderer or scan folders) yields full-size
+samples; this module splits them by scene 70/20/10, keeps the training pool
+in memory, prepares MGAF over it, and serves random crops for training,
+centre crops for validation and full images for testing.
+"""
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import lightning as L
+import torch
+from torch.utils.data import DataLoader
+
+from src.data.mgaf import MGAF
+from src.data.split import split_by_scene
+from src.data.views import EvalView, TrainView, seed_worker
+
+
+class FringeDataModule(L.LightningDataModule):
+    """Args:
+        scenes: a scene source: ``len``, ``[i] -> sample dict`` (full size),
+            ``scene_ids`` and optionally ``families``, ``rig``, ``period``,
+            ``bits``, ``sequence_steps``.
+        split: fractions by split name, counted in scenes.
+        split_seed: seed of the scene permutation.
+        crop_size: training / validation crop side (None = full images).
+        flip: random paired flips in training.
+        batch_size, num_workers, pin_memory: loader settings.
+        keys: sample keys the model sees in train/val batches (None = all).
+        test_keys: keys of test batches (None = all, what evaluation needs).
+        mgaf: an ``MGAF`` transform (None = no augmentation).
+        sequence: the phase-shift sequence the model restores ("ps3").
+        seed: base seed of the augmentation streams (plus rank, plus worker).
+    """
+
+    def __init__(self, scenes: Any, split: Mapping[str, float] | None = None, split_seed: int = 0,
+                 crop_size: int | None = 96, flip: bool = True, batch_size: int = 8, num_workers: int = 0,
+                 pin_memory: bool = False, keys: Sequence[str] | None = None,
+                 test_keys: Sequence[str] | None = None, mgaf: MGAF | None = None, sequence: str = "ps3",
+                 seed: int = 0, eval_batch_size: int | None = None) -> None:
+        super().__init__()
+        self.scenes = scenes
+        self.split = dict(split or {"train": 0.7, "val": 0.2, "test": 0.1})
+        self.split_seed, self.crop_size, self.flip = split_seed, crop_size, flip
+        self.batch_size, self.num_workers, self.pin_memory = batch_size, num_workers, pin_memory
+        self.eval_batch_size = eval_batch_size or batch_size
+        self.keys = list(keys) if keys is not None else None
+        self.test_keys = list(test_keys) if test_keys is not None else None
+        self.mgaf, self.sequence, self.seed = mgaf, sequence, seed
+        self.indices: dict[str, list[int]] = {}
+        self.pools: dict[str, Sequence] = {}
+
+    # ------------------------------------------------------------------ setup
+    def setup(self, stage: str | None = None) -> None:
+        if self.indices:
+            return
+        scene_ids = list(self.scenes.scene_ids)
+        self.indices = split_by_scene(scene_ids, self.split, self.split_seed)
+        for name, idx in self.indices.items():
+            self.pools[name] = self.scenes.subset(idx) if hasattr(self.scenes, "subset") else [self.scenes[i] for i in idx]
+        if self.mgaf is not None:
+            self.mgaf.prepare(self.pools["train"], [scene_ids[i] for i in self.indices["train"]])
+
+    @property
+    def steps(self) -> int:
+        """Frames in the restored sequence (``N`` of the model's ``(B, N, H, W)`` input)."""
+        sample = self.pools["train"][0] if self.pools else self.scenes[0]
+        return int(sample[f"shiny/{self.sequence}"].shape[-3])
+
+    def split_of_scene(self) -> dict:
+        """``{scene id: split name}``: for checking that no scene is in two splits."""
+        ids = list(self.scenes.scene_ids)
+        return {ids[i]: name for name, idx in self.indices.items() for i in idx}
+
+    # ------------------------------------------------------------ dataloaders
+    def _rank(self) -> int:
+        trainer = getattr(self, "trainer", None)
+        return int(trainer.global_rank) if trainer is not None else 0
+
+    def _loader(self, dataset, batch_size: int, shuffle: bool, seed: int) -> DataLoader:
+        return DataLoader(dataset, batch_size=batch_size, shuffle=shuffle, num_workers=self.num_workers,
+                          pin_memory=self.pin_memory, worker_init_fn=seed_worker,
+                          generator=torch.Generator().manual_seed(seed),
+                          persistent_workers=self.num_workers > 0, drop_last=False)
+
+    def train_view(self) -> TrainView:
+        return TrainView(self.pools["train"], self.crop_size, self.flip, self.mgaf, self.keys)
+
+    def train_dataloader(self) -> DataLoader:
+        # Seed per rank: every rank draws other crops, flips and donors.
+        seed = self.seed + 1000 * self._rank()
+        view = self.train_view()
+        view.reseed(seed)
+        return self._loader(view, self.batch_size, True, seed)
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader(EvalView(self.pools["val"], self.crop_size, self.keys), self.eval_batch_size, False, self.seed)
+
+    def test_dataloader(self) -> DataLoader:
+        keys = self.keys if self.keys is not None else None
+        return self._loader(EvalView(self.pools["test"], None, keys), 1, False, self.seed)
+
+    def test_scenes(self) -> Sequence:
+        """Full-size test samples with every key (for pipeline evaluation)."""
+        return self.pools["test"]

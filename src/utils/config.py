@@ -1,0 +1,48 @@
+"""Config helpers: errors that say what to change, flattening for MLflow
+params, and instantiation of optional groups."""
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from omegaconf import DictConfig, ListConfig, OmegaConf
+
+
+class ConfigError(ValueError):
+    """A configuration that cannot work; the message names the key and the fix."""
+
+
+def to_container(cfg: Any) -> Any:
+    """Plain dicts/lists from an OmegaConf node (interpolations resolved)."""
+    if isinstance(cfg, (DictConfig, ListConfig)):
+        return OmegaConf.to_container(cfg, resolve=True)
+    return cfg
+
+
+def flatten(cfg: Any, prefix: str = "", sep: str = ".", max_len: int = 500) -> dict[str, str]:
+    """Dotted ``key -> str(value)`` pairs of a nested config (MLflow params).
+
+    Lists become their string form; values are cut to ``max_len`` characters
+    (MLflow refuses longer params).
+    """
+    cfg = to_container(cfg)
+    out: dict[str, str] = {}
+    if isinstance(cfg, Mapping):
+        for key, value in cfg.items():
+            name = f"{prefix}{sep}{key}" if prefix else str(key)
+            if isinstance(value, Mapping) and value:
+                out.update(flatten(value, name, sep, max_len))
+            else:
+                out[name] = str(value)[:max_len]
+    else:
+        out[prefix or "value"] = str(cfg)[:max_len]
+    return out
+
+
+def enabled(node: Any) -> bool:
+    """A config group counts as on unless it is missing, null or says ``enabled: false``."""
+    if node is None:
+        return False
+    if isinstance(node, (DictConfig, Mapping)):
+        return bool(node.get("enabled", True)) and len(node) > 0
+    return bool(node)

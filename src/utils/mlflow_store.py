@@ -1,0 +1,91 @@
+"""MLflow tracking store set-up and run look-up.
+
+MLflow 3 refuses plain file stores; the default is a local SQLite file. A
+fresh SQLite store must be created (schema migrated) once *before* parallel
+jobs open it, or they race in alembic; ``ensure_store`` does that under a
+file lock, and the Hydra callback ``PrepareMLflowStore`` calls it when a run
+or multirun starts, before any job is launched.
+"""
+from __future__ import annotations
+
+import fcntl
+import logging
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from hydra.experimental.callback import Callback
+from omegaconf import DictConfig, OmegaConf
+
+log = logging.getLogger(__name__)
+
+
+def sqlite_path(tracking_uri: str) -> Path | None:
+    """Database file of a ``sqlite:///`` URI (None for servers and others)."""
+    prefix = "sqlite:///"
+    return Path(tracking_uri[len(prefix):]) if tracking_uri.startswith(prefix) else None
+
+
+@contextmanager
+def _locked(path: Path):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(path.name + ".lock"), "w") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def ensure_store(tracking_uri: str, experiment_name: str | None = None,
+                 artifact_location: str | None = None) -> str | None:
+    """Create/migrate the store and the experiment once; return the experiment id.
+
+    Safe to call from many processes at once on one machine (file lock on
+    the SQLite file). For a server URI only the experiment is ensured.
+    """
+    from mlflow.tracking import MlflowClient
+
+    db = sqlite_path(tracking_uri)
+
+    def work() -> str | None:
+        client = MlflowClient(tracking_uri=tracking_uri)
+        if experiment_name is None:
+            client.search_experiments(max_results=1)
+            return None
+        found = client.get_experiment_by_name(experiment_name)
+        if found is not None:
+            return found.experiment_id
+        location = None
+        if artifact_location:
+            location = Path(artifact_location).resolve().as_uri() if "://" not in artifact_location else artifact_location
+        return client.create_experiment(experiment_name, artifact_location=location)
+
+    if db is None:
+        return work()
+    with _locked(db):
+        return work()
+
+
+def mlflow_settings(cfg: DictConfig) -> dict[str, Any] | None:
+    """The ``logger.mlflow`` node as a dict, or None when MLflow is not the logger."""
+    node = OmegaConf.select(cfg, "logger.mlflow", default=None)
+    if node is None:
+        return None
+    return OmegaConf.to_container(node, resolve=True)  # type: ignore[return-value]
+
+
+class PrepareMLflowStore(Callback):
+    """Hydra callback: ensure the MLflow store before the job(s) start."""
+
+    def _prepare(self, config: DictConfig) -> None:
+        settings = mlflow_settings(config)
+        if not settings:
+            return
+        ensure_store(settings["tracking_uri"], settings.get("experiment_name"), settings.get("artifact_location"))
+
+    def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
+        self._prepare(config)
+
+    def on_run_start(self, config: DictConfig, **kwargs: Any) -> None:
+        self._prepare(config)
