@@ -1,0 +1,600 @@
+"""Decoding of phase-shift + Gray-code captures on batched torch tensors.
+
+All functions take frame stacks ``(B, N, H, W)`` (any leading batch shape works, also
+none) on any device. Intensities are float in ``[0, 1]`` or integer images (``uint8``
+read as ``value / 255``, ``uint16``/``int16``/``int32`` as ``value / 65535``); integer input
+is decoded in float32 without first rescaling every frame, which is what makes a
+2-megapixel scan decode in tens of milliseconds on a CPU.
+
+Conventions (``shared/SCAN_FORMAT.md``): ``I_i = A + B*cos(phi + 2*pi*i/N)``, wrapped
+phase ``phi`` in ``[0, 2*pi)`` with the pattern ``offset`` removed, absolute phase
+``Phi = phi + 2*pi*k`` with ``k = floor(x / period)`` from the Gray code, so that
+``Phi = 2*pi*x/period``. Wrapped phase, background and modulation are differentiable
+(``atan2``/``hypot``); fringe orders and masks are not (they are integers/booleans), but
+``absolute_phase`` passes the gradient of the wrapped phase through.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import torch
+from torch import Tensor
+
+from .patterns import check_gray_capacity
+
+__all__ = [
+    "DecodeResult",
+    "SaturationAwareFit",
+    "absolute_phase",
+    "background",
+    "complementary_order",
+    "decode_sequence",
+    "fringe_order",
+    "gray_bits",
+    "gray_threshold",
+    "modulation",
+    "phase_terms",
+    "saturation_aware_fit",
+    "saturation_aware_phase",
+    "saturation_mask",
+    "valid_mask",
+    "wrapped_phase",
+]
+
+TWO_PI = 2.0 * math.pi
+THRESHOLD_MODES = ("auto", "inverse", "white_black", "background")
+_INT_FULL_SCALE = {torch.uint8: 255.0, torch.int16: 65535.0, torch.int32: 65535.0, torch.bool: 1.0}
+if hasattr(torch, "uint16"):
+    _INT_FULL_SCALE[torch.uint16] = 65535.0
+
+
+# ----------------------------------------------------------------------------- input handling
+def _check_tensor(t: Tensor, name: str, min_ndim: int, layout: str) -> Tensor:
+    if not isinstance(t, Tensor):
+        raise TypeError(f"{name}: expected a torch.Tensor {layout}, got {type(t).__name__}")
+    if t.ndim < min_ndim:
+        raise ValueError(f"{name}: expected {layout}, got shape {tuple(t.shape)}")
+    if not t.is_floating_point() and t.dtype not in _INT_FULL_SCALE:
+        raise TypeError(f"{name}: expected float or uint8/uint16/int16/int32 intensities, got {t.dtype}")
+    return t
+
+
+def _check_frames(frames: Tensor, name: str = "frames") -> Tensor:
+    _check_tensor(frames, name, 3, "phase-shift frames (B, N, H, W)")
+    if frames.shape[-3] < 3:
+        raise ValueError(
+            f"{name}: an N-step phase shift needs N >= 3 frames along dim -3 of (B, N, H, W), "
+            f"got shape {tuple(frames.shape)}"
+        )
+    return frames
+
+
+def raw_full_scale(t: Tensor) -> float:
+    """Value of full scale in ``t``'s own units: 255 for uint8, 65535 for 16-bit, 1 for float."""
+    return 1.0 if t.is_floating_point() else _INT_FULL_SCALE[t.dtype]
+
+
+def _work_dtype(t: Tensor) -> torch.dtype:
+    return t.dtype if t.is_floating_point() else torch.float32
+
+
+def to_intensity(t: Tensor) -> Tensor:
+    """Float intensities in ``[0, 1]`` of full scale (float input is returned as is)."""
+    if t.is_floating_point():
+        return t
+    return t.to(torch.float32) / raw_full_scale(t)
+
+
+def _step_weights(steps: int, dtype: torch.dtype, device: torch.device) -> Tensor:
+    """``(3, N)`` rows ``[1, cos d_i, -sin d_i]``, ``d_i = 2*pi*i/N``.
+
+    Computed in float64 and snapped to exact 0/+-1 where they are (N = 4: ``I0 - I2``), so
+    integer frames give exact sums.
+    """
+    d = torch.arange(steps, dtype=torch.float64) * (TWO_PI / steps)
+    w = torch.stack([torch.ones_like(d), torch.cos(d), -torch.sin(d)])
+    w = torch.where((w - w.round()).abs() < 1e-12, w.round(), w)
+    return w.to(dtype=dtype, device=device)
+
+
+class _Terms(NamedTuple):
+    total: Tensor  # sum_i I_i, raw units
+    cos_sum: Tensor  # sum_i I_i cos d_i      = (N/2) B cos(phi)
+    sin_sum: Tensor  # -sum_i I_i sin d_i     = (N/2) B sin(phi)
+
+
+def _raw_terms(frames: Tensor) -> _Terms:
+    """One pass over the frames: the three sums every N-step quantity derives from."""
+    steps, h, w = frames.shape[-3:]
+    dtype = _work_dtype(frames)
+    flat = frames.reshape(-1, steps, h * w).to(dtype)
+    sums = torch.matmul(_step_weights(steps, dtype, frames.device), flat)  # (b, 3, h*w)
+    sums = sums.reshape(*frames.shape[:-3], 3, h, w)
+    return _Terms(sums[..., 0, :, :], sums[..., 1, :, :], sums[..., 2, :, :])
+
+
+def _wrap(phase: Tensor) -> Tensor:
+    """Map to ``[0, 2*pi)``; rounding can land exactly on 2*pi, which means 0."""
+    phase = torch.remainder(phase, TWO_PI)
+    return phase.masked_fill(phase >= TWO_PI, 0.0)
+
+
+def _wrapped_from_terms(terms: _Terms, offset: float) -> Tensor:
+    phase = torch.atan2(terms.sin_sum, terms.cos_sum)
+    if offset:
+        phase = phase - offset
+    return _wrap(phase)
+
+
+# ----------------------------------------------------------------------------- N-step phase shift
+def phase_terms(frames: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """``(A, B cos(phi), B sin(phi))`` per pixel, each ``(B, H, W)``, image units.
+
+    The building block of wrapped phase, background and modulation (and what HDR-style
+    networks predict as numerator/denominator).
+    """
+    _check_frames(frames)
+    steps = frames.shape[-3]
+    t = _raw_terms(frames)
+    scale = 1.0 / raw_full_scale(frames)
+    return t.total * (scale / steps), t.cos_sum * (2 * scale / steps), t.sin_sum * (2 * scale / steps)
+
+
+def wrapped_phase(frames: Tensor, offset: float = 0.0) -> Tensor:
+    """Wrapped phase ``phi = atan2(-sum I_i sin d_i, sum I_i cos d_i) - offset`` in ``[0, 2*pi)``.
+
+    Args:
+        frames: ``(B, N, H, W)`` phase-shift frames, ``N >= 3``, equally spaced shifts.
+        offset: the projected pattern's phase at ``x = 0`` (radians), removed here.
+
+    Returns:
+        ``(B, H, W)``, dtype float32 for integer input, else the input's.
+    """
+    _check_frames(frames)
+    return _wrapped_from_terms(_raw_terms(frames), offset)
+
+
+def background(frames: Tensor) -> Tensor:
+    """Background intensity ``A = mean_i I_i``, ``(B, H, W)`` in image units."""
+    _check_frames(frames)
+    steps = frames.shape[-3]
+    return to_intensity(frames).sum(dim=-3) / steps
+
+
+def modulation(frames: Tensor) -> Tensor:
+    """Modulation ``B = (2/N) * sqrt(S**2 + C**2)``, ``(B, H, W)`` in image units (0..1)."""
+    _check_frames(frames)
+    steps = frames.shape[-3]
+    t = _raw_terms(frames)
+    return torch.hypot(t.sin_sum, t.cos_sum) * (2.0 / (steps * raw_full_scale(frames)))
+
+
+def saturation_mask(frames: Tensor, level: float = 254.0 / 255.0) -> Tensor:
+    """``(B, H, W)`` bool: any frame at or above ``level`` (image units, i.e. >= 254 of 255)."""
+    _check_tensor(frames, "frames", 3, "frames (B, N, H, W)")
+    peak = frames.amax(dim=-3)
+    if frames.is_floating_point():
+        return peak >= level
+    # integer images: I/full >= level  <=>  I >= ceil(level*full); the epsilon absorbs
+    # 254/255*255 evaluating to 254.00000000000003.
+    return peak >= math.ceil(level * raw_full_scale(frames) - 1e-6)
+
+
+def valid_mask(
+    modulation: Tensor,
+    min_modulation: float = 1.5,
+    full_scale: float = 255.0,
+    saturated: Tensor | None = None,
+) -> Tensor:
+    """Pixels worth a measurement: ``B * full_scale >= min_modulation`` and not saturated.
+
+    Args:
+        modulation: ``(B, H, W)`` in image units (0..1), as :func:`modulation` returns.
+        min_modulation: threshold in grey levels of ``full_scale`` (paper: B = 1.5 of 255).
+        full_scale: grey levels of full scale the threshold is expressed in.
+        saturated: optional ``(B, H, W)`` bool to exclude.
+    """
+    valid = torch.isfinite(modulation) & (modulation * full_scale >= min_modulation)
+    if saturated is not None:
+        valid &= ~saturated
+    return valid
+
+
+# ----------------------------------------------------------------------------- saturation-aware fit
+class SaturationAwareFit(NamedTuple):
+    """Least-squares N-step fit on each pixel's unsaturated frames (``(B, H, W)`` each).
+
+    ``phase`` (wrapped, offset removed), ``modulation`` and ``background`` are NaN where
+    fewer than 3 frames were usable; ``n_used`` counts the frames used (int64).
+    """
+
+    phase: Tensor
+    modulation: Tensor
+    background: Tensor
+    n_used: Tensor
+
+
+def saturation_aware_fit(frames: Tensor, level: float = 254.0 / 255.0, offset: float = 0.0) -> SaturationAwareFit:
+    """Fit ``I_i = A + u cos d_i + v sin'(d_i)`` to the unsaturated frames of every pixel.
+
+    With 0/1 weights ``w_i`` (frame below ``level``) the normal equations are a 3x3 system
+    per pixel in ``p = [A, B cos(phi), B sin(phi)]`` with rows ``r_i = [1, cos d_i, -sin d_i]``;
+    it is solved in closed form (adjugate), vectorised over pixels and differentiable.
+    Any 3 distinct phase steps make it non-singular. With no saturated frame it reduces to
+    the standard N-step formulas.
+    """
+    _check_frames(frames)
+    steps, h, w = frames.shape[-3:]
+    dtype = _work_dtype(frames)
+    keep = ~_frame_saturation(frames, level)  # (..., N, H, W)
+    weight = keep.to(dtype)
+    rows = _step_weights(steps, dtype, frames.device)  # (3, N)
+    # Normal matrix entries sum_i w_i r_a r_b for (a, b) in the upper triangle.
+    pairs = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]
+    outer = torch.stack([rows[a] * rows[b] for a, b in pairs])  # (6, N)
+    lead = frames.shape[:-3]
+    flat_w = weight.reshape(-1, steps, h * w)
+    m = torch.matmul(outer, flat_w).reshape(*lead, 6, h, w)
+    q = torch.matmul(rows, (to_intensity(frames) * weight).reshape(-1, steps, h * w)).reshape(*lead, 3, h, w)
+    m00, m01, m02, m11, m12, m22 = m.unbind(-3)
+    a00 = m11 * m22 - m12 * m12
+    a01 = m02 * m12 - m01 * m22
+    a02 = m01 * m12 - m02 * m11
+    a11 = m00 * m22 - m02 * m02
+    a12 = m01 * m02 - m00 * m12
+    a22 = m00 * m11 - m01 * m01
+    det = m00 * a00 + m01 * a01 + m02 * a02
+    n_used = keep.sum(dim=-3)
+    ok = n_used >= 3
+    # Keep the unused branch finite so gradients through torch.where stay finite.
+    inv_det = 1.0 / torch.where(ok, det, torch.ones_like(det))
+    q0, q1, q2 = q.unbind(-3)
+    bg = (a00 * q0 + a01 * q1 + a02 * q2) * inv_det
+    u = (a01 * q0 + a11 * q1 + a12 * q2) * inv_det
+    v = (a02 * q0 + a12 * q1 + a22 * q2) * inv_det
+    phase = torch.atan2(v, u)
+    if offset:
+        phase = phase - offset
+    nan = torch.full_like(bg, float("nan"))
+    return SaturationAwareFit(
+        phase=torch.where(ok, _wrap(phase), nan),
+        modulation=torch.where(ok, torch.hypot(u, v), nan),
+        background=torch.where(ok, bg, nan),
+        n_used=n_used,
+    )
+
+
+def saturation_aware_phase(
+    frames: Tensor, level: float = 254.0 / 255.0, offset: float = 0.0
+) -> tuple[Tensor, Tensor, Tensor]:
+    """``(phase, modulation, n_used)`` of :func:`saturation_aware_fit` (needs >= 3 frames)."""
+    fit = saturation_aware_fit(frames, level, offset)
+    return fit.phase, fit.modulation, fit.n_used
+
+
+def _frame_saturation(frames: Tensor, level: float) -> Tensor:
+    if frames.is_floating_point():
+        return frames >= level
+    return frames >= math.ceil(level * raw_full_scale(frames) - 1e-6)
+
+
+# ----------------------------------------------------------------------------- Gray code
+def _stack_dims(t: Tensor, like: Tensor, name: str) -> Tensor:
+    """Accept one map ``(B, H, W)`` or a one-image stack ``(B, 1, H, W)`` next to ``like``."""
+    if not isinstance(t, Tensor):
+        raise TypeError(f"{name}: expected a torch.Tensor, got {type(t).__name__}")
+    if t.ndim == like.ndim - 1:
+        t = t.unsqueeze(-3)
+    if t.shape != like.shape[:-3] + (1,) + like.shape[-2:]:
+        raise ValueError(
+            f"{name}: expected shape (..., H, W) or (..., 1, H, W) matching {tuple(like.shape)}, "
+            f"got {tuple(t.shape)}"
+        )
+    return t
+
+
+def _resolve_mode(
+    mode: str, inverse: Tensor | None, white: Tensor | None, black: Tensor | None, has_background: bool = True
+) -> str:
+    if mode not in THRESHOLD_MODES:
+        raise ValueError(f"gray threshold mode: expected one of {THRESHOLD_MODES}, got {mode!r}")
+    if mode != "auto":
+        return mode
+    if inverse is not None:
+        return "inverse"
+    if white is not None and black is not None:
+        return "white_black"
+    if has_background:
+        return "background"
+    raise ValueError("gray threshold: give inverse images, white and black, or a background")
+
+
+def gray_threshold(
+    mode: str = "auto",
+    inverse: Tensor | None = None,
+    white: Tensor | None = None,
+    black: Tensor | None = None,
+    background: Tensor | None = None,
+) -> Tensor:
+    """Per-pixel reference the Gray-code images are compared against.
+
+    Modes (``"auto"`` picks the first available, in SCAN_FORMAT's order):
+
+    - ``"inverse"``: the inverse images themselves, ``(B, bits, H, W)``;
+    - ``"white_black"``: ``(white + black) / 2``, ``(B, 1, H, W)``;
+    - ``"background"``: the background ``A`` of the first phase-shift sequence,
+      ``(B, H, W)`` -> ``(B, 1, H, W)``.
+
+    Integer ``white``/``black`` give an integer reference ``floor((white + black) / 2)``,
+    which compares exactly like the half-integer mean against integer images.
+    """
+    mode = _resolve_mode(mode, inverse, white, black, background is not None)
+    if mode == "inverse":
+        if inverse is None:
+            raise ValueError("gray threshold mode 'inverse' needs the `inverse` Gray-code images")
+        return _check_tensor(inverse, "inverse", 3, "inverse Gray-code images (B, bits, H, W)")
+    if mode == "white_black":
+        if white is None or black is None:
+            raise ValueError("gray threshold mode 'white_black' needs both `white` and `black` images")
+        _check_tensor(white, "white", 2, "white image (B, 1, H, W)")
+        _check_tensor(black, "black", 2, "black image (B, 1, H, W)")
+        if white.shape != black.shape:
+            raise ValueError(f"white/black: shapes differ, {tuple(white.shape)} vs {tuple(black.shape)}")
+        if white.dtype == black.dtype and not white.is_floating_point():
+            # floor((w + b) / 2) without overflow: (w & b) + ((w ^ b) >> 1).
+            return (white & black) + ((white ^ black) >> 1)
+        return (to_intensity(white) + to_intensity(black)) * 0.5
+    if background is None:
+        raise ValueError("gray threshold mode 'background' needs the phase-shift `background` map")
+    return _check_tensor(background, "background", 2, "background map (B, H, W)").unsqueeze(-3)
+
+
+def gray_bits(images: Tensor, reference: Tensor) -> Tensor:
+    """``images > reference`` per pixel, comparing like with like: ``(B, bits, H, W)`` bool.
+
+    ``reference`` broadcasts against ``images`` (see :func:`gray_threshold`). Integer images
+    against a float reference (image units) compare against ``floor(reference * full)``,
+    which is exact for integers and avoids converting every image to float.
+    NaN in the reference gives 0 bits.
+    """
+    _check_tensor(images, "images", 3, "Gray-code images (B, bits, H, W)")
+    _check_tensor(reference, "reference", 2, "reference broadcastable to (B, bits, H, W)")
+    if images.is_floating_point() == reference.is_floating_point() and images.dtype == reference.dtype:
+        return images > reference
+    if not images.is_floating_point():
+        full = raw_full_scale(images)
+        ref = reference if reference.is_floating_point() else to_intensity(reference)
+        # For integers, I > r  <=>  I >= floor(r) + 1; a first level above full scale
+        # (or a NaN reference) means no pixel is above it.
+        first = torch.floor(torch.nan_to_num(ref * full, nan=full)) + 1
+        bits = images >= first.clamp(0, full).to(images.dtype)
+        return bits & (first <= full)
+    return images > to_intensity(reference).to(images.dtype)
+
+
+def _code_dtype(nbits: int) -> torch.dtype:
+    # Signed, so that the complementary correction k2 - 1 at k2 = 0 stays -1.
+    return torch.int16 if nbits <= 14 else torch.int32
+
+
+def _pack_gray(bits: Tensor) -> Tensor:
+    """MSB-first bit planes ``(..., n, H, W)`` bool -> Gray code integer ``(..., H, W)``."""
+    n = bits.shape[-3]
+    planes = bits.to(_code_dtype(n))
+    code = planes[..., 0, :, :].clone()
+    for b in range(1, n):
+        code.bitwise_left_shift_(1).bitwise_or_(planes[..., b, :, :])
+    return code
+
+
+def _gray_to_binary(code: Tensor, nbits: int) -> Tensor:
+    """Inverse Gray code by prefix XOR: ``b = g ^ (g >> 1) ^ (g >> 2) ^ ...`` in log2 steps."""
+    shift = 1
+    while shift < nbits:
+        code = code ^ (code >> shift)
+        shift *= 2
+    return code
+
+
+def _check_bits_tensor(bits: Tensor, name: str = "bits") -> Tensor:
+    if not isinstance(bits, Tensor) or bits.dtype != torch.bool or bits.ndim < 3:
+        got = tuple(bits.shape) if isinstance(bits, Tensor) else type(bits).__name__
+        raise ValueError(f"{name}: expected bool bit planes (B, bits, H, W), got {got}")
+    if not 1 <= bits.shape[-3] <= 30:
+        raise ValueError(f"{name}: expected 1..30 bit planes along dim -3, got {bits.shape[-3]}")
+    return bits
+
+
+def fringe_order(bits: Tensor) -> Tensor:
+    """Fringe order ``k`` from Gray-code bit planes ``(B, bits, H, W)`` (MSB first) -> ``(B, H, W)`` int64."""
+    _check_bits_tensor(bits)
+    return _gray_to_binary(_pack_gray(bits), bits.shape[-3]).long()
+
+
+def _orders_with_complementary(bits: Tensor, complementary: Tensor) -> tuple[Tensor, Tensor]:
+    """``(k, k2)`` in the code dtype: ``k = m >> 1``, ``k2 = (m + 1) >> 1`` where ``m`` decodes
+    the ``(bits+1)``-bit Gray code (the complementary bit is its LSB)."""
+    _check_bits_tensor(bits)
+    if complementary.dtype != torch.bool or complementary.shape != bits.shape[:-3] + bits.shape[-2:]:
+        raise ValueError(
+            f"complementary: expected bool (B, H, W) matching bits {tuple(bits.shape)}, "
+            f"got {complementary.dtype} {tuple(complementary.shape)}"
+        )
+    n = bits.shape[-3] + 1
+    m = _gray_to_binary(_pack_gray(torch.cat([bits, complementary.unsqueeze(-3)], dim=-3)), n)
+    return m >> 1, (m + 1) >> 1
+
+
+def complementary_order(bits: Tensor, complementary: Tensor) -> Tensor:
+    """``k2 = floor((x + period/2) / period)`` from the Gray bits and the complementary bit.
+
+    Args:
+        bits: ``(B, bits, H, W)`` bool, MSB first.
+        complementary: ``(B, H, W)`` bool, the complementary pattern's bit.
+
+    Returns:
+        ``(B, H, W)`` int64.
+    """
+    return _orders_with_complementary(bits, complementary)[1].long()
+
+
+def _select_order(wrapped: Tensor, order: Tensor, order2: Tensor) -> Tensor:
+    # Standard complementary scheme: near phi = 0 the true order is k2, near 2*pi it is
+    # k2 - 1; mid-period k (which is unreliable only at the period edges) is kept.
+    low = wrapped < (0.5 * math.pi)
+    high = wrapped > (1.5 * math.pi)
+    return torch.where(low, order2, torch.where(high, order2 - 1, order))
+
+
+def absolute_phase(wrapped: Tensor, order: Tensor, order2: Tensor | None = None) -> Tensor:
+    """``Phi = phi + 2*pi*k``, ``(B, H, W)``; gradients flow through ``wrapped``.
+
+    Args:
+        wrapped: ``(B, H, W)`` wrapped phase in ``[0, 2*pi)``.
+        order: ``(B, H, W)`` integer fringe order ``k`` from the Gray code.
+        order2: optional ``(B, H, W)`` ``k2`` from the complementary bit; then ``k2`` is used
+            where ``phi < pi/2``, ``k2 - 1`` where ``phi > 3*pi/2`` and ``k`` elsewhere.
+    """
+    if order2 is not None:
+        order = _select_order(wrapped, order, order2)
+    return wrapped + order.to(wrapped.dtype) * TWO_PI
+
+
+# ----------------------------------------------------------------------------- full sequence
+@dataclass
+class DecodeResult:
+    """Everything a scan decodes to; every field is ``(B, H, W)``.
+
+    ``phase``: absolute phase, NaN where not ``valid``. ``wrapped``: wrapped phase in
+    ``[0, 2*pi)``. ``order``: fringe order used (after the complementary correction), int64.
+    ``modulation``/``background``: image units (0..1). ``saturated``: any phase-shift frame
+    at or above the saturation level. ``valid``: modulation above threshold, finite, and
+    (plain N-step) not saturated / (saturation-aware) >= 3 usable frames.
+    ``n_used``: frames used per pixel by the saturation-aware fit, else ``None``.
+    """
+
+    phase: Tensor
+    wrapped: Tensor
+    order: Tensor
+    modulation: Tensor
+    background: Tensor
+    saturated: Tensor
+    valid: Tensor
+    period: float
+    n_used: Tensor | None = None
+
+    @property
+    def projector_x(self) -> Tensor:
+        """Projector coordinate along the coded axis, pixels: ``Phi * period / (2*pi)``."""
+        return self.phase * (self.period / TWO_PI)
+
+
+def _complementary_reference(
+    mode: str, reference: Tensor, gray: Tensor, inverse: Tensor | None
+) -> Tensor:
+    if mode == "inverse":
+        # The format has no inverse of the complementary image; every Gray/inverse pair
+        # averages to (white + black) / 2 at that pixel, so use their mean.
+        pair_sum = to_intensity(gray).sum(dim=-3, keepdim=True) + to_intensity(inverse).sum(dim=-3, keepdim=True)
+        return pair_sum / (2 * gray.shape[-3])
+    return reference
+
+
+def decode_sequence(
+    ps_frames: Tensor,
+    gray: Tensor,
+    *,
+    period: float,
+    offset: float = 0.0,
+    inverse: Tensor | None = None,
+    complementary: Tensor | None = None,
+    white: Tensor | None = None,
+    black: Tensor | None = None,
+    threshold: str = "auto",
+    min_modulation: float = 1.5,
+    full_scale: float = 255.0,
+    saturation_aware: bool = False,
+    saturation_level: float = 254.0 / 255.0,
+    coded_width: int | None = None,
+) -> DecodeResult:
+    """Decode one phase-shift sequence with its Gray code into absolute phase.
+
+    Args:
+        ps_frames: ``(B, N, H, W)`` phase-shift frames, ``N >= 3``.
+        gray: ``(B, bits, H, W)`` Gray-code images, most significant bit first.
+        period: projector pixels per fringe period (kept on the result for ``projector_x``).
+        offset: pattern phase at ``x = 0`` in radians (``-pi`` for crest mid-period rigs).
+        inverse: optional ``(B, bits, H, W)`` inverted Gray-code images.
+        complementary: optional ``(B, H, W)`` or ``(B, 1, H, W)`` complementary image.
+        white, black: optional ``(B, H, W)`` or ``(B, 1, H, W)`` projector on / off images.
+        threshold: Gray threshold mode, see :func:`gray_threshold`.
+        min_modulation: validity threshold in grey levels of ``full_scale``.
+        full_scale: grey levels the threshold is expressed in (255: 8-bit).
+        saturation_aware: fit only each pixel's unsaturated frames (needs >= 3 of them).
+        saturation_level: frames at or above this (image units) count as saturated.
+        coded_width: projector pixels along the coded axis; when given, checks that the
+            Gray code has enough bits (:func:`check_gray_capacity`).
+    """
+    _check_frames(ps_frames, "ps_frames")
+    _check_tensor(gray, "gray", 3, "Gray-code images (B, bits, H, W)")
+    if gray.shape[:-3] != ps_frames.shape[:-3] or gray.shape[-2:] != ps_frames.shape[-2:]:
+        raise ValueError(
+            f"gray: expected (B, bits, H, W) matching ps_frames {tuple(ps_frames.shape)}, got {tuple(gray.shape)}"
+        )
+    if inverse is not None and inverse.shape != gray.shape:
+        raise ValueError(f"inverse: expected the shape of gray {tuple(gray.shape)}, got {tuple(inverse.shape)}")
+    if coded_width is not None:
+        check_gray_capacity(coded_width, period, gray.shape[-3])
+    white = None if white is None else _stack_dims(white, gray, "white")
+    black = None if black is None else _stack_dims(black, gray, "black")
+    steps = ps_frames.shape[-3]
+    raw_scale = raw_full_scale(ps_frames)
+
+    n_used = None
+    if saturation_aware:
+        fit = saturation_aware_fit(ps_frames, saturation_level, offset)
+        wrapped, mod, bg, n_used = fit
+        bg_raw = bg * raw_scale
+    else:
+        terms = _raw_terms(ps_frames)
+        wrapped = _wrapped_from_terms(terms, offset)
+        mod = torch.hypot(terms.sin_sum, terms.cos_sum).mul_(2.0 / (steps * raw_scale))
+        bg_raw = terms.total / steps  # raw units: exact for integer frames, so ties stay ties
+        bg = bg_raw / raw_scale if raw_scale != 1.0 else bg_raw
+    saturated = saturation_mask(ps_frames, saturation_level)
+
+    mode = _resolve_mode(threshold, inverse, white, black)
+    if mode == "background" and not gray.is_floating_point() and gray.dtype == ps_frames.dtype:
+        # Same integer units: compare against floor(total / N), exact, no float images.
+        reference = torch.floor(bg_raw).to(gray.dtype).unsqueeze(-3)
+    else:
+        reference = gray_threshold(mode, inverse=inverse, white=white, black=black, background=bg)
+    bits = gray_bits(gray, reference)
+    if complementary is not None:
+        comp = _stack_dims(complementary, gray, "complementary")
+        comp_ref = _complementary_reference(mode, reference, gray, inverse)
+        comp_bit = gray_bits(comp, comp_ref)[..., 0, :, :]
+        order1, order2 = _orders_with_complementary(bits, comp_bit)
+        order = _select_order(wrapped, order1, order2)
+    else:
+        order = _gray_to_binary(_pack_gray(bits), bits.shape[-3])
+    phase = wrapped + order.to(wrapped.dtype) * TWO_PI
+
+    valid = valid_mask(mod, min_modulation, full_scale, None if saturation_aware else saturated)
+    if n_used is not None:
+        valid &= n_used >= 3
+    phase = phase.masked_fill(~valid, float("nan"))
+    return DecodeResult(
+        phase=phase,
+        wrapped=wrapped,
+        order=order.long(),
+        modulation=mod,
+        background=bg,
+        saturated=saturated,
+        valid=valid,
+        period=float(period),
+        n_used=n_used,
+    )
