@@ -1,0 +1,9 @@
+# Plain U-Net restoration baseline (same residual output and loss as MA-FusionNet).
+defaults:
+  - restoration_base
+  - _self_
+phase_input: never
+net:
+  _target_: src.models.components.unet.UNet
+  widths: [32, 64, 128, 256, 320]
+  output: residual

@@ -1,0 +1,102 @@
+"""Convolution building blocks and the bounded residual output shared by the restoration nets."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+class ConvBNAct(nn.Sequential):
+    """``Conv(k) -> BatchNorm -> ReLU``; ``(B, Cin, H, W) -> (B, Cout, H / stride, W / stride)``.
+
+    BatchNorm (not GroupNorm/InstanceNorm) because in eval mode it is a fixed
+    per-channel affine map, so tiled inference gives the same value at a pixel
+    whatever tile it falls in.
+    """
+
+    def __init__(self, in_channels: int, out_channels: int, kernel_size: int = 3, stride: int = 1, dilation: int = 1, act: bool = True) -> None:
+        padding = dilation * (kernel_size - 1) // 2
+        layers: list[nn.Module] = [
+            nn.Conv2d(in_channels, out_channels, kernel_size, stride, padding, dilation=dilation, bias=False),
+            nn.BatchNorm2d(out_channels),
+        ]
+        if act:
+            layers.append(nn.ReLU(inplace=True))
+        super().__init__(*layers)
+
+
+class ConvBlock(nn.Module):
+    """Plain residual block ``x + BN(Conv(ReLU(BN(Conv(x)))))`` then ReLU: the ``use_rama=false`` stand-in.
+
+    Shapes: ``(B, C, H, W) -> (B, C, H, W)``.
+    """
+
+    def __init__(self, channels: int) -> None:
+        super().__init__()
+        self.body = nn.Sequential(ConvBNAct(channels, channels), ConvBNAct(channels, channels, act=False))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.relu(x + self.body(x))
+
+
+def clamp_unit(x: torch.Tensor) -> torch.Tensor:
+    """Clamp to [0, 1] with a straight-through gradient in training.
+
+    A hard clamp has zero gradient wherever ``x`` is out of range, so a saturated
+    pixel predicted above 1 could never be pulled down; the straight-through form
+    keeps the clamped value but passes the gradient as if unclamped.
+    """
+    clamped = x.clamp(0.0, 1.0)
+    if not torch.is_grad_enabled() or not x.requires_grad:
+        return clamped
+    return x + (clamped - x).detach()
+
+
+class RestorationOutput(nn.Module):
+    """Turn the decoder's last features into a fringe in [0, 1].
+
+    ``mode="residual"``: ``clamp(base + delta)`` where ``base`` is the input
+    fringe where it is valid and ``fill`` (mid-grey, the mean of a [0, 1]
+    fringe) where it is saturated; the head is zero-initialised, so an untrained
+    net returns its input outside the saturated pixels and learning starts from
+    the identity. ``mode="sigmoid"``: ``sigmoid(head)``, no shortcut.
+
+    Shapes: features ``(B, F, H, W)``, fringe ``(B, C, H, W)`` -> ``(B, C, H, W)``.
+    """
+
+    MODES = ("residual", "sigmoid")
+
+    def __init__(self, in_channels: int, channels: int, mode: str = "residual", saturation_level: float = 254.0 / 255.0, fill: float = 0.5) -> None:
+        super().__init__()
+        if mode not in self.MODES:
+            raise ValueError(f"RestorationOutput: mode must be one of {self.MODES}, got {mode!r}")
+        self.mode, self.saturation_level, self.fill = mode, saturation_level, fill
+        self.head = nn.Conv2d(in_channels, channels, 3, padding=1)
+        if mode == "residual":
+            nn.init.zeros_(self.head.weight)
+            nn.init.zeros_(self.head.bias)
+
+    def forward(self, features: torch.Tensor, fringe: torch.Tensor) -> torch.Tensor:
+        delta = self.head(features)
+        if self.mode == "sigmoid":
+            return torch.sigmoid(delta)
+        base = torch.where(fringe >= self.saturation_level, torch.full_like(fringe, self.fill), fringe)
+        return clamp_unit(base + delta)
+
+
+def pad_to_multiple(x: torch.Tensor, multiple: int) -> tuple[torch.Tensor, tuple[int, int]]:
+    """Replicate-pad ``(B, C, H, W)`` on the bottom/right to multiples of ``multiple``; returns the original size."""
+    height, width = x.shape[-2:]
+    pad_h, pad_w = (-height) % multiple, (-width) % multiple
+    if pad_h or pad_w:
+        x = F.pad(x, (0, pad_w, 0, pad_h), mode="replicate")
+    return x, (height, width)
+
+
+def check_fringe(name: str, fringe: torch.Tensor, channels: int) -> None:
+    """Raise a clear error unless ``fringe`` is ``(B, channels, H, W)`` floating point."""
+    if fringe.ndim != 4 or fringe.shape[1] != channels or not fringe.is_floating_point():
+        raise ValueError(
+            f"{name}: expected a float fringe tensor (B, {channels}, H, W), got {tuple(fringe.shape)} {fringe.dtype}"
+        )

@@ -1,0 +1,118 @@
+"""Decode restored fringes and update every restoration metric: one object for validation, test and eval scripts."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import torch
+from torch import nn
+
+from src.models.decoding import decode_restored, phase_to_depth, reference_phase
+from src.models.metrics import Coverage, DepthMAE, DepthSSIM, FringePSNR, FringeSSIM, PhaseAAE
+
+
+class RestorationEvaluator(nn.Module):
+    """Metrics of one method (restored fringes, or the raw capture as the no-network baseline).
+
+    ``update(frames (B, N, H, W), batch, references)`` with ``references =
+    evaluator.references(batch)`` (decoded once per batch, shared by several
+    evaluators) updates:
+
+    - ``fringe_psnr``, ``fringe_ssim`` against ``<target_source>/<sequence>``, all pixels;
+      ``fringe_psnr_npr`` on the ``npr`` pixels only (what the network is for);
+    - ``aae_truth`` (rad, vs ``truth/phase``) and ``aae_ref12`` (vs the decoded
+      ``<reference_source>/<reference_sequence>``), eq. 16, over the foreground ``truth/mask``;
+    - ``coverage_raw`` / ``coverage_accurate`` (eq. 17, reference points = truth
+      phase on the mask, else the 12-step reference);
+    - ``depth_mae`` (mm) and ``depth_ssim`` vs ``truth/depth`` when ``rig`` is set and
+      the maps are the camera's size or the batch has ``crop/origin (B, 2)``.
+
+    ``compute()`` returns only the metrics that received data.
+    """
+
+    def __init__(
+        self,
+        period: float,
+        sequence: str = "ps3",
+        gray_source: str = "shiny",
+        target_source: str = "diffuse",
+        reference_sequence: str | None = "ps12",
+        reference_source: str = "diffuse",
+        coverage_tolerance: float = 0.1,
+        axis: str = "x",
+        decode: Mapping | None = None,
+    ) -> None:
+        super().__init__()
+        self.period, self.sequence = float(period), sequence
+        self.gray_source, self.target_source = gray_source, target_source
+        self.reference_sequence, self.reference_source = reference_sequence, reference_source
+        self.axis = axis
+        self.decode_kwargs = dict(decode or {})
+        self.rig = None
+        self.fringe_psnr = FringePSNR()
+        self.fringe_psnr_npr = FringePSNR()
+        self.fringe_ssim = FringeSSIM()
+        self.aae_truth = PhaseAAE()
+        self.aae_ref12 = PhaseAAE()
+        self.coverage = Coverage(coverage_tolerance)
+        self.depth_mae = DepthMAE()
+        self.depth_ssim = DepthSSIM()
+
+    def references(self, batch: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Reference maps of a batch, ``(B, H, W)`` each: ``truth`` phase, ``ref12`` phase, ``mask``, ``depth``."""
+        refs: dict[str, torch.Tensor] = {}
+        for name, key in (("truth", "truth/phase"), ("mask", "truth/mask"), ("depth", "truth/depth")):
+            if key in batch:
+                refs[name] = batch[key]
+        if self.reference_sequence is not None:
+            ref = reference_phase(
+                batch, period=self.period, sequence=self.reference_sequence, source=self.reference_source, **self.decode_kwargs
+            )
+            if ref is not None:
+                refs["ref12"] = ref
+        return refs
+
+    def update(self, frames: torch.Tensor, batch: Mapping[str, torch.Tensor], references: Mapping[str, torch.Tensor] | None = None) -> torch.Tensor:
+        """Update from restored ``frames (B, N, H, W)``; returns their decoded phase ``(B, H, W)``."""
+        refs = self.references(batch) if references is None else references
+        frames = frames.detach().float()
+        target = batch.get(f"{self.target_source}/{self.sequence}")
+        if target is not None:
+            target = target.float()
+            self.fringe_psnr.update(frames, target)
+            self.fringe_ssim.update(frames, target)
+            if "npr" in batch and batch["npr"].any():
+                self.fringe_psnr_npr.update(frames, target, batch["npr"].bool())
+        phase = decode_restored(frames, batch, period=self.period, source=self.gray_source, **self.decode_kwargs).phase
+        mask = refs.get("mask")
+        if "truth" in refs:
+            self.aae_truth.update(phase, refs["truth"], mask)
+            self.coverage.update(phase, refs["truth"], mask)
+        if "ref12" in refs:
+            self.aae_ref12.update(phase, refs["ref12"], mask)
+            if "truth" not in refs:
+                self.coverage.update(phase, refs["ref12"], mask)
+        if self.rig is not None and "depth" in refs:
+            origin = batch.get("crop/origin")
+            full = tuple(self.rig.camera.size) == (phase.shape[-1], phase.shape[-2])
+            if origin is not None or full:
+                depth = phase_to_depth(phase, self.rig, period=self.period, axis=self.axis, origin=origin)
+                self.depth_mae.update(depth, refs["depth"], mask)
+                self.depth_ssim.update(depth, refs["depth"], mask)
+        return phase
+
+    def compute(self) -> dict[str, torch.Tensor]:
+        out: dict[str, torch.Tensor] = {}
+        for name, metric in self.named_children():
+            if not metric.update_called:
+                continue
+            value = metric.compute()
+            if isinstance(value, dict):
+                out.update({f"{name}_{key}": v for key, v in value.items()})
+            else:
+                out[name] = value
+        return out
+
+    def reset(self) -> None:
+        for metric in self.children():
+            metric.reset()
