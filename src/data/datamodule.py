@@ -16,7 +16,7 @@ from torch.utils.data import DataLoader
 
 from src.data.mgaf import MGAF
 from src.data.split import split_by_scene
-from src.data.views import EvalView, TrainView, seed_worker
+from src.data.views import EvalView, TrainView, seed_worker, select_keys
 
 
 class FringeDataModule(L.LightningDataModule):
@@ -29,8 +29,11 @@ class FringeDataModule(L.LightningDataModule):
         crop_size: training / validation crop side (None = full images).
         flip: random paired flips in training.
         batch_size, num_workers, pin_memory: loader settings.
-        keys: sample keys the model sees in train/val batches (None = all).
-        test_keys: keys of test batches (None = all, what evaluation needs).
+        keys: sample keys the model sees in training batches (None = all).
+        val_keys: keys of validation batches (None = all): what the model's
+            validation metrics read (Gray code, matte 12-step reference, truth).
+        test_keys: keys kept for the test scenes (None = all, what the
+            pipeline evaluation and its baselines need).
         mgaf: an ``MGAF`` transform (None = no augmentation).
         sequence: the phase-shift sequence the model restores ("ps3").
         seed: base seed of the augmentation streams (plus rank, plus worker).
@@ -39,7 +42,7 @@ class FringeDataModule(L.LightningDataModule):
     def __init__(self, scenes: Any, split: Mapping[str, float] | None = None, split_seed: int = 0,
                  crop_size: int | None = 96, flip: bool = True, batch_size: int = 8, num_workers: int = 0,
                  pin_memory: bool = False, keys: Sequence[str] | None = None,
-                 test_keys: Sequence[str] | None = None, mgaf: MGAF | None = None, sequence: str = "ps3",
+                 val_keys: Sequence[str] | None = None, test_keys: Sequence[str] | None = None, mgaf: MGAF | None = None, sequence: str = "ps3",
                  seed: int = 0, eval_batch_size: int | None = None) -> None:
         super().__init__()
         self.scenes = scenes
@@ -48,6 +51,7 @@ class FringeDataModule(L.LightningDataModule):
         self.batch_size, self.num_workers, self.pin_memory = batch_size, num_workers, pin_memory
         self.eval_batch_size = eval_batch_size or batch_size
         self.keys = list(keys) if keys is not None else None
+        self.val_keys = list(val_keys) if val_keys is not None else None
         self.test_keys = list(test_keys) if test_keys is not None else None
         self.mgaf, self.sequence, self.seed = mgaf, sequence, seed
         self.indices: dict[str, list[int]] = {}
@@ -60,9 +64,25 @@ class FringeDataModule(L.LightningDataModule):
         scene_ids = list(self.scenes.scene_ids)
         self.indices = split_by_scene(scene_ids, self.split, self.split_seed)
         for name, idx in self.indices.items():
-            self.pools[name] = self.scenes.subset(idx) if hasattr(self.scenes, "subset") else [self.scenes[i] for i in idx]
+            keys = {"train": self.pool_keys(), "val": self.val_keys}.get(name, self.test_keys)
+            if hasattr(self.scenes, "subset"):
+                self.pools[name] = self.scenes.subset(idx, keys)
+            else:
+                self.pools[name] = [select_keys(self.scenes[i], keys) for i in idx]
         if self.mgaf is not None:
+            if self.mgaf.mask_source == "segmenter":
+                from src.data.segmenter_mask import add_segmenter_masks
+
+                add_segmenter_masks(self.pools["train"], self.mgaf.mask_checkpoint, self.mgaf.frames_key)
             self.mgaf.prepare(self.pools["train"], [scene_ids[i] for i in self.indices["train"]])
+
+    def pool_keys(self) -> list[str] | None:
+        """Keys kept in memory for training/validation: what the model sees
+        plus what MGAF reads (None = all)."""
+        if self.keys is None:
+            return None
+        extra = {self.mgaf.frames_key, "truth/mask"} if self.mgaf is not None else set()
+        return sorted(set(self.keys) | extra)
 
     @property
     def steps(self) -> int:
@@ -97,11 +117,12 @@ class FringeDataModule(L.LightningDataModule):
         return self._loader(view, self.batch_size, True, seed)
 
     def val_dataloader(self) -> DataLoader:
-        return self._loader(EvalView(self.pools["val"], self.crop_size, self.keys), self.eval_batch_size, False, self.seed)
+        return self._loader(EvalView(self.pools["val"], self.crop_size, self.val_keys), self.eval_batch_size, False, self.seed)
 
     def test_dataloader(self) -> DataLoader:
-        keys = self.keys if self.keys is not None else None
-        return self._loader(EvalView(self.pools["test"], None, keys), 1, False, self.seed)
+        """Full test images (the model's own test metrics); the pipeline
+        evaluation reads ``test_scenes()`` directly."""
+        return self._loader(EvalView(self.pools["test"], None, self.val_keys), 1, False, self.seed)
 
     def test_scenes(self) -> Sequence:
         """Full-size test samples with every key (for pipeline evaluation)."""

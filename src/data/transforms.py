@@ -35,22 +35,31 @@ def spatial_keys(sample: Mapping[str, Tensor]) -> list[str]:
 
 
 def crop(sample: Mapping[str, Tensor], top: int, left: int, height: int, width: int) -> Sample:
-    """Crop every spatial tensor to ``[top:top+height, left:left+width]``."""
+    """Crop every spatial tensor to ``[top:top+height, left:left+width]`` and
+    record ``crop/origin (2,)`` = (top, left) in the uncropped image."""
     H, W = image_size(sample)
     if not (0 <= top and 0 <= left and top + height <= H and left + width <= W):
         raise ValueError(f"crop window {(top, left, height, width)} outside the image {(H, W)}")
     keys = set(spatial_keys(sample))
-    return {k: (v[..., top : top + height, left : left + width] if k in keys else v) for k, v in sample.items()}
+    out = {k: (v[..., top : top + height, left : left + width] if k in keys else v) for k, v in sample.items()}
+    # Where the crop sits in the camera image, for depth on crops (src.models.decoding).
+    origin = torch.tensor([top, left], dtype=torch.long)
+    out["crop/origin"] = sample["crop/origin"] + origin if "crop/origin" in sample else origin
+    return out
 
 
 def flip(sample: Mapping[str, Tensor], horizontal: bool, vertical: bool) -> Sample:
     """Mirror every spatial tensor. A mirror keeps the per-pixel relation
-    ``I_i = A + B cos(phi + 2 pi i / N)`` between frames, phase and target."""
+    ``I_i = A + B cos(phi + 2 pi i / N)`` between frames, phase and target,
+    but not the camera geometry: ``crop/flip (2,)`` bool = (horizontal,
+    vertical) says so."""
     dims = ([-1] if horizontal else []) + ([-2] if vertical else [])
-    if not dims:
-        return dict(sample)
     keys = set(spatial_keys(sample))
-    return {k: (torch.flip(v, dims) if k in keys else v) for k, v in sample.items()}
+    out = {k: (torch.flip(v, dims) if k in keys and dims else v) for k, v in sample.items()}
+    # Recorded on every sample (so batches collate): a mirrored crop no longer
+    # matches the rig, and whoever triangulates it must know.
+    out["crop/flip"] = torch.tensor([horizontal, vertical])
+    return out
 
 
 class PairedRandomCrop:

@@ -1,0 +1,4 @@
+# No augmentation beyond paired crops and flips (ablation w/o MGAF).
+name: none
+transform: null
+figure_samples: 0

@@ -1,0 +1,1 @@
+# No callbacks (no checkpoints either): for quick debugging only.

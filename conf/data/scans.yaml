@@ -1,0 +1,42 @@
+# Paired scan folders: <root>/<scene>/{shiny,diffuse}/scan.yaml (src/data/scan_folders.py),
+# read once into memory and split by scene (scene.yaml's `scene` groups folders of one object).
+_target_: src.data.datamodule.FringeDataModule
+scenes:
+  _target_: src.data.scan_folders.ScanFolderScenes
+  root: ${paths.data_dir}/scans
+  shiny: shiny
+  diffuse: diffuse
+  sequence: ${data.sequence}
+split: {train: 0.7, val: 0.2, test: 0.1}
+split_seed: 0
+sequence: ps3                  # the restored phase-shift sequence (model input shiny/ps3 -> target diffuse/ps3)
+crop_size: 96                  # training/validation crops; testing uses full images
+flip: true
+batch_size: 8
+eval_batch_size: 8
+num_workers: 0                 # 0 on 2 cores; more on a workstation (workers are seeded per rank)
+pin_memory: false
+seed: ${seed}
+keys:                          # what a training batch carries (Gray code: the net's phase input in training)
+  - shiny/${data.sequence}
+  - diffuse/${data.sequence}
+  - npr
+  - truth/mask
+  - shiny/gray
+  - shiny/gray_inverse
+  - shiny/complementary
+val_keys:                      # + what the validation metrics decode (Gray code, matte 12-step reference, truth)
+  - shiny/${data.sequence}
+  - diffuse/${data.sequence}
+  - npr
+  - shiny/gray
+  - shiny/gray_inverse
+  - shiny/complementary
+  - diffuse/ps12
+  - diffuse/gray
+  - diffuse/gray_inverse
+  - diffuse/complementary
+  - truth/phase
+  - truth/mask
+  - truth/depth
+test_keys: null                # all: the pipeline evaluation runs every baseline on the test scenes

@@ -1,0 +1,25 @@
+# python -m src.eval ckpt_path=PATH [evaluate.methods=[...]] [data.*=... as in training]
+# Evaluates a restoration checkpoint and the classic baselines through the
+# whole pipeline on the test split of `data` (same data settings as training
+# give the same test scenes). Without ckpt_path, drop `model` from the methods.
+defaults:
+  - _self_
+  - data: synthetic
+  - logger: mlflow
+  - paths: default
+  - hydra: default
+
+task_name: eval
+experiment_name: eval
+seed: 42
+ckpt_path: ???                 # a .ckpt, a training run folder, or "last" (newest training run)
+
+evaluate:
+  methods: [model, ps3, ps4, ps12, ps12_sat, me]
+  max_scenes: null
+  figure_scenes: 2
+  device: null
+  tile: 256
+  overlap: 32
+  decode:
+    min_modulation: 1.5

@@ -1,0 +1,40 @@
+# python -m src.train  [+experiment=NAME] [hparams_search=optuna] [key=value ...]
+# The defaults are the main job: the full MA-FusionNet (tiny preset) with MGAF
+# on the built-in digital twin, sized to train, test and print the results
+# table within 10 minutes on 2 CPU cores. docs/training.md has every knob.
+defaults:
+  - _self_
+  - data: synthetic
+  - model: mafusionnet_tiny
+  - augment: mgaf
+  - trainer: cpu
+  - logger: mlflow
+  - callbacks: default
+  - paths: default
+  - hydra: default
+  - hparams_search: null
+  # experiment/ is deliberately not listed: select one with +experiment=NAME
+
+task_name: train
+experiment_name: main          # experiment configs set their own; MLflow run name and tag
+seed: 42
+threads: null                  # torch.set_num_threads; null = torch's default (all cores)
+train: true
+test: true
+ckpt_path: null                # a .ckpt, a run folder, or "last" (newest run of this task): resume
+monitor:                       # what ModelCheckpoint keeps as "best"
+  metric: val/aae_ref12
+  mode: min
+optimized_metric: null         # set by hparams_search (the value Optuna optimises)
+
+# Whole-pipeline test on full test images after training (src/eval.py).
+evaluate:
+  enabled: true
+  methods: [model, ps3, ps4, ps12, ps12_sat, me]
+  max_scenes: null             # null = the whole test split
+  figure_scenes: 2             # scenes whose maps go into the figures
+  device: null                 # null = cuda when available
+  tile: 256
+  overlap: 32
+  decode:
+    min_modulation: 1.5        # paper's B = 1.5 (8-bit grey levels)

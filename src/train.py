@@ -1,0 +1,241 @@
+"""Train a restoration (or segmentation / GAN) model, then test it through the
+whole measurement pipeline.
+
+    python -m src.train                                   # the main job (CPU-sized)
+    python -m src.train +experiment=ablation_noDC         # one experiment
+    python -m src.train -m +experiment=ablation_noMGAF,ablation_noDC,ablation_noRAMA,ablation_noDC_noRAMA,full
+    python -m src.train hparams_search=optuna             # learning rate and loss weights
+    python -m src.train ckpt_path=last                    # continue the newest killed run
+
+Everything goes to a unique run folder under ``outputs/train/`` and to the
+MLflow store ``outputs/mlflow.db`` (docs/training.md).
+"""
+from __future__ import annotations
+
+import logging
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import hydra
+from omegaconf import DictConfig, OmegaConf
+
+import src.utils.resolvers  # noqa: F401  (registers ${project_root:} and ${run_stamp:})
+from src.utils.checkpoints import checkpoint_mlflow_run, resolve_checkpoint
+from src.utils.config import ConfigError, enabled, flatten
+
+log = logging.getLogger("src.train")
+
+
+# ----------------------------------------------------------------- checks
+def check_config(cfg: DictConfig) -> Path | None:
+    """Fail before any data is rendered: checkpoint path, sequence/channel
+    agreement between data and model. Returns the resolved checkpoint."""
+    ckpt = resolve_checkpoint(cfg.get("ckpt_path"), cfg.paths.log_dir, cfg.task_name)
+    data_seq = OmegaConf.select(cfg, "data.sequence")
+    model_seq = OmegaConf.select(cfg, "model.sequence")
+    if data_seq and model_seq and data_seq != model_seq:
+        raise ConfigError(f"model.sequence={model_seq} but data.sequence={data_seq}: the model must restore the "
+                          f"sequence the data serves; set data.sequence={model_seq} or model.sequence={data_seq}")
+    channels = OmegaConf.select(cfg, "model.net.channels")
+    frames = OmegaConf.select(cfg, "model.frames", default=1)
+    if channels is not None and data_seq:
+        steps = int(str(data_seq)[2:])
+        expected = steps if frames in ("N", "n", "all", steps) else 1
+        if int(channels) != expected:
+            raise ConfigError(f"model.net.channels={channels} does not match the data: data.sequence={data_seq} gives "
+                              f"{steps} frames and model.frames={frames}, so the net must take {expected} channel(s); "
+                              f"set model.net.channels={expected} (or model.frames / data.sequence)")
+    return ckpt
+
+
+# ------------------------------------------------------------- building
+def build_datamodule(cfg: DictConfig):
+    mgaf = hydra.utils.instantiate(cfg.augment.transform) if enabled(cfg.get("augment")) and cfg.augment.get("transform") else None
+    return hydra.utils.instantiate(cfg.data, mgaf=mgaf, _recursive_=True)
+
+
+def build_loggers(cfg: DictConfig, run_id: str | None) -> list:
+    loggers = []
+    for name, node in (cfg.get("logger") or {}).items():
+        if not isinstance(node, DictConfig) or "_target_" not in node:
+            continue
+        if name == "mlflow" and run_id is not None:
+            node = OmegaConf.merge(node, {"run_id": run_id})
+        loggers.append(hydra.utils.instantiate(node))
+    return loggers
+
+
+def build_callbacks(cfg: DictConfig) -> list:
+    return [hydra.utils.instantiate(node) for node in (cfg.get("callbacks") or {}).values()
+            if isinstance(node, DictConfig) and "_target_" in node]
+
+
+def check_model_fits_data(model, datamodule) -> None:
+    """One tiny forward pass on a real training crop: a net whose input
+    channels do not match the data fails here, with what to change."""
+    import torch
+
+    batch = next(iter(datamodule.train_dataloader()))
+    key = getattr(model, "input_key", None)
+    if key is None:
+        return
+    if key not in batch:
+        raise ConfigError(f"the model reads batch key {key!r} but the data gives {sorted(batch)}; "
+                          "check data.sequence / data.keys against model.sequence")
+    frames = batch[key][:1].float()
+    try:
+        with torch.no_grad():
+            model.eval()
+            model(frames)
+    except (RuntimeError, ValueError) as err:
+        raise ConfigError(f"model does not accept the data's {key} frames {tuple(frames.shape)}: {err}. "
+                          "Set model.sequence / model.frames / model.net.channels to match data.sequence") from err
+    finally:
+        model.train()
+
+
+# ------------------------------------------------------------ artifacts
+def log_artifact(loggers: list, path: Path, artifact_path: str | None = None) -> None:
+    from lightning.pytorch.loggers import MLFlowLogger
+
+    for lg in loggers:
+        if isinstance(lg, MLFlowLogger) and lg.run_id is not None:
+            lg.experiment.log_artifact(lg.run_id, str(path), artifact_path)
+
+
+def log_metrics(loggers: list, metrics: dict[str, float], step: int | None = None) -> None:
+    finite = {k: float(v) for k, v in metrics.items() if v is not None and math.isfinite(float(v))}
+    for lg in loggers:
+        lg.log_metrics(finite, step=step)
+
+
+def mgaf_examples(datamodule, count: int) -> list[dict]:
+    """A few (target, reference, mask, fused) tuples for the MGAF figure."""
+    import random
+
+    from src.data.mgaf import foreground_mask
+
+    mgaf = datamodule.mgaf
+    rng = random.Random(0)
+    out = []
+    order = sorted(range(len(mgaf.pool)), key=lambda i: -int(mgaf.regions[i].sum()))
+    for index in order[:count]:
+        fused, info = mgaf.fuse_index(index, rng)
+        if info["reference"] is None:
+            continue
+        target = mgaf.pool[index]
+        out.append({"target": target[mgaf.frames_key][0], "reference": mgaf.pool[info["reference"]][mgaf.frames_key][0],
+                    "mask": foreground_mask(target, mgaf.mask_source, mgaf.frames_key, mgaf.mask_threshold),
+                    "region": info["region"], "fused": fused[mgaf.frames_key][0]})
+    return out
+
+
+# ----------------------------------------------------------------- main
+def train(cfg: DictConfig) -> dict[str, Any]:
+    """Fit, test and evaluate; returns ``{"metrics", "best_ckpt", "output_dir", "records"}``."""
+    import lightning as L
+    import torch
+
+    started = time.perf_counter()
+    ckpt = check_config(cfg)
+    output_dir = Path(cfg.paths.output_dir)
+    if cfg.get("threads"):
+        torch.set_num_threads(int(cfg.threads))
+    L.seed_everything(cfg.seed, workers=True)
+
+    log.info("building data (%s)", cfg.data.scenes._target_)
+    datamodule = build_datamodule(cfg)
+    datamodule.setup("fit")
+    data_seconds = time.perf_counter() - started
+    log.info("data ready in %.1f s: %s", data_seconds, {k: len(v) for k, v in datamodule.indices.items()})
+
+    model = hydra.utils.instantiate(cfg.model, _recursive_=False)
+    check_model_fits_data(model, datamodule)
+
+    run_id = checkpoint_mlflow_run(ckpt) if ckpt is not None else None
+    loggers = build_loggers(cfg, run_id)
+    callbacks = build_callbacks(cfg)
+    trainer = hydra.utils.instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
+
+    if trainer.is_global_zero and loggers:
+        if run_id is None:
+            for lg in loggers:
+                lg.log_hyperparams(flatten(cfg))
+        else:
+            log.info("resuming %s into MLflow run %s", ckpt, run_id)
+        resolved = output_dir / "config_resolved.yaml"
+        if not resolved.exists():
+            resolved.write_text(OmegaConf.to_yaml(cfg, resolve=True))
+        log_artifact(loggers, resolved)
+        if datamodule.mgaf is not None and cfg.augment.get("figure_samples", 0):
+            from src.utils.figures import mgaf_figure
+
+            examples = mgaf_examples(datamodule, int(cfg.augment.figure_samples))
+            if examples:
+                log_artifact(loggers, mgaf_figure(examples, output_dir / "figures" / "mgaf_samples.png"), "figures")
+
+    fit_started = time.perf_counter()
+    if cfg.get("train", True):
+        trainer.fit(model, datamodule=datamodule, ckpt_path=str(ckpt) if ckpt else None)
+    fit_seconds = time.perf_counter() - fit_started
+    metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
+
+    best = _best_checkpoint(trainer) or (str(ckpt) if ckpt else None)
+    result: dict[str, Any] = {"metrics": metrics, "best_ckpt": best, "output_dir": str(output_dir), "records": []}
+    if best and trainer.is_global_zero and loggers and not trainer.fast_dev_run:
+        log_artifact(loggers, Path(best), "checkpoints")
+
+    if cfg.get("test", True):
+        trainer.test(model, datamodule=datamodule, ckpt_path=best if best and not trainer.fast_dev_run else None)
+        metrics.update({k: float(v) for k, v in trainer.callback_metrics.items()})
+        if trainer.is_global_zero and cfg.get("evaluate") and cfg.evaluate.get("enabled", True):
+            from src.eval import evaluate_pipeline
+
+            records = evaluate_pipeline(cfg.evaluate, datamodule, best, loggers, output_dir,
+                                        fast=bool(trainer.fast_dev_run))
+            result["records"] = records
+    total = time.perf_counter() - started
+    timing = {"time/data_s": data_seconds, "time/fit_s": fit_seconds, "time/total_s": total}
+    if trainer.is_global_zero:
+        log_metrics(loggers, timing)
+        log.info("data %.0f s, fit %.0f s, total %.0f s; run folder %s", data_seconds, fit_seconds, total, output_dir)
+    metrics.update(timing)
+    for lg in loggers:
+        lg.finalize("success")
+    return result
+
+
+def _best_checkpoint(trainer) -> str | None:
+    callback = trainer.checkpoint_callback
+    if callback is None:
+        return None
+    for path in (callback.best_model_path, callback.last_model_path):
+        if path and Path(path).is_file():
+            return path
+    return None
+
+
+def optimized_value(cfg: DictConfig, result: dict) -> float | None:
+    """The value Optuna minimises/maximises (``optimized_metric``), if set."""
+    name = cfg.get("optimized_metric")
+    if not name:
+        return None
+    if name not in result["metrics"]:
+        raise ConfigError(f"optimized_metric={name} was not logged; logged: {sorted(result['metrics'])}")
+    return result["metrics"][name]
+
+
+@hydra.main(version_base="1.3", config_path="../conf", config_name="train")
+def main(cfg: DictConfig) -> float | None:
+    try:
+        result = train(cfg)
+    except ConfigError as err:
+        log.error("%s", err)
+        raise
+    return optimized_value(cfg, result)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,200 @@
+"""Whole-pipeline evaluation on full test scenes: restore (or not), decode,
+phase, depth, metrics; the same code for the network and every classic
+baseline, so the numbers of the results table are comparable.
+
+Methods (``METHODS``): ``model`` (restore the shiny ``ps3`` frames with a
+checkpoint, then decode with the shiny Gray code), ``ps3``/``ps4``/``ps12``
+(classic N-step on the shiny capture), ``ps12_sat`` (saturation-aware
+least squares on the unsaturated frames of the 12-step capture) and ``me``
+(multi-exposure: per pixel the brightest unsaturated exposure of the 4-step
+bracket). Metrics per scene from ``src.models.evaluation.RestorationEvaluator``:
+``aae_ref12`` (paper eq. 16 against the matte 12-step reference, rad),
+``aae_truth``, ``coverage_raw`` / ``coverage_accurate`` (eq. 17; accurate =
+within 0.1 rad), ``depth_mae`` (mm), ``depth_ssim``, fringe PSNR/SSIM.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from src.models.evaluation import RestorationEvaluator
+
+
+@dataclass(frozen=True)
+class Method:
+    """How one method turns a scene into phase-shift frames to decode."""
+
+    key: str
+    label: str
+    sequence: str
+    restore: bool = False
+    saturation_aware: bool = False
+    multi_exposure: bool = False
+
+
+METHODS: dict[str, Method] = {
+    "model": Method("model", "MA-FusionNet (3-step)", "ps3", restore=True),
+    "ps3": Method("ps3", "3-step", "ps3"),
+    "ps4": Method("ps4", "4-step", "ps4"),
+    "ps12": Method("ps12", "12-step", "ps12"),
+    "ps12_sat": Method("ps12_sat", "12-step sat.-aware", "ps12", saturation_aware=True),
+    "me": Method("me", "multi-exposure 4-step", "ps4", multi_exposure=True),
+}
+
+# What the tables show: (record key, column title, scale, format).
+SUMMARY_COLUMNS = (
+    ("aae_ref12", "AAE (rad)", 1.0, "{:.4f}"),
+    ("coverage_raw", "coverage (%)", 100.0, "{:.1f}"),
+    ("coverage_accurate", "accurate cov. (%)", 100.0, "{:.1f}"),
+    ("depth_mae", "depth MAE (mm)", 1.0, "{:.4f}"),
+    ("depth_ssim", "depth SSIM", 1.0, "{:.4f}"),
+)
+
+
+def resolve_methods(names: Sequence[str], restore: Callable | None) -> list[Method]:
+    """``Method``s by key; ``model`` needs a restorer."""
+    unknown = [n for n in names if n not in METHODS]
+    if unknown:
+        raise ValueError(f"eval.methods: unknown {unknown}; choose from {sorted(METHODS)}")
+    methods = [METHODS[n] for n in names]
+    if any(m.restore for m in methods) and restore is None:
+        raise ValueError("eval.methods has 'model' but no checkpoint was given: pass ckpt_path=<.ckpt> or drop 'model'")
+    return methods
+
+
+def exposure_fused(sample: Mapping[str, Tensor], sequence: str, level: float = 254.0 / 255.0) -> dict[str, Tensor]:
+    """The shiny capture fused over its exposure bracket (ME baseline), ``shiny/*`` keys.
+
+    The main capture counts as exposure time 1.0. Only images that exist at
+    every exposure are fused (phase-shift frames and Gray code); the others
+    are dropped so each pixel's Gray thresholds come from its own exposure.
+    """
+    from src.structured_light.exposure import select_exposure
+
+    key = f"bracket/{sequence}"
+    if key not in sample or "bracket/times" not in sample:
+        raise KeyError(f"multi-exposure baseline needs '{key}' and 'bracket/times' in the test scenes")
+    times = [1.0] + [float(t) for t in sample["bracket/times"]]
+    out = {k: v for k, v in sample.items() if not k.startswith("shiny/")}
+    stacks = {}
+    for name in (sequence, "gray", "gray_inverse", "complementary", "white", "black"):
+        if f"shiny/{name}" in sample and f"bracket/{name}" in sample:
+            stacks[name] = torch.cat([sample[f"shiny/{name}"][None], sample[f"bracket/{name}"]])
+    if "gray" not in stacks:
+        raise KeyError("multi-exposure baseline needs 'bracket/gray' next to the bracket's phase-shift frames")
+    chosen = select_exposure(stacks[sequence], times, level)
+    for name, stack in stacks.items():
+        index = chosen.expand(stack.shape[1:])[None]
+        out[f"shiny/{name}"] = torch.gather(stack, 0, index)[0]
+    return out
+
+
+def _batched(sample: Mapping[str, Tensor]) -> dict[str, Tensor]:
+    return {k: v[None] for k, v in sample.items() if isinstance(v, Tensor)}
+
+
+@dataclass
+class SceneOutput:
+    """Maps kept for figures: ``phase (H, W)`` per method, the ``reference``
+    phase, and for the model its ``inputs``, ``restored`` and ``target`` frames ``(N, H, W)``."""
+
+    phase: dict[str, Tensor]
+    reference: Tensor | None
+    restored: Tensor | None = None
+    inputs: Tensor | None = None
+    target: Tensor | None = None
+
+
+def evaluate_scenes(scenes: Sequence[Mapping[str, Tensor]], methods: Sequence[Method], *, period: float,
+                    rig=None, restore: Callable[[Tensor], Tensor] | None = None,
+                    decode: Mapping | None = None, keep: int = 2,
+                    families: Sequence[str] | None = None) -> tuple[list[dict], list[SceneOutput]]:
+    """Per-scene, per-method metrics on full-size scenes.
+
+    Args:
+        scenes: full-size samples with every key (``datamodule.test_scenes()``).
+        restore: ``(N, H, W) -> (N, H, W)`` restored frames (``model`` method).
+        decode: decode settings (``min_modulation``, ``saturation_level``...).
+        keep: how many scenes keep their maps for figures.
+
+    Returns:
+        records: one dict per (scene, method): ``method``, ``label``,
+        ``scene``, ``family`` and each metric as a float; and the kept maps.
+    """
+    records: list[dict] = []
+    kept: list[SceneOutput] = []
+    evaluators: dict[str, RestorationEvaluator] = {}
+    for m in methods:
+        kwargs = dict(decode or {})
+        if m.saturation_aware:
+            kwargs["saturation_aware"] = True
+        evaluators[m.key] = RestorationEvaluator(period, sequence=m.sequence, decode=kwargs)
+        evaluators[m.key].rig = rig
+    for position, sample in enumerate(scenes):
+        batch = _batched(sample)
+        refs = evaluators[methods[0].key].references(batch)
+        reference = refs.get("ref12", refs.get("truth"))
+        out = SceneOutput({}, reference[0] if reference is not None else None)
+        family_id = int(sample["family"]) if "family" in sample else -1
+        for m in methods:
+            evaluator = evaluators[m.key]
+            evaluator.reset()
+            source = exposure_fused(sample, m.sequence) if m.multi_exposure else sample
+            frames = source[f"shiny/{m.sequence}"].float()
+            if m.restore:
+                out.inputs = frames
+                frames = restore(frames)
+                out.restored = frames
+                out.target = source.get(f"diffuse/{m.sequence}")
+            phase = evaluator.update(frames[None], _batched(source), refs)
+            values = {k: float(v) for k, v in evaluator.compute().items()}
+            records.append({"method": m.key, "label": m.label, "scene": int(sample.get("index", torch.tensor(position))),
+                            "family": families[family_id] if families and family_id >= 0 else str(family_id), **values})
+            out.phase[m.key] = phase[0]
+        if position < keep:
+            kept.append(out)
+    return records, kept
+
+
+def _mean(values: list[float]) -> float:
+    finite = [v for v in values if not math.isnan(v)]
+    return sum(finite) / len(finite) if finite else math.nan
+
+
+def _std(values: list[float]) -> float:
+    finite = [v for v in values if not math.isnan(v)]
+    if len(finite) < 2:
+        return math.nan
+    mu = sum(finite) / len(finite)
+    return math.sqrt(sum((v - mu) ** 2 for v in finite) / (len(finite) - 1))
+
+
+def summarize(records: Sequence[Mapping], by: str | None = None) -> dict:
+    """Mean (and std) of each metric over scenes: ``{method: {metric: mean,
+    metric + "_std": std}}``, or ``{group: {method: ...}}`` with ``by="family"``."""
+    if by is not None:
+        groups = sorted({r[by] for r in records})
+        return {g: summarize([r for r in records if r[by] == g]) for g in groups}
+    out: dict[str, dict[str, float]] = {}
+    for method in dict.fromkeys(r["method"] for r in records):
+        rows = [r for r in records if r["method"] == method]
+        metrics = [k for k in rows[0] if k not in ("method", "label", "scene", "family")]
+        out[method] = {"label": rows[0]["label"], "scenes": len(rows)}
+        for k in metrics:
+            values = [float(r.get(k, math.nan)) for r in rows]
+            out[method][k] = _mean(values)
+            out[method][k + "_std"] = _std(values)
+    return out
+
+
+def records_csv(records: Sequence[Mapping]) -> str:
+    """Per-scene records as CSV text."""
+    columns = list(dict.fromkeys(k for r in records for k in r))
+    lines = [",".join(columns)]
+    for r in records:
+        lines.append(",".join(str(r.get(c, "")) for c in columns))
+    return "\n".join(lines) + "\n"

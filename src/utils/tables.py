@@ -1,0 +1,39 @@
+"""Results tables: rich on the console, Markdown for files."""
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+from src.utils.evaluation import SUMMARY_COLUMNS
+
+
+def _fmt(value: float, scale: float, fmt: str) -> str:
+    return "-" if value is None or (isinstance(value, float) and math.isnan(value)) else fmt.format(value * scale)
+
+
+def summary_rows(summary: Mapping[str, Mapping[str, float]],
+                 columns: Sequence[tuple] = SUMMARY_COLUMNS) -> tuple[list[str], list[list[str]]]:
+    header = ["method", "scenes"] + [c[1] for c in columns]
+    rows = [[str(s["label"]), str(s["scenes"])] + [_fmt(s.get(key, math.nan), scale, fmt) for key, _, scale, fmt in columns]
+            for s in summary.values()]
+    return header, rows
+
+
+def print_summary(summary: Mapping[str, Mapping[str, float]], title: str) -> None:
+    """Print the per-method means with rich (plain text when not a terminal)."""
+    from rich.console import Console
+    from rich.table import Table
+
+    header, rows = summary_rows(summary)
+    table = Table(title=title)
+    for i, name in enumerate(header):
+        table.add_column(name, justify="left" if i == 0 else "right")
+    for row in rows:
+        table.add_row(*row)
+    Console(width=max(100, 14 * len(header))).print(table)
+
+
+def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines) + "\n"
