@@ -240,3 +240,73 @@ def test_write_image_refuses_16_bit_bmp_and_nan(tmp_path: Path) -> None:
         write_image(tmp_path / "a.bmp", np.zeros((2, 2)), 16)
     with pytest.raises(ValueError, match="NaN"):
         write_image(tmp_path / "a.png", np.full((2, 2), np.nan))
+
+
+# ----------------------------------------------------------------------------- calibration
+
+
+def test_calibration_round_trip(tmp_path: Path) -> None:
+    from src.structured_light.calibration_io import read_calibration, write_calibration
+    from src.structured_light.example import example_rig
+
+    rig = example_rig(64, 48)
+    write_calibration(tmp_path / "calibration.yaml", rig)
+    back = read_calibration(tmp_path / "calibration.yaml")
+    for a, b in ((rig.camera, back.camera), (rig.projector, back.projector)):
+        assert torch.equal(a.K, b.K) and torch.equal(a.dist, b.dist) and a.size == b.size
+    assert torch.equal(rig.R, back.R) and torch.equal(rig.T, back.T)
+    text = (tmp_path / "calibration.yaml").read_text()
+    assert yaml.safe_load(text)["camera"]["size"] == [64, 48] and "-0.0," not in text
+
+
+def _set(path: str, value):
+    def change(calib: dict) -> None:
+        node = calib
+        *parents, last = path.split(".")
+        for key in parents:
+            node = node[int(key)] if isinstance(node, list) else node[key]
+        node[int(last) if isinstance(node, list) else last] = value
+
+    return change
+
+
+BAD_CALIBRATIONS = {
+    "non-finite K": (_set("camera.K.0.0", float("nan")), r"camera\.K: contains NaN or inf"),
+    "singular K": (_set("projector.K.1.1", 0.0), r"projector\.K: singular or not an intrinsic matrix"),
+    "non-finite dist": (_set("camera.dist.1", float("inf")), r"camera\.dist: contains NaN or inf"),
+    "short dist": (_set("camera.dist", [0.1, 0.0, 0.0]), r"camera\.dist: expected shape \[5\]"),
+    "R not a rotation": (_set("R.0.0", 2.0), r"R: not a rotation matrix"),
+    "R a reflection": (_set("R", [[1, 0, 0], [0, 1, 0], [0, 0, -1]]), r"R: not a rotation matrix"),
+    "zero baseline": (_set("T", [0.0, 0.0, 0.0]), r"T: zero baseline"),
+    "missing key": (lambda c: c.pop("T"), r"expected keys camera, projector, R, T"),
+    "bad size": (_set("camera.size", [64.5, 48]), r"camera\.size: expected \[width, height\]"),
+    "size contradicts the images": (_set("camera.size", [64, 50]), r"camera\.size \[64, 50\] differs from the images"),
+    "size contradicts scan.yaml": (_set("projector.size", [1280, 800]),
+                                   r"projector\.size \[1280, 800\] differs from scan\.yaml projector"),
+}
+
+
+@pytest.fixture(scope="module")
+def calibrated_scan(tmp_path_factory) -> Path:
+    from src.structured_light.example import render_example
+
+    return write_scan(tmp_path_factory.mktemp("calibrated") / "scan", render_example(64, 48, sequences=("ps4",)))
+
+
+@pytest.mark.parametrize("case", sorted(BAD_CALIBRATIONS))
+def test_bad_calibration_is_refused(tmp_path: Path, calibrated_scan: Path, case: str) -> None:
+    import shutil
+
+    scan_dir = Path(shutil.copytree(calibrated_scan, tmp_path / "scan"))
+    change, message = BAD_CALIBRATIONS[case]
+    calib = yaml.safe_load((scan_dir / "calibration.yaml").read_text())
+    change(calib)
+    (scan_dir / "calibration.yaml").write_text(yaml.safe_dump(calib))
+    with pytest.raises(ScanFormatError, match=r"calibration\.yaml: " + message):
+        read_scan(scan_dir)
+
+
+def test_calibrated_scan_reads_a_rig(calibrated_scan: Path) -> None:
+    scan = read_scan(calibrated_scan)
+    assert scan.calibration.camera.size == (64, 48) and scan.calibration.projector.size == (1280, 720)
+    assert set(scan.truth) == {"phase", "depth", "mask"} and scan.truth["depth"].dtype == np.float32

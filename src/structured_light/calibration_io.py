@@ -26,6 +26,13 @@ import yaml
 
 __all__ = ["CalibrationError", "read_calibration", "write_calibration"]
 
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 _ROTATION_TOL = 1e-6
 
 
@@ -62,7 +69,7 @@ def _pinhole(path: Path, key: str, value: Any):
     if (not isinstance(size, list) or len(size) != 2
             or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in size)):
         raise CalibrationError(f"{path}: {key}.size: expected [width, height] positive integers, got {size!r}")
-    return PinholeModel(torch.from_numpy(K), torch.from_numpy(dist), (size[0], size[1]))
+    return PinholeModel(torch.from_numpy(K), torch.from_numpy(dist), (size[0], size[1]), key)
 
 
 def read_calibration(path: str | os.PathLike):
@@ -94,7 +101,7 @@ def read_calibration(path: str | os.PathLike):
 
 def _model_dict(model) -> dict:
     return {
-        "K": np.asarray(torch.as_tensor(model.K, dtype=torch.float64)).tolist(),
+        "K": (np.asarray(torch.as_tensor(model.K, dtype=torch.float64)) + 0.0).tolist(),
         "dist": np.asarray(torch.as_tensor(model.dist, dtype=torch.float64)).reshape(-1).tolist(),
         "size": [int(v) for v in model.size],
     }
@@ -106,12 +113,13 @@ def write_calibration(path: str | os.PathLike, rig) -> None:
     data = {
         "camera": _model_dict(rig.camera),
         "projector": _model_dict(rig.projector),
-        "R": np.asarray(torch.as_tensor(rig.R, dtype=torch.float64)).tolist(),
+        "R": (np.asarray(torch.as_tensor(rig.R, dtype=torch.float64)) + 0.0).tolist(),  # + 0.0: no "-0.0" written
         "T": np.asarray(torch.as_tensor(rig.T, dtype=torch.float64)).reshape(-1).tolist(),
     }
     text = yaml.safe_dump(data, sort_keys=False, default_flow_style=None)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes it private; match a plain open()
         with os.fdopen(fd, "w") as handle:
             handle.write(text)
         os.replace(tmp, path)

@@ -522,6 +522,7 @@ def atomic_directory(target: str | os.PathLike, overwrite: bool = False) -> Iter
     created = [p for p in reversed(target.parents) if not p.exists()]
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
+    os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes it private; the result should look like a mkdir
     try:
         yield tmp
         _swap_into_place(tmp, target, overwrite)
@@ -533,6 +534,12 @@ def atomic_directory(target: str | os.PathLike, overwrite: bool = False) -> Iter
             except OSError:
                 break
         raise
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def check_output_dir(target: Path, overwrite: bool) -> None:

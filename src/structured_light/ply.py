@@ -18,6 +18,12 @@ from plyfile import PlyData, PlyElement
 __all__ = ["write_ply"]
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def _column(name: str, value, count: int) -> np.ndarray:
     array = value.detach().cpu().numpy() if isinstance(value, torch.Tensor) else np.asarray(value)
     array = array.astype(np.float32).reshape(-1)
@@ -52,6 +58,7 @@ def write_ply(path: str | os.PathLike, points, intensity=None, confidence=None) 
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes it private; match a plain open()
         ply.write(tmp)
         os.replace(tmp, path)
     except BaseException:

@@ -1,0 +1,28 @@
+# python -m src.reconstruct scan=DIR out=DIR [sequence=ps4] [key=value ...]
+# Decodes one scan folder (../shared/SCAN_FORMAT.md) into phase, validity,
+# depth and a point cloud. Documentation: docs/reconstruct.md.
+
+scan: ???                # scan folder (with scan.yaml)
+out: ???                 # output folder: created; a non-empty one is refused unless overwrite=true
+sequence: null           # phase-shift sequence to decode; null: ps4 if the scan has it, else the first listed
+min_modulation: 1.5      # validity threshold on the modulation B, in 8-bit grey levels (paper: B = 1.5)
+saturation_aware: false  # phase from the unsaturated frames only (least squares, needs >= 3 of them)
+saturation_level: null   # fraction of full scale counted as saturated; null: (full - 1) / full, i.e. 254/255 for 8 bit
+fuse_exposures: null     # per-pixel multi-exposure fusion (ME baseline); null: on when the scan has exposures and no ckpt
+reference_min_modulation: 10.0  # scans without truth: ps12 pixels with B >= this (grey levels) are the coverage reference
+ckpt: null               # restoration checkpoint: restore the sequence's frames before decoding
+device: null             # torch device for ckpt inference; null: the restorer's choice
+overwrite: false         # replace a non-empty out (the old result stays until the new one is complete)
+progress: auto           # rich progress on stderr: auto (when stderr is a terminal), true, false
+
+defaults:
+  - _self_
+  - override hydra/hydra_logging: none
+  - override hydra/job_logging: none
+
+hydra:
+  output_subdir: null    # no .hydra/ folder
+  run:
+    dir: .               # no outputs/<date>/ folder; the working directory is unchanged
+  job:
+    chdir: false
