@@ -1,0 +1,203 @@
+"""Restore captured phase-shift frames with a trained restoration checkpoint.
+
+``FringeRestorer`` is the deployment face of a restoration model: it loads a
+Lightning checkpoint without Lightning (``torch.load(weights_only=True)``,
+net rebuilt from ``hyper_parameters['net']`` with ``hydra.utils.instantiate``),
+checks a scan against what the model was trained on, and restores full camera
+frames tile by tile (:mod:`src.models.tiling`) with autocast on GPU.
+
+Confidence (what ``restore`` returns next to the frames) says, per pixel, how
+much the network changed the capture, relative to the fringe signal there::
+
+    change = sqrt(mean_i (restored_i - captured_i)^2)        # RMS change over the N frames
+    signal = sqrt(mean_i (restored_i - mean_j restored_j)^2) # RMS fringe amplitude, B / sqrt(2)
+    confidence = clip(change / max(signal, noise_floor), 0, 1)
+
+0 = the measurement was passed through untouched; 1 = the network changed the
+pixel by at least as much as the whole fringe signal (e.g. a saturated, flat
+pixel replaced by a fringe: the value there is the network's, not a
+measurement). ``noise_floor`` (default 2 grey levels of 8 bit) keeps dark
+background pixels, where the signal is ~0, from reading as restored.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import torch
+
+from .tiling import tiled_apply
+
+# a GAN checkpoint keeps its generator, a restoration net, under the same net.* keys
+RESTORATION_KINDS = ("restoration", "gan")
+DEFAULT_SIZE_MULTIPLE = 32
+NET_PREFIX = "net."
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot restore this scan; the message names the file and what was expected."""
+
+
+def _load_checkpoint(path: Path) -> dict:
+    if not path.is_file():
+        raise CheckpointError(f"{path}: checkpoint file not found")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # pickle/zip errors have many types; all mean "not a usable checkpoint"
+        raise CheckpointError(f"{path}: cannot load as a torch checkpoint with weights_only=True ({err})") from None
+    if not isinstance(ckpt, dict) or "state_dict" not in ckpt or "hyper_parameters" not in ckpt:
+        found = sorted(ckpt)[:8] if isinstance(ckpt, dict) else type(ckpt).__name__
+        raise CheckpointError(f"{path}: not a Lightning checkpoint (need 'state_dict' and 'hyper_parameters', "
+                              f"found {found})")
+    return ckpt
+
+
+def _hparam(path: Path, hp: dict, key: str):
+    if key not in hp:
+        raise CheckpointError(f"{path}: hyper_parameters.{key} is missing; a restoration checkpoint "
+                              "carries model_kind, net, sequence, steps, frames, bit_depth (docs/CONTRACTS.md)")
+    return hp[key]
+
+
+def build_net(path: Path, hp: dict, state_dict: dict) -> torch.nn.Module:
+    """Rebuild the restoration net from ``hp['net']`` and load its weights (prefix ``net.`` stripped)."""
+    from hydra.utils import instantiate  # hydra only when a checkpoint is really loaded
+
+    spec = _hparam(path, hp, "net")
+    if not isinstance(spec, dict) or "_target_" not in spec:
+        raise CheckpointError(f"{path}: hyper_parameters.net must be a mapping with _target_, got {spec!r}")
+    try:
+        net = instantiate(spec, _convert_="all")
+    except Exception as err:
+        raise CheckpointError(f"{path}: cannot rebuild hyper_parameters.net ({spec['_target_']}): {err}") from None
+    weights = {k[len(NET_PREFIX):]: v for k, v in state_dict.items() if k.startswith(NET_PREFIX)}
+    if not weights:
+        raise CheckpointError(f"{path}: state_dict has no '{NET_PREFIX}*' keys (found e.g. {list(state_dict)[:3]})")
+    try:
+        missing, unexpected = net.load_state_dict(weights, strict=False)
+    except RuntimeError as err:  # shape mismatches raise even with strict=False
+        first = str(err).splitlines()[1].strip() if len(str(err).splitlines()) > 1 else str(err)
+        raise CheckpointError(f"{path}: weights do not fit hyper_parameters.net ({spec['_target_']}): "
+                              f"{first}") from None
+    if missing or unexpected:
+        raise CheckpointError(f"{path}: weights do not fit hyper_parameters.net ({spec['_target_']}): "
+                              f"missing {missing[:5]}, unexpected {unexpected[:5]}")
+    return net.eval()
+
+
+def fringe_confidence(captured: torch.Tensor, restored: torch.Tensor, noise_floor: float = 2.0 / 255.0) -> torch.Tensor:
+    """`(N, H, W)` captured and restored frames -> `(H, W)` confidence in [0, 1] (module docstring)."""
+    change = (restored - captured).pow(2).mean(0).sqrt()
+    signal = (restored - restored.mean(0, keepdim=True)).pow(2).mean(0).sqrt()
+    return (change / signal.clamp_min(noise_floor)).clamp(0.0, 1.0)
+
+
+class FringeRestorer:
+    """A loaded restoration model ready for full-frame inference.
+
+    Attributes: ``sequence`` (e.g. ``"ps4"``), ``steps``, ``bit_depth`` (of the
+    training captures), ``frames`` (1: each frame restored on its own, N: the
+    whole sequence as channels), ``phase_input``, ``crop_size``, ``tile``,
+    ``overlap``, ``size_multiple``, ``device``, ``path``.
+    """
+
+    def __init__(self, net: torch.nn.Module, hparams: dict, path: Path, device: torch.device,
+                 tile: int = 256, overlap: int = 32, amp: bool = True, noise_floor: float = 2.0 / 255.0):
+        self.net = net.to(device)
+        self.hparams = hparams
+        self.path = path
+        self.device = device
+        self.sequence = str(_hparam(path, hparams, "sequence"))
+        self.steps = int(_hparam(path, hparams, "steps"))
+        self.bit_depth = int(hparams.get("bit_depth", 8))
+        self.frames = int(_hparam(path, hparams, "frames"))
+        net_spec = hparams.get("net") if isinstance(hparams.get("net"), dict) else {}
+        self.phase_input = str(hparams.get("phase_input", net_spec.get("phase_input", "never")))
+        self.crop_size = hparams.get("crop_size")
+        self.period = hparams.get("period")
+        if self.frames not in (1, self.steps):
+            raise CheckpointError(f"{path}: hyper_parameters.frames={self.frames}; expected 1 or steps={self.steps}")
+        # nets that pad internally say by how much (MAFusionNet.multiple); tiles must be divisible by it
+        self.size_multiple = int(getattr(net, "multiple", None) or getattr(net, "size_multiple", None)
+                                 or DEFAULT_SIZE_MULTIPLE)
+        if tile % self.size_multiple:
+            raise CheckpointError(f"{path}: tile={tile} must be a multiple of the net's downsampling "
+                                  f"multiple {self.size_multiple}")
+        self.tile, self.overlap = int(tile), int(overlap)
+        self.amp = bool(amp) and device.type == "cuda"
+        self.noise_floor = float(noise_floor)
+
+    @classmethod
+    def from_checkpoint(cls, path: str | os.PathLike, device: str | torch.device | None = None,
+                        tile: int = 256, overlap: int = 32, amp: bool = True) -> "FringeRestorer":
+        """Load a restoration checkpoint; ``CheckpointError`` for a missing file,
+        a checkpoint of another model kind, or weights that do not fit the net."""
+        path = Path(path)
+        ckpt = _load_checkpoint(path)
+        hp = dict(ckpt["hyper_parameters"])
+        kind = hp.get("model_kind")
+        if kind not in RESTORATION_KINDS:
+            raise CheckpointError(f"{path}: hyper_parameters.model_kind is {kind!r}; a fringe restorer needs a "
+                                  f"{' or '.join(map(repr, RESTORATION_KINDS))} checkpoint")
+        if device is None:
+            device = "cuda" if torch.cuda.is_available() else "cpu"
+        net = build_net(path, hp, ckpt["state_dict"])
+        return cls(net, hp, path, torch.device(device), tile=tile, overlap=overlap, amp=amp)
+
+    def check_scan(self, sequence_name: str, steps: int, bit_depth: int, period: float | None = None) -> None:
+        """Raise ``CheckpointError`` unless a scan sequence matches the training data."""
+        where = f"{self.path}: model restores {self.sequence!r} ({self.steps}-step, {self.bit_depth}-bit"
+        where += f", period {self.period:g} px)" if self.period else ")"
+        if int(steps) != self.steps:
+            raise CheckpointError(f"{where}; scan sequence {sequence_name!r} has {steps} steps. "
+                                  f"Pass sequence=<a {self.steps}-step sequence of the scan> or a checkpoint "
+                                  f"trained on {steps}-step fringes")
+        if int(bit_depth) != self.bit_depth:
+            raise CheckpointError(f"{where}; scan images are {bit_depth}-bit. The noise and quantisation of "
+                                  f"{bit_depth}-bit captures differ from the training data: convert the scan to "
+                                  f"{self.bit_depth}-bit or train on {bit_depth}-bit captures")
+        if period is not None and self.period and abs(float(period) - float(self.period)) > 1e-6 * float(self.period):
+            raise CheckpointError(f"{where}; scan sequence {sequence_name!r} has period {period:g} px")
+
+    def _net_input(self, frames: torch.Tensor, phase: torch.Tensor | None) -> torch.Tensor:
+        """`(N, H, W)` -> net batch `(B, C(+1), H, W)`; the absolute phase is appended
+        as a last channel when the net takes it at inference (``phase_input: always``)."""
+        x = frames[:, None] if self.frames == 1 else frames[None]
+        if self.phase_input == "always":
+            if phase is None or tuple(phase.shape) != tuple(frames.shape[-2:]):
+                got = None if phase is None else tuple(phase.shape)
+                raise ValueError(f"restore: {self.path} was trained with phase_input='always' and needs the "
+                                 f"decoded absolute phase ({tuple(frames.shape[-2:])}, NaN where invalid), got {got}")
+            p = phase.to(x.device, torch.float32)[None, None].expand(x.shape[0], 1, -1, -1)
+            x = torch.cat([x, p], 1)
+        return x
+
+    def _forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.phase_input == "always":
+            fringe, phase = x[:, :-1], x[:, -1:]
+        else:
+            fringe, phase = x, None
+        with torch.autocast("cuda", dtype=torch.float16, enabled=self.amp):
+            out = self.net(fringe, phase) if phase is not None else self.net(fringe)
+        return out.float()
+
+    @torch.no_grad()
+    def restore(self, frames: torch.Tensor, phase: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """`(N, H, W)` float in [0, 1] -> (restored `(N, H, W)` float32 in [0, 1],
+        confidence `(H, W)` float32 in [0, 1]); tiled for images larger than ``tile``.
+
+        ``phase`` `(H, W)` (absolute, NaN where invalid) is needed only by nets
+        trained with ``phase_input: always``; the paper's ``train_only`` nets
+        restore from the fringes alone."""
+        if not isinstance(frames, torch.Tensor) or frames.ndim != 3 or frames.shape[0] != self.steps:
+            shape = tuple(frames.shape) if isinstance(frames, torch.Tensor) else type(frames).__name__
+            raise ValueError(f"restore: frames must be a ({self.steps}, H, W) tensor of the "
+                             f"{self.sequence!r} sequence, got {shape}")
+        if not frames.is_floating_point() or frames.min() < 0 or frames.max() > 1:
+            raise ValueError("restore: frames must be float intensities in [0, 1] of full scale")
+        captured = frames.to(self.device, torch.float32)
+        x = self._net_input(captured, phase)
+        out = tiled_apply(self._forward, x, tile=self.tile, overlap=self.overlap, multiple=self.size_multiple)
+        restored = (out[:, 0] if self.frames == 1 else out[0]).clamp(0.0, 1.0)
+        confidence = fringe_confidence(captured, restored, self.noise_floor)
+        return restored.cpu(), confidence.cpu()

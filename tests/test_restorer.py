@@ -1,0 +1,163 @@
+"""FringeRestorer: checkpoint loading and validation, confidence, tiled camera-size restoration."""
+import math
+
+import pytest
+import torch
+
+from src.models.common import build_net, checkpoint_hparams, net_config
+from src.models.restorer import CheckpointError, FringeRestorer, fringe_confidence
+from src.models.tiling import tile_starts
+
+CAMERA = (1240, 1624)  # (H, W)
+TINY_NET = dict(_target_="src.models.components.mafusionnet.MAFusionNet", stem_width=4, phase_width=4,
+                widths=[8, 8, 16, 16, 16], depths=[1, 1, 1, 1], heads=[1, 1, 1, 1], mlp_ratio=1.0)
+
+
+def make_checkpoint(path, *, sequence="ps4", frames=1, kind="restoration", randomize=False, period=40.0,
+                    seed=0, **net_kwargs):
+    """Write a checkpoint in the contract's format (docs/CONTRACTS.md, what
+    ``Trainer.save_checkpoint`` of a RestorationModule writes): ``state_dict``
+    with ``net.`` keys and plain ``hyper_parameters``. ``randomize`` replaces the
+    zero-initialised output head / offsets so the net is not the identity."""
+    torch.manual_seed(seed)
+    steps = int(sequence[2:])
+    per_call = steps if frames == "N" else frames
+    cfg = net_config({**TINY_NET, **net_kwargs}, per_call, "train_only")
+    net = build_net(cfg, "train_only")
+    if randomize:
+        for name, p in net.named_parameters():
+            if "output.head" in name or "offset_mask" in name:
+                torch.nn.init.normal_(p, std=0.05)
+    hp = checkpoint_hparams(kind, cfg, sequence, steps, per_call, 8, "train_only", 64, period=period)
+    state = {f"net.{k}": v for k, v in net.state_dict().items()}
+    state["loss.dummy"] = torch.zeros(1)  # other module state next to the net, as in Lightning
+    torch.save({"state_dict": state, "hyper_parameters": hp, "pytorch-lightning_version": "2.6.6"}, path)
+    return path
+
+
+def fringes(steps, h, w, period=18.0, saturate=0.0):
+    """`(steps, H, W)` tilted fringes in [0, 1]; ``saturate`` > 0 scales a central
+    disc so it clips at 1 (a specular highlight)."""
+    yy, xx = torch.meshgrid(torch.arange(h, dtype=torch.float32), torch.arange(w, dtype=torch.float32),
+                            indexing="ij")
+    phi = 2 * math.pi * (xx + 0.2 * yy) / period
+    shifts = torch.arange(steps, dtype=torch.float32)[:, None, None] * 2 * math.pi / steps
+    img = 0.45 + 0.35 * torch.cos(phi + shifts)
+    if saturate:
+        disc = ((yy - h / 2) ** 2 + (xx - w / 2) ** 2) < (min(h, w) / 5) ** 2
+        img = torch.where(disc, img * saturate, img)
+    return img.clamp(0, 1)
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="module")
+def ckpt(tmp_path_factory):
+    return make_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.ckpt")
+
+
+def test_loads_contract_checkpoint(ckpt):
+    r = FringeRestorer.from_checkpoint(ckpt, device="cpu", tile=64, overlap=16)
+    assert (r.sequence, r.steps, r.bit_depth, r.frames, r.size_multiple) == ("ps4", 4, 8, 1, 32)
+    assert not r.net.training and not r.amp  # eval mode; autocast only on GPU
+    r.check_scan("ps4", 4, 8, period=40.0)
+    r.check_scan("my_4step", 4, 8)  # names in scan.yaml are free; steps/bit depth/period decide
+
+
+def test_untouched_pixels_have_zero_confidence(ckpt):
+    """The untrained residual net passes valid pixels through and fills saturated
+    ones: confidence 0 on the measurement, 1 on the filled highlight."""
+    r = FringeRestorer.from_checkpoint(ckpt, device="cpu", tile=64, overlap=16)
+    frames = fringes(4, 150, 210, saturate=12.0)  # the whole disc clips in every frame
+    restored, confidence = r.restore(frames)
+    assert restored.shape == frames.shape and confidence.shape == frames.shape[1:]
+    saturated = (frames >= 254 / 255).any(0)
+    clean = ~saturated
+    torch.testing.assert_close(restored[:, clean], frames[:, clean], atol=1e-6, rtol=0)
+    assert confidence[clean].max() < 1e-5
+    fully = (frames >= 254 / 255).all(0)
+    assert fully.any() and confidence[fully].min() > 0.99
+
+
+def test_confidence_definition():
+    captured = fringes(4, 8, 8)
+    assert fringe_confidence(captured, captured).max() == 0
+    noisy = captured + 0.01 * torch.randn(captured.shape, generator=torch.Generator().manual_seed(0))
+    assert fringe_confidence(captured, noisy).mean() < 0.1  # a 1 % change of a 35 % fringe
+    flat = torch.ones_like(captured)  # saturated capture replaced by a fringe
+    assert fringe_confidence(flat, captured).min() == 1
+
+
+def test_checkpoint_errors(tmp_path, ckpt):
+    with pytest.raises(CheckpointError, match="not found"):
+        FringeRestorer.from_checkpoint(tmp_path / "missing.ckpt")
+    (tmp_path / "junk.ckpt").write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="junk.ckpt: cannot load"):
+        FringeRestorer.from_checkpoint(tmp_path / "junk.ckpt")
+    seg = make_checkpoint(tmp_path / "seg.ckpt", kind="segmenter")
+    with pytest.raises(CheckpointError, match=r"seg.ckpt: hyper_parameters.model_kind is 'segmenter'"):
+        FringeRestorer.from_checkpoint(seg)
+    bad = torch.load(ckpt, weights_only=True)
+    bad["hyper_parameters"]["net"]["widths"] = [8, 8, 16, 16, 32]
+    torch.save(bad, tmp_path / "mismatch.ckpt")
+    with pytest.raises(CheckpointError, match="do not fit hyper_parameters.net"):
+        FringeRestorer.from_checkpoint(tmp_path / "mismatch.ckpt")
+    with pytest.raises(CheckpointError, match="multiple of the net's downsampling multiple 32"):
+        FringeRestorer.from_checkpoint(ckpt, tile=100)
+    gan = make_checkpoint(tmp_path / "gan.ckpt", kind="gan")  # generator under net.*: usable
+    assert FringeRestorer.from_checkpoint(gan, device="cpu").sequence == "ps4"
+
+
+def test_scan_mismatch_errors(ckpt):
+    r = FringeRestorer.from_checkpoint(ckpt, device="cpu")
+    with pytest.raises(CheckpointError, match=r"model restores 'ps4' \(4-step.*'ps12' has 12 steps"):
+        r.check_scan("ps12", 12, 8)
+    with pytest.raises(CheckpointError, match="scan images are 16-bit"):
+        r.check_scan("ps4", 4, 16)
+    with pytest.raises(CheckpointError, match="period 20 px"):
+        r.check_scan("ps4", 4, 8, period=20.0)
+    with pytest.raises(ValueError, match=r"\(4, H, W\)"):
+        r.restore(torch.rand(3, 32, 32))
+    with pytest.raises(ValueError, match=r"\[0, 1\]"):
+        r.restore(torch.rand(4, 32, 32) * 255)
+
+
+def test_camera_size_restoration_has_no_seams(tmp_path):
+    """A random MA-FusionNet (attention included: not translation-invariant
+    across tiles) on a 1624x1240 capture with 256 px tiles. Whole-image
+    restoration of a window across a tile border is seam-free by construction;
+    the tiled result may differ from it (other context) but the difference must
+    not step at the tile borders. The same check flags a non-blended mosaic."""
+    path = make_checkpoint(tmp_path / "rand.ckpt", sequence="ps3", frames="N", randomize=True, seed=1)
+    r = FringeRestorer.from_checkpoint(path, device="cpu", tile=256, overlap=32)
+    frames = fringes(3, *CAMERA, saturate=1.6)
+    restored, confidence = r.restore(frames)
+    assert restored.shape == frames.shape and torch.isfinite(restored).all()
+    starts = tile_starts(CAMERA[1], 256, 32)
+    # window [y0, y0+256) x [x0, x0+256) around the borders of tiles 2/3 (columns) and 1/2 (rows)
+    bx = starts[2] + 256 - 1           # last column of tile 2 = inside tile 3's blend band
+    x0, y0 = starts[3] - 96, 224 - 96
+    with torch.no_grad():
+        whole = r._forward(frames[None, :, y0:y0 + 256, x0:x0 + 256])[0]
+        naive = torch.cat([r._forward(frames[None, :, y0:y0 + 256, x0:starts[3]])[0],
+                           r._forward(frames[None, :, y0:y0 + 256, starts[3]:x0 + 256])[0]], -1)
+    window = restored[:, y0:y0 + 256, x0:x0 + 256]
+
+    def border_step(out):
+        """Largest column-to-column step of (out - whole) at the tile borders, full-scale units."""
+        e = (out - whole)[:, 32:-32, :]  # rows away from the window's own edges
+        step = e.diff(dim=-1).abs().mean(dim=(0, 1))  # (255,)
+        cols = [c - x0 for c in (starts[3] - 1, starts[3], bx, bx + 1)]
+        return float(step[cols].max())
+
+    # blended: no step beyond 1/4 of an 8-bit grey level; the naive mosaic steps by much more
+    assert border_step(window) < 1e-3, border_step(window)
+    assert border_step(naive) > 10 * max(border_step(window), 1e-4), (border_step(naive), border_step(window))
+    # away from the window's own edges, tiled stays close to whole-image restoration
+    assert (window - whole)[:, 32:-32, 32:-32].abs().max() < 0.02
