@@ -88,32 +88,42 @@ def to_intensity(t: Tensor) -> Tensor:
     return t.to(torch.float32) / raw_full_scale(t)
 
 
-def _step_weights(steps: int, dtype: torch.dtype, device: torch.device) -> Tensor:
-    """``(3, N)`` rows ``[1, cos d_i, -sin d_i]``, ``d_i = 2*pi*i/N``.
+def _step_weights(steps: int, offset: float, dtype: torch.dtype, device: torch.device) -> Tensor:
+    """``(3, N)`` rows giving ``[sum I, -(N/2) B cos(phi), -(N/2) B sin(phi)]`` in one product.
 
-    Computed in float64 and snapped to exact 0/+-1 where they are (N = 4: ``I0 - I2``), so
-    integer frames give exact sums.
+    ``phi`` is the phase with the pattern ``offset`` removed: rotating the (cos, sin) rows by
+    ``-offset`` costs nothing per pixel. The rows are negated so that
+    ``atan2(row2, row1) + pi`` lands in ``[0, 2*pi]`` without a remainder pass. They are
+    computed in float64 and snapped to exact 0/+-1 where they are (N = 4, offset 0 or -pi:
+    plain differences ``I0 - I2``), so integer frames give exact sums.
     """
     d = torch.arange(steps, dtype=torch.float64) * (TWO_PI / steps)
-    w = torch.stack([torch.ones_like(d), torch.cos(d), -torch.sin(d)])
+    cos_row, sin_row = torch.cos(d), -torch.sin(d)  # sum I*cos d = (N/2) B cos(psi), psi = phi + offset
+    co, so = math.cos(offset), math.sin(offset)
+    w = torch.stack([torch.ones_like(d), -(co * cos_row + so * sin_row), -(co * sin_row - so * cos_row)])
     w = torch.where((w - w.round()).abs() < 1e-12, w.round(), w)
     return w.to(dtype=dtype, device=device)
 
 
 class _Terms(NamedTuple):
     total: Tensor  # sum_i I_i, raw units
-    cos_sum: Tensor  # sum_i I_i cos d_i      = (N/2) B cos(phi)
-    sin_sum: Tensor  # -sum_i I_i sin d_i     = (N/2) B sin(phi)
+    neg_cos: Tensor  # -(N/2) B cos(phi)
+    neg_sin: Tensor  # -(N/2) B sin(phi)
 
 
-def _raw_terms(frames: Tensor) -> _Terms:
+def _raw_terms(frames: Tensor, offset: float = 0.0) -> _Terms:
     """One pass over the frames: the three sums every N-step quantity derives from."""
     steps, h, w = frames.shape[-3:]
     dtype = _work_dtype(frames)
     flat = frames.reshape(-1, steps, h * w).to(dtype)
-    sums = torch.matmul(_step_weights(steps, dtype, frames.device), flat)  # (b, 3, h*w)
+    sums = torch.matmul(_step_weights(steps, offset, dtype, frames.device), flat)  # (b, 3, h*w)
     sums = sums.reshape(*frames.shape[:-3], 3, h, w)
     return _Terms(sums[..., 0, :, :], sums[..., 1, :, :], sums[..., 2, :, :])
+
+
+def _below_two_pi(dtype: torch.dtype) -> float:
+    two_pi = torch.tensor(TWO_PI, dtype=dtype)
+    return float(torch.nextafter(two_pi, torch.zeros((), dtype=dtype)))
 
 
 def _wrap(phase: Tensor) -> Tensor:
@@ -122,11 +132,26 @@ def _wrap(phase: Tensor) -> Tensor:
     return phase.masked_fill(phase >= TWO_PI, 0.0)
 
 
-def _wrapped_from_terms(terms: _Terms, offset: float) -> Tensor:
-    phase = torch.atan2(terms.sin_sum, terms.cos_sum)
-    if offset:
-        phase = phase - offset
-    return _wrap(phase)
+def _wrapped_from_terms(terms: _Terms) -> Tensor:
+    # atan2(-s, -c) + pi = atan2(s, c) mod 2*pi, in [0, 2*pi]; a result that rounds onto
+    # 2*pi is clamped to the float just below (same angle to within one ulp).
+    phase = torch.atan2(terms.neg_sin, terms.neg_cos)
+    if _tracks_grad(phase):
+        return (phase + math.pi).clamp(max=_below_two_pi(phase.dtype))
+    return phase.add_(math.pi).clamp_(max=_below_two_pi(phase.dtype))
+
+
+def _modulation_from_terms(terms: _Terms, steps: int, raw_scale: float = 1.0) -> Tensor:
+    scale = 2.0 / (steps * raw_scale)
+    if _tracks_grad(terms.neg_sin):
+        return torch.hypot(terms.neg_sin, terms.neg_cos) * scale
+    # sqrt(s*s + c*c) in place: half the time of hypot, and the sums are far from overflow.
+    mod = terms.neg_sin * terms.neg_sin
+    return mod.addcmul_(terms.neg_cos, terms.neg_cos).sqrt_().mul_(scale)
+
+
+def _tracks_grad(t: Tensor) -> bool:
+    return t.requires_grad and torch.is_grad_enabled()
 
 
 # ----------------------------------------------------------------------------- N-step phase shift
@@ -140,7 +165,7 @@ def phase_terms(frames: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     steps = frames.shape[-3]
     t = _raw_terms(frames)
     scale = 1.0 / raw_full_scale(frames)
-    return t.total * (scale / steps), t.cos_sum * (2 * scale / steps), t.sin_sum * (2 * scale / steps)
+    return t.total * (scale / steps), t.neg_cos * (-2 * scale / steps), t.neg_sin * (-2 * scale / steps)
 
 
 def wrapped_phase(frames: Tensor, offset: float = 0.0) -> Tensor:
@@ -154,7 +179,7 @@ def wrapped_phase(frames: Tensor, offset: float = 0.0) -> Tensor:
         ``(B, H, W)``, dtype float32 for integer input, else the input's.
     """
     _check_frames(frames)
-    return _wrapped_from_terms(_raw_terms(frames), offset)
+    return _wrapped_from_terms(_raw_terms(frames, offset))
 
 
 def background(frames: Tensor) -> Tensor:
@@ -168,8 +193,7 @@ def modulation(frames: Tensor) -> Tensor:
     """Modulation ``B = (2/N) * sqrt(S**2 + C**2)``, ``(B, H, W)`` in image units (0..1)."""
     _check_frames(frames)
     steps = frames.shape[-3]
-    t = _raw_terms(frames)
-    return torch.hypot(t.sin_sum, t.cos_sum) * (2.0 / (steps * raw_full_scale(frames)))
+    return _modulation_from_terms(_raw_terms(frames), steps, raw_full_scale(frames))
 
 
 def saturation_mask(frames: Tensor, level: float = 254.0 / 255.0) -> Tensor:
@@ -197,7 +221,7 @@ def valid_mask(
         full_scale: grey levels of full scale the threshold is expressed in.
         saturated: optional ``(B, H, W)`` bool to exclude.
     """
-    valid = torch.isfinite(modulation) & (modulation * full_scale >= min_modulation)
+    valid = torch.isfinite(modulation) & (modulation >= min_modulation / full_scale)
     if saturated is not None:
         valid &= ~saturated
     return valid
@@ -231,7 +255,8 @@ def saturation_aware_fit(frames: Tensor, level: float = 254.0 / 255.0, offset: f
     dtype = _work_dtype(frames)
     keep = ~_frame_saturation(frames, level)  # (..., N, H, W)
     weight = keep.to(dtype)
-    rows = _step_weights(steps, dtype, frames.device)  # (3, N)
+    d = torch.arange(steps, dtype=torch.float64) * (TWO_PI / steps)
+    rows = torch.stack([torch.ones_like(d), torch.cos(d), -torch.sin(d)]).to(dtype=dtype, device=frames.device)
     # Normal matrix entries sum_i w_i r_a r_b for (a, b) in the upper triangle.
     pairs = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]
     outer = torch.stack([rows[a] * rows[b] for a, b in pairs])  # (6, N)
@@ -376,27 +401,50 @@ def gray_bits(images: Tensor, reference: Tensor) -> Tensor:
 
 
 def _code_dtype(nbits: int) -> torch.dtype:
-    # Signed, so that the complementary correction k2 - 1 at k2 = 0 stays -1.
+    # The narrowest integer with room for m + 1 (k2 = (m + 1) >> 1); uint8 ops are cheapest.
+    if nbits <= 7:
+        return torch.uint8
     return torch.int16 if nbits <= 14 else torch.int32
 
 
-def _pack_gray(bits: Tensor) -> Tensor:
-    """MSB-first bit planes ``(..., n, H, W)`` bool -> Gray code integer ``(..., H, W)``."""
-    n = bits.shape[-3]
-    planes = bits.to(_code_dtype(n))
-    code = planes[..., 0, :, :].clone()
-    for b in range(1, n):
-        code.bitwise_left_shift_(1).bitwise_or_(planes[..., b, :, :])
+def _pack_gray(planes: Tensor | list[Tensor]) -> Tensor:
+    """MSB-first bool bit planes (``(..., n, H, W)`` or a list of ``(..., H, W)``) -> Gray code."""
+    if isinstance(planes, Tensor):
+        planes = list(planes.unbind(-3))
+    dtype = _code_dtype(len(planes))
+    code = planes[0].to(dtype)
+    for plane in planes[1:]:
+        # bool and uint8 share a layout, so view instead of converting.
+        code.bitwise_left_shift_(1).bitwise_or_(plane.view(torch.uint8) if dtype == torch.uint8 else plane.to(dtype))
     return code
 
 
 def _gray_to_binary(code: Tensor, nbits: int) -> Tensor:
-    """Inverse Gray code by prefix XOR: ``b = g ^ (g >> 1) ^ (g >> 2) ^ ...`` in log2 steps."""
+    """Inverse Gray code (in place) by prefix XOR: ``b = g ^ (g >> 1) ^ (g >> 2) ^ ...``."""
     shift = 1
     while shift < nbits:
-        code = code ^ (code >> shift)
+        code ^= code >> shift
         shift *= 2
     return code
+
+
+def _corrected_order(wrapped: Tensor, half_order: Tensor) -> Tensor:
+    """Fringe order from ``m``, the decoded ``(bits+1)``-bit code, as an integer tensor.
+
+    Same rule as :func:`absolute_phase` with ``order2`` (``k = m >> 1``, ``k2 = (m + 1) >> 1``),
+    written without ``torch.where`` (slow on CPU): ``k = k2 - c`` with ``c = 1`` where
+    ``phi > 3*pi/2`` or, mid-period, where ``m`` is odd (there ``k = k2 - 1``).
+    Returns int8 for codes of up to 7 bits (k in [-1, 64]), else ``half_order``'s dtype.
+    """
+    low = (wrapped < (0.5 * math.pi)).view(torch.uint8)
+    high = (wrapped > (1.5 * math.pi)).view(torch.uint8)
+    if half_order.dtype == torch.uint8:
+        correction = (half_order & 1).bitwise_and_(low.bitwise_xor_(1)).bitwise_or_(high)
+        order = ((half_order + 1) >> 1).sub_(correction)
+        return order.view(torch.int8)  # k2 = 0 with c = 1 wraps to 255, i.e. -1
+    correction = (half_order & 1).bitwise_and_(low.bitwise_xor_(1).to(half_order.dtype))
+    correction.bitwise_or_(high.to(half_order.dtype))
+    return ((half_order + 1) >> 1).sub_(correction)
 
 
 def _check_bits_tensor(bits: Tensor, name: str = "bits") -> Tensor:
@@ -423,8 +471,7 @@ def _orders_with_complementary(bits: Tensor, complementary: Tensor) -> tuple[Ten
             f"complementary: expected bool (B, H, W) matching bits {tuple(bits.shape)}, "
             f"got {complementary.dtype} {tuple(complementary.shape)}"
         )
-    n = bits.shape[-3] + 1
-    m = _gray_to_binary(_pack_gray(torch.cat([bits, complementary.unsqueeze(-3)], dim=-3)), n)
+    m = _gray_to_binary(_pack_gray([*bits.unbind(-3), complementary]), bits.shape[-3] + 1)
     return m >> 1, (m + 1) >> 1
 
 
@@ -557,36 +604,45 @@ def decode_sequence(
     if saturation_aware:
         fit = saturation_aware_fit(ps_frames, saturation_level, offset)
         wrapped, mod, bg, n_used = fit
-        bg_raw = bg * raw_scale
+        # The Gray images clip where the fringes did, so threshold them against the mean of
+        # the captured (clipped) frames, not the fitted background, which may exceed 1.
+        bg_raw = ps_frames.sum(dim=-3, dtype=_work_dtype(ps_frames)) / steps
     else:
-        terms = _raw_terms(ps_frames)
-        wrapped = _wrapped_from_terms(terms, offset)
-        mod = torch.hypot(terms.sin_sum, terms.cos_sum).mul_(2.0 / (steps * raw_scale))
+        terms = _raw_terms(ps_frames, offset)
+        wrapped = _wrapped_from_terms(terms)
+        mod = _modulation_from_terms(terms, steps)  # raw units until the threshold is applied
         bg_raw = terms.total / steps  # raw units: exact for integer frames, so ties stay ties
         bg = bg_raw / raw_scale if raw_scale != 1.0 else bg_raw
     saturated = saturation_mask(ps_frames, saturation_level)
 
     mode = _resolve_mode(threshold, inverse, white, black)
     if mode == "background" and not gray.is_floating_point() and gray.dtype == ps_frames.dtype:
-        # Same integer units: compare against floor(total / N), exact, no float images.
-        reference = torch.floor(bg_raw).to(gray.dtype).unsqueeze(-3)
+        # Same integer units: compare against floor(total / N) (the cast truncates; A >= 0),
+        # exact, and no float copy of the Gray images.
+        reference = bg_raw.to(gray.dtype).unsqueeze(-3)
     else:
-        reference = gray_threshold(mode, inverse=inverse, white=white, black=black, background=bg)
+        reference = gray_threshold(mode, inverse=inverse, white=white, black=black, background=bg_raw / raw_scale)
     bits = gray_bits(gray, reference)
     if complementary is not None:
         comp = _stack_dims(complementary, gray, "complementary")
         comp_ref = _complementary_reference(mode, reference, gray, inverse)
         comp_bit = gray_bits(comp, comp_ref)[..., 0, :, :]
-        order1, order2 = _orders_with_complementary(bits, comp_bit)
-        order = _select_order(wrapped, order1, order2)
+        half_order = _gray_to_binary(_pack_gray([*bits.unbind(-3), comp_bit]), bits.shape[-3] + 1)
+        order = _corrected_order(wrapped, half_order)
     else:
         order = _gray_to_binary(_pack_gray(bits), bits.shape[-3])
-    phase = wrapped + order.to(wrapped.dtype) * TWO_PI
+    phase = torch.add(wrapped, order.to(wrapped.dtype), alpha=TWO_PI)
 
-    valid = valid_mask(mod, min_modulation, full_scale, None if saturation_aware else saturated)
+    if ps_frames.is_floating_point() or saturation_aware:
+        valid = valid_mask(mod, min_modulation, full_scale, None if saturation_aware else saturated)
+    else:
+        # Integer frames: threshold in their own grey levels, where B = 1.5 is an exact tie
+        # (sqrt(9) / 2), not a rounding accident; the modulation is finite, skip isfinite.
+        valid = (mod >= min_modulation * raw_scale / full_scale).logical_and_(saturated.logical_not())
+        mod = mod.mul_(1.0 / raw_scale) if not _tracks_grad(mod) else mod / raw_scale
     if n_used is not None:
         valid &= n_used >= 3
-    phase = phase.masked_fill(~valid, float("nan"))
+    phase.masked_fill_(valid.logical_not(), float("nan"))
     return DecodeResult(
         phase=phase,
         wrapped=wrapped,
