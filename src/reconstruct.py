@@ -37,6 +37,7 @@ from src.structured_light.decode import (
     fringe_order,
     gray_bits,
     gray_threshold,
+    saturation_mask,
 )
 from src.structured_light.exposure import fuse_exposures
 from src.structured_light.io import (
@@ -223,20 +224,24 @@ def _reorder_against_first_background(result: DecodeResult, capture: Capture, fi
     result.phase = phase.masked_fill(~result.valid, float("nan"))
 
 
-def _restore(ckpt: str, device: str | None, scan: Scan, sequence: str,
-             frames: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Restore ``frames (N, H, W)`` with the checkpoint -> ``(restored (N, H, W), confidence (H, W))``."""
+def _restore(ckpt: str, device: str | None, scan: Scan, sequence: str, frames: torch.Tensor,
+             decode_phase) -> tuple[torch.Tensor, torch.Tensor]:
+    """Restore ``frames (N, H, W)`` with the checkpoint -> ``(restored (N, H, W), confidence (H, W))``.
+
+    ``decode_phase()`` gives the classic absolute phase ``(H, W)``, asked for only by
+    nets trained with ``phase_input: always``.
+    """
     try:
         from src.models.restorer import CheckpointError, FringeRestorer
     except ImportError as err:
         raise ReconstructError(f"ckpt={ckpt}: the restorer (src.models.restorer) is not available: {err}") from None
     try:
         restorer = FringeRestorer.from_checkpoint(ckpt, device=device)
-        restorer.check_scan(sequence, frames.shape[0], scan.bit_depth)
+        restorer.check_scan(sequence, frames.shape[0], scan.bit_depth, period=scan.sequences[sequence].period)
     except CheckpointError as err:
-        raise ReconstructError(f"ckpt={ckpt}: {err}") from None
-    with torch.no_grad():
-        restored, confidence = restorer.restore(frames)
+        raise ReconstructError(f"ckpt: {err}") from None  # the message names the file
+    phase = decode_phase() if restorer.phase_input == "always" else None
+    restored, confidence = restorer.restore(frames, phase)
     return restored.float().cpu().clamp(0, 1), confidence.float().cpu()
 
 
@@ -296,12 +301,15 @@ def reconstruct(cfg: DictConfig, stages: _Stages | None = None) -> Reconstructio
 
     with stages.stage("decode"):
         frames = capture.phase_shift[sequence]
+        options = {"min_modulation": float(cfg.min_modulation), "saturation_aware": cfg.saturation_aware,
+                   "level": level}
         restored = confidence = None
         if cfg.ckpt is not None:
-            restored, confidence = _restore(str(cfg.ckpt), cfg.device, scan, sequence, frames)
+            restored, confidence = _restore(
+                str(cfg.ckpt), cfg.device, scan, sequence, frames,
+                lambda: decode_capture(capture, scan, sequence, frames, **options).phase[0])
             frames = restored
-        result = decode_capture(capture, scan, sequence, frames, min_modulation=float(cfg.min_modulation),
-                                saturation_aware=cfg.saturation_aware, level=level)
+        result = decode_capture(capture, scan, sequence, frames, **options)
         phase = result.phase[0]
 
     depth = points = intensity = None
@@ -367,7 +375,7 @@ def _summary(scan: Scan, cfg: DictConfig, sequence: str, level: float, capture: 
         "exposures": exposure_info,
         "counts": {
             "pixels": h * w,
-            "saturated": int(result.saturated[0].sum()),
+            "saturated": int(saturation_mask(capture.phase_shift[sequence], level).sum()),  # as captured
             "low_modulation": int((result.modulation[0] * EIGHT_BIT < float(cfg.min_modulation)).sum()),
             "decoded": int(result.valid[0].sum()),
             "points": int(made.sum()),

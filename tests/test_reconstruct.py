@@ -214,7 +214,9 @@ def test_command_line(tmp_path: Path) -> None:
     again = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
     assert again.returncode == 2 and again.stdout == ""
     assert again.stderr.count("\n") == 1 and "not empty" in again.stderr and "Traceback" not in again.stderr
-    bad = subprocess.run([*cmd[:3], f"scan={tmp_path / 'missing'}", f"out={tmp_path / 'out2'}"],
-                         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
-    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "scan folder not found" in bad.stderr
-    assert not (tmp_path / "out2").exists()
+
+
+def test_missing_scan_folder(tmp_path: Path) -> None:
+    with pytest.raises(ScanFormatError, match="scan folder not found"):
+        reconstruct(tmp_path / "missing", tmp_path / "out")
+    assert list(tmp_path.iterdir()) == []
