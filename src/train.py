@@ -67,9 +67,17 @@ def build_loggers(cfg: DictConfig, run_id: str | None) -> list:
     return loggers
 
 
-def build_callbacks(cfg: DictConfig) -> list:
-    return [hydra.utils.instantiate(node) for node in (cfg.get("callbacks") or {}).values()
-            if isinstance(node, DictConfig) and "_target_" in node]
+def build_callbacks(cfg: DictConfig, with_logger: bool = True) -> list:
+    """Callbacks of ``cfg.callbacks``; the learning-rate monitor only when
+    something logs (Lightning refuses it otherwise)."""
+    callbacks = []
+    for node in (cfg.get("callbacks") or {}).values():
+        if not isinstance(node, DictConfig) or "_target_" not in node:
+            continue
+        if not with_logger and node._target_.endswith("LearningRateMonitor"):
+            continue
+        callbacks.append(hydra.utils.instantiate(node))
+    return callbacks
 
 
 def check_model_fits_data(model, datamodule) -> None:
@@ -156,7 +164,7 @@ def train(cfg: DictConfig) -> dict[str, Any]:
 
     run_id = checkpoint_mlflow_run(ckpt) if ckpt is not None else None
     loggers = build_loggers(cfg, run_id)
-    callbacks = build_callbacks(cfg)
+    callbacks = build_callbacks(cfg, with_logger=bool(loggers))
     trainer = hydra.utils.instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
 
     if trainer.is_global_zero and loggers:

@@ -11,3 +11,5 @@ model:
     widths: [12, 24, 32, 48, 64]
   discriminator:
     widths: [16, 32, 64, 64]
+trainer:
+  gradient_clip_val: null      # the GAN steps its two optimisers by hand (manual optimisation)

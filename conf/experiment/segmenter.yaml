@@ -9,7 +9,11 @@ monitor:
   metric: val/iou
   mode: max
 data:
-  keys: [shiny/${data.sequence}, truth/mask]
-  val_keys: [shiny/${data.sequence}, truth/mask]
+  keys:
+    - shiny/${data.sequence}
+    - truth/mask
+  val_keys:
+    - shiny/${data.sequence}
+    - truth/mask
 evaluate:
   enabled: false               # the pipeline evaluation is for restoration models

@@ -11,3 +11,4 @@ deterministic: false
 precision: 32-true
 gradient_clip_val: 1.0
 enable_model_summary: false
+fast_dev_run: false            # true: one batch of train/val/test, no checkpoints or loggers (smoke test)

@@ -25,6 +25,8 @@ def flatten(cfg: Any, prefix: str = "", sep: str = ".", max_len: int = 500) -> d
     Lists become their string form; values are cut to ``max_len`` characters
     (MLflow refuses longer params).
     """
+    if isinstance(cfg, DictConfig) and not prefix and "hydra" in cfg:
+        cfg = OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"])  # Hydra's own node is not a param
     cfg = to_container(cfg)
     out: dict[str, str] = {}
     if isinstance(cfg, Mapping):
