@@ -134,6 +134,9 @@ def test_offset_minus_pi_decodes_like_its_offset_zero_twin(tmp_path: Path) -> No
 def test_background_threshold_uses_the_first_sequence(tmp_path: Path) -> None:
     scan = ramp_scan()
     scan.gray_inverse = scan.white = scan.black = None
+    # ps3 (listed second) gets a background of 0.72, above the Gray code's white stripes (0.7):
+    # thresholding against its own background would read every bit as 0.
+    scan.phase_shift["ps3"] = 0.62 + (scan.phase_shift["ps3"] - 0.1) / 0.6 * 0.2
     write_scan(tmp_path / "scan", scan)
     for sequence in ("ps3", "ps4"):  # ps4 is listed first
         summary = reconstruct(tmp_path / "scan", tmp_path / sequence, sequence=sequence)
