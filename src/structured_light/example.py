@@ -238,8 +238,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                           seed=args.seed)
     try:
         out = write_scan(args.out, scan, overwrite=args.overwrite)
-    except FileExistsError as err:
-        print(f"example: error: {err}", file=sys.stderr)
+    except FileExistsError:
+        print(f"example: error: {args.out} exists and is not empty (use --overwrite to replace it)", file=sys.stderr)
         return 2
     size = sum(p.stat().st_size for p in Path(out).rglob("*") if p.is_file())
     print(f"example: wrote {out} ({size / 1e6:.2f} MB)")
