@@ -1,0 +1,328 @@
+"""Settings of the digital twin: rig, scenes, materials, camera, sequences.
+
+Every knob that moves the realism numbers lives here, with the paper-bench
+default; ``SimConfig.from_dict`` builds one from a plain (Hydra) mapping and
+refuses unknown keys and out-of-range values with the key's dotted name, so a
+typo in ``conf/generate.yaml`` is an error, never a silently ignored setting.
+
+Units: millimetres, radians where named ``*_rad`` and degrees where named
+``*_deg``; intensities in grey levels of an 8-bit camera (0..255) unless said.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+__all__ = [
+    "CameraConfig",
+    "ConfigError",
+    "MaterialConfig",
+    "RigConfig",
+    "SceneConfig",
+    "SequenceConfig",
+    "SimConfig",
+]
+
+
+class ConfigError(ValueError):
+    """A simulator setting with the wrong name, type or range; the message names the key."""
+
+
+Range = tuple[float, float]
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    """Camera + projector bench, like the paper's (Hikvision MV-CA020-10UM, 12 mm lens, DLP3010).
+
+    The camera is described at its native sensor size; the training size is a
+    centred crop to the output aspect followed by a resize (see ``rig.py``).
+    The projector sits ``baseline_mm`` to the camera's +x side, turned so the
+    optical axes cross at ``working_distance_mm``.
+    """
+
+    sensor_size: tuple[int, int] = (1624, 1240)  # (w, h) pixels
+    pixel_pitch_mm: float = 0.0045  # 4.5 um pixels
+    focal_mm: float = 12.0
+    camera_dist: tuple[float, ...] = (-0.08, 0.10, 0.0, 0.0, 0.0)  # k1 k2 p1 p2 k3 (OpenCV)
+    projector_size: tuple[int, int] = (1280, 720)  # (w, h) pixels
+    projector_focal_px: float = 1600.0  # throw ratio 1.25
+    projector_dist: tuple[float, ...] = (0.02, 0.0, 0.0, 0.0, 0.0)
+    baseline_mm: float = 160.0
+    working_distance_mm: float = 420.0
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """Procedural scenes: which object families, where, how large, how finely sampled."""
+
+    families: tuple[str, ...] = ("blade", "gear", "machined", "freeform")
+    family_weights: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0)
+    objects: tuple[int, int] = (1, 2)  # objects per scene, inclusive range
+    plane_distance: Range = (400.0, 460.0)  # camera -> background plane along the axis, mm
+    plane_tilt_deg: float = 12.0  # largest tilt of the background plane
+    object_size: Range = (70.0, 140.0)  # longest horizontal extent, mm
+    object_height: Range = (12.0, 50.0)  # tallest point above the plane, mm
+    volume_near: float = 300.0  # measurement volume along the camera axis, mm
+    volume_far: float = 520.0
+    texels_per_pixel: float = 1.5  # height-map resolution relative to the image
+    march_steps: int = 28  # uniform steps through the height slab per camera ray
+    refine_steps: int = 5  # regula-falsi refinements of each hit
+    shadow_steps: int = 16  # steps of each projector shadow ray
+    mesh_fraction: float = 1.0  # share of objects drawn from user meshes when meshes are given
+    mesh_size: Range = (70.0, 140.0)  # user meshes are scaled to this extent (mesh_scale=fit)
+
+
+@dataclass(frozen=True)
+class MaterialConfig:
+    """Reflectance of the shiny twin, its matte-coated twin and the background.
+
+    Shiny objects: Lambertian ``albedo`` (paint / oxide under the metal lobe)
+    plus a GGX lobe of perceptual ``roughness`` (alpha = roughness**2), metal
+    Fresnel ``f0`` and strength ``specular``; each varies per object (ranges)
+    and across the surface (``variation``, scratches, machining marks).
+    """
+
+    albedo: Range = (0.01, 0.15)
+    roughness: Range = (0.15, 0.60)
+    specular: Range = (0.6, 1.5)
+    f0: Range = (0.55, 0.97)  # steel .56, aluminium .91, silver .97
+    variation: float = 0.35  # relative amplitude of the spatial texture of albedo/roughness
+    scratches: tuple[int, int] = (0, 24)  # scratches per object
+    marks_probability: float = 0.8  # machining marks on machined parts and gears
+    marks_slope: Range = (0.01, 0.06)  # slope amplitude of the marks' normal perturbation
+    coating_albedo: Range = (0.70, 0.85)  # matte coating of the diffuse twin
+    background_albedo: Range = (0.15, 0.45)
+    background_specular: float = 0.05
+    background_roughness: float = 0.7
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """Image formation: I = clip(round(gain*exposure*sensitivity*(S*E(P) + ambient) + noise)).
+
+    ``sensitivity`` is the grey level of a white Lambertian facing the
+    projector at the working distance at exposure 1, gain 1, projector full on.
+    Noise variance (grey levels squared) is ``(gain*read_noise)**2 +
+    gain*shot_noise*I``. ``bracket`` lists the shiny twin's other exposure
+    times (relative to ``exposure``).
+    """
+
+    exposure: float = 1.0
+    gain: float = 1.0
+    sensitivity: float = 230.0
+    gamma: float = 1.0  # residual projector gamma after compensation
+    projector_black: float = 0.004  # DLP leakage at pattern value 0
+    ambient: Range = (0.005, 0.03)  # ambient irradiance relative to the projector's full white
+    read_noise: float = 0.6
+    shot_noise: float = 0.03  # grey levels per detected grey level (1 / electrons per level)
+    black_level: float = 0.0
+    defocus_px: float = 0.8  # projector defocus, Gaussian sigma in projector pixels
+    pixel_footprint: float = 0.3  # camera pixel integration as a Gaussian sigma in pixels
+    camera_blur_px: float = 0.0  # optional camera lens blur, image-space Gaussian sigma
+    bracket: tuple[float, ...] = (0.1, 4.0)
+    dark_level: float = 10.0  # NPR: brightest frame below this is underexposed
+
+
+@dataclass(frozen=True)
+class SequenceConfig:
+    """Which sequences are rendered (all at one period)."""
+
+    steps: tuple[int, ...] = (3, 4, 12)
+    period: float = 40.0  # projector pixels; 2**bits * period must cover the projector width
+    bits: int = 5
+    offset: float = 0.0
+    min_modulation: float = 1.5  # grey levels, paper's B threshold (NPR and realism)
+    npr_sequence: str = "ps4"  # the shiny capture whose non-phase regions `npr` marks
+    bracket_sequences: tuple[str, ...] = ("ps4", "gray")
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """All simulator settings; ``SimConfig.from_dict({...})`` validates a nested mapping."""
+
+    rig: RigConfig = field(default_factory=RigConfig)
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    material: MaterialConfig = field(default_factory=MaterialConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    sequence: SequenceConfig = field(default_factory=SequenceConfig)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any] | None) -> "SimConfig":
+        """Build from a nested mapping (missing keys keep defaults); raises ``ConfigError``."""
+        config = _build(cls, dict(data or {}), "simulator")
+        config.validate()
+        return config
+
+    def replace(self, **sections: Mapping[str, Any]) -> "SimConfig":
+        """A copy with some fields of some sections changed: ``cfg.replace(camera={"exposure": 2})``."""
+        merged = self.to_dict()
+        for name, values in sections.items():
+            if name not in merged:
+                raise ConfigError(f"simulator.{name}: unknown section; known: {sorted(merged)}")
+            merged[name].update(values)
+        return SimConfig.from_dict(merged)
+
+    def to_dict(self) -> dict[str, dict[str, Any]]:
+        """Plain nested dict (tuples as lists), e.g. for a manifest."""
+        return {
+            f.name: {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(getattr(self, f.name)).items()}
+            for f in dataclasses.fields(self)
+        }
+
+    def validate(self) -> None:
+        """Raise ``ConfigError`` naming the first out-of-range setting."""
+        c, s, m, q, r = self.camera, self.scene, self.material, self.sequence, self.rig
+        _positive("simulator.camera.exposure", c.exposure,
+                  "exposure time must be > 0 (relative units, 1 = the paper-bench default)")
+        _positive("simulator.camera.gain", c.gain)
+        _positive("simulator.camera.sensitivity", c.sensitivity)
+        _positive("simulator.camera.gamma", c.gamma)
+        for i, t in enumerate(c.bracket):
+            _positive(f"simulator.camera.bracket[{i}]", t, "bracket exposure times must be > 0")
+        for name in ("read_noise", "shot_noise", "black_level", "defocus_px", "pixel_footprint", "camera_blur_px"):
+            _non_negative(f"simulator.camera.{name}", getattr(c, name))
+        _unit("simulator.camera.projector_black", c.projector_black)
+        _range("simulator.camera.ambient", c.ambient, 0.0, 10.0)
+        for name in ("albedo", "coating_albedo", "background_albedo", "f0"):
+            _range(f"simulator.material.{name}", getattr(m, name), 0.0, 1.0)
+        _range("simulator.material.roughness", m.roughness, 0.02, 1.0)
+        _range("simulator.material.specular", m.specular, 0.0, 10.0)
+        _range("simulator.material.marks_slope", m.marks_slope, 0.0, 1.0)
+        _unit("simulator.material.variation", m.variation)
+        _unit("simulator.material.marks_probability", m.marks_probability)
+        _int_range("simulator.material.scratches", m.scratches, 0)
+        if not 0.02 <= m.background_roughness <= 1.0:
+            raise ConfigError(f"simulator.material.background_roughness: expected in [0.02, 1], got {m.background_roughness}")
+        _non_negative("simulator.material.background_specular", m.background_specular)
+        from .shapes import FAMILIES  # the family registry lives with the shapes
+
+        unknown = [f for f in s.families if f not in FAMILIES and f != "mesh"]
+        if unknown or not s.families:
+            raise ConfigError(f"simulator.scene.families: unknown {unknown or 'empty list'}; known: {sorted(FAMILIES)}")
+        if len(s.family_weights) != len(s.families) or any(w < 0 for w in s.family_weights) or sum(s.family_weights) <= 0:
+            raise ConfigError(
+                f"simulator.scene.family_weights: need {len(s.families)} non-negative weights with a positive sum "
+                f"(one per family {list(s.families)}), got {list(s.family_weights)}"
+            )
+        _int_range("simulator.scene.objects", s.objects, 1)
+        _range("simulator.scene.plane_distance", s.plane_distance, 1e-3, math.inf)
+        _range("simulator.scene.object_size", s.object_size, 1.0, math.inf)
+        _range("simulator.scene.mesh_size", s.mesh_size, 1.0, math.inf)
+        _range("simulator.scene.object_height", s.object_height, 0.5, math.inf)
+        if not 0 <= s.plane_tilt_deg < 60:
+            raise ConfigError(f"simulator.scene.plane_tilt_deg: expected in [0, 60), got {s.plane_tilt_deg}")
+        if not 0 < s.volume_near < s.volume_far:
+            raise ConfigError(
+                f"simulator.scene.volume_near/volume_far: need 0 < near < far, got {s.volume_near}, {s.volume_far}")
+        if s.plane_distance[1] > s.volume_far or s.plane_distance[0] - s.object_height[1] < s.volume_near:
+            raise ConfigError(
+                f"simulator.scene.plane_distance {list(s.plane_distance)} with object_height up to "
+                f"{s.object_height[1]} mm leaves the measurement volume [{s.volume_near}, {s.volume_far}] mm")
+        _unit("simulator.scene.mesh_fraction", s.mesh_fraction)
+        for name in ("march_steps", "refine_steps", "shadow_steps"):
+            if int(getattr(s, name)) < 1:
+                raise ConfigError(f"simulator.scene.{name}: expected an integer >= 1, got {getattr(s, name)}")
+        _positive("simulator.scene.texels_per_pixel", s.texels_per_pixel)
+        if not q.steps or any(int(n) < 3 for n in q.steps) or len(set(q.steps)) != len(q.steps):
+            raise ConfigError(f"simulator.sequence.steps: expected distinct step counts >= 3, got {list(q.steps)}")
+        _positive("simulator.sequence.period", q.period)
+        if q.period * 2**q.bits < r.projector_size[0]:
+            raise ConfigError(
+                f"simulator.sequence.bits: {q.bits} bits x period {q.period:g} = {q.period * 2**q.bits:g} projector "
+                f"pixels < projector width {r.projector_size[0]}")
+        names = {f"ps{n}" for n in q.steps}
+        if q.npr_sequence not in names:
+            raise ConfigError(f"simulator.sequence.npr_sequence: {q.npr_sequence!r} is not rendered; one of {sorted(names)}")
+        bad = [b for b in q.bracket_sequences if b not in names | {"gray", "gray_inverse", "complementary", "white", "black"}]
+        if bad:
+            raise ConfigError(f"simulator.sequence.bracket_sequences: unknown {bad}")
+        for name in ("pixel_pitch_mm", "focal_mm", "projector_focal_px", "baseline_mm", "working_distance_mm"):
+            _positive(f"simulator.rig.{name}", getattr(r, name))
+        for name in ("camera_dist", "projector_dist"):
+            if len(getattr(r, name)) != 5:
+                raise ConfigError(f"simulator.rig.{name}: expected 5 OpenCV coefficients k1 k2 p1 p2 k3")
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def _build(cls, data: dict, where: str):
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ConfigError(f"{where}: unknown key(s) {unknown}; known: {sorted(fields)}")
+    values = {}
+    for name, value in data.items():
+        f = fields[name]
+        key = f"{where}.{name}"
+        default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+        if dataclasses.is_dataclass(default):
+            if not isinstance(value, Mapping):
+                raise ConfigError(f"{key}: expected a mapping, got {type(value).__name__}")
+            values[name] = _build(type(default), dict(value), key)
+        else:
+            values[name] = _coerce(key, value, default)
+    return cls(**values)
+
+
+def _coerce(key: str, value: Any, default: Any) -> Any:
+    if isinstance(default, tuple):
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{key}: expected a list like {list(default)}, got {value!r}")
+        if default and len(default) == 2 and isinstance(default[0], (int, float)) and len(value) != 2 and key.split(".")[-1] in _PAIRS:
+            raise ConfigError(f"{key}: expected [low, high], got {list(value)}")
+        item = type(default[0]) if default else float
+        return tuple(_coerce(f"{key}[{i}]", v, item()) for i, v in enumerate(value))
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key}: expected true/false, got {value!r}")
+        return value
+    if isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key}: expected an integer, got {value!r}")
+        return value
+    if isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ConfigError(f"{key}: expected a finite number, got {value!r}")
+        return float(value)
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise ConfigError(f"{key}: expected a string, got {value!r}")
+        return value
+    return value
+
+
+_PAIRS = {"albedo", "roughness", "specular", "f0", "coating_albedo", "background_albedo", "ambient", "objects",
+          "plane_distance", "object_size", "object_height", "mesh_size", "scratches", "marks_slope", "sensor_size",
+          "projector_size"}
+
+
+def _positive(key: str, value: float, why: str = "must be > 0") -> None:
+    if not (math.isfinite(value) and value > 0):
+        raise ConfigError(f"{key}: {why}, got {value}")
+
+
+def _non_negative(key: str, value: float) -> None:
+    if not (math.isfinite(value) and value >= 0):
+        raise ConfigError(f"{key}: must be >= 0, got {value}")
+
+
+def _unit(key: str, value: float) -> None:
+    if not 0.0 <= value <= 1.0:
+        raise ConfigError(f"{key}: expected in [0, 1], got {value}")
+
+
+def _range(key: str, pair: tuple, lo: float, hi: float) -> None:
+    a, b = pair
+    if not (lo <= a <= b <= hi):
+        raise ConfigError(f"{key}: expected [low, high] with {lo} <= low <= high <= {hi}, got {list(pair)}")
+
+
+def _int_range(key: str, pair: tuple, lo: int) -> None:
+    a, b = pair
+    if not (isinstance(a, int) and isinstance(b, int) and lo <= a <= b):
+        raise ConfigError(f"{key}: expected integers [low, high] with {lo} <= low <= high, got {list(pair)}")

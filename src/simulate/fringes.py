@@ -1,0 +1,127 @@
+"""What the projector puts on each surface point: every pattern of every sequence, blurred.
+
+The Gray-code and complementary values come from
+``src.structured_light.patterns`` (so the twin and the decoder share one
+convention); the phase-shift frames are an equivalent faster form, tested
+against ``patterns.phase_shift_intensity``. Blur is applied analytically in
+projector coordinates: a Gaussian of ``sigma`` projector pixels multiplies a
+sinusoid's modulation by ``exp(-2 pi^2 sigma^2 / period^2)`` and turns a
+stripe edge at distance ``d`` into ``0.5 + (v - 0.5) erf(d / (sqrt(2) sigma))``.
+``sigma`` per camera pixel combines the projector's defocus with the camera
+pixel's footprint mapped into projector pixels (``footprint * |grad x_p|``),
+so fringes wash out where the surface is so steep that a period spans a pixel.
+
+Frame layout of one twin (``FrameLayout``): ``ps{N}`` for each step count,
+then ``gray`` (bits), ``gray_inverse`` (bits), ``complementary``, ``white``,
+``black``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from src.structured_light.patterns import complementary_intensity, gray_code_intensity
+
+__all__ = ["FrameLayout", "blur_sigma", "pattern_stack", "phase_shift_stack", "stripe_edge_distance"]
+
+
+@dataclass(frozen=True)
+class FrameLayout:
+    """Names and frame counts of one twin's captures, in buffer order."""
+
+    steps: tuple[int, ...]
+    bits: int
+
+    @property
+    def entries(self) -> list[tuple[str, int]]:
+        return [(f"ps{n}", n) for n in self.steps] + [
+            ("gray", self.bits), ("gray_inverse", self.bits), ("complementary", 1), ("white", 1), ("black", 1)]
+
+    @property
+    def frames(self) -> int:
+        return sum(n for _, n in self.entries)
+
+    def slices(self) -> dict[str, slice]:
+        out, start = {}, 0
+        for name, n in self.entries:
+            out[name] = slice(start, start + n)
+            start += n
+        return out
+
+
+def _grad_magnitude(x: Tensor) -> Tensor:
+    """Per-pixel ``|grad x|`` with the smaller one-sided difference per axis (``(B, H, W)``).
+
+    The smaller of the forward and backward difference ignores depth edges,
+    where the projector coordinate jumps between two surfaces.
+    """
+    inf = torch.tensor(float("inf"), device=x.device, dtype=x.dtype)
+
+    def one_axis(dim: int) -> Tensor:
+        diff = torch.diff(x, dim=dim).abs().nan_to_num(nan=float("inf"))
+        pad_shape = list(diff.shape)
+        pad_shape[dim] = 1
+        pad = inf.expand(pad_shape)
+        forward = torch.cat([diff, pad], dim=dim)
+        backward = torch.cat([pad, diff], dim=dim)
+        g = torch.minimum(forward, backward)
+        return torch.where(torch.isfinite(g), g, torch.zeros_like(g))
+
+    gu, gv = one_axis(-1), one_axis(-2)
+    return torch.sqrt(gu * gu + gv * gv)
+
+
+def blur_sigma(x_proj: Tensor, defocus: float, footprint: float) -> Tensor:
+    """Blur ``sigma (B, H, W)`` in projector pixels at each camera pixel (see module docstring)."""
+    g = _grad_magnitude(x_proj)
+    return torch.sqrt(defocus**2 + (footprint * g) ** 2)
+
+
+def stripe_edge_distance(x: Tensor, half_width: float) -> Tensor:
+    """Distance from ``x`` to the nearest edge of stripes of width ``2 * half_width`` edged at odd multiples of ``half_width``."""
+    r = torch.remainder(x / half_width - 1.0, 2.0)
+    return torch.minimum(r, 2.0 - r) * half_width
+
+
+def _soften(sharp: Tensor, distance: Tensor, sigma: Tensor) -> Tensor:
+    return 0.5 + (sharp - 0.5) * torch.erf(distance / (math.sqrt(2.0) * sigma.clamp(min=1e-6)))
+
+
+def phase_shift_stack(x: Tensor, contrast: Tensor, steps: tuple[int, ...], period: float, offset: float = 0.0) -> Tensor:
+    """All phase-shift frames of all step counts at once, ``(B, sum(steps), H, W)``.
+
+    Equal to ``patterns.phase_shift_intensity`` per sequence with the
+    modulation scaled by ``contrast (B, H, W)`` (tests check it), but built
+    from one cosine and one sine per pixel by the angle-addition formula: the
+    per-frame cosines were the costliest part of the pattern stage.
+    """
+    ratio = x / period
+    theta = (ratio - torch.floor(ratio)) * (2 * math.pi) + offset  # reduce the argument first: float32
+    c = 0.5 * contrast * torch.cos(theta)
+    s = 0.5 * contrast * torch.sin(theta)
+    delta = torch.cat([torch.arange(n, dtype=torch.float64) * (2 * math.pi / n) for n in steps])
+    cos_d = torch.cos(delta).to(x.dtype).to(x.device).view(-1, 1, 1)
+    sin_d = torch.sin(delta).to(x.dtype).to(x.device).view(-1, 1, 1)
+    return torch.addcmul(torch.addcmul(torch.full_like(cos_d, 0.5), c.unsqueeze(-3), cos_d), s.unsqueeze(-3), -sin_d)
+
+
+def pattern_stack(x: Tensor, sigma: Tensor, layout: FrameLayout, period: float, offset: float = 0.0) -> Tensor:
+    """Projected values of every frame at projector coordinates ``x (B, H, W)`` -> ``(B, F, H, W)`` in [0, 1].
+
+    ``x`` must be finite (put any value where the projector does not reach;
+    the shading is zero there). ``sigma``: blur in projector pixels ``(B, H, W)``.
+    """
+    contrast = torch.exp(-2 * math.pi**2 * (sigma / period) ** 2)
+    ps = phase_shift_stack(x, contrast, layout.steps, period, offset)
+    gray = gray_code_intensity(x, layout.bits, period)
+    # Bit b (most significant first) of the Gray code flips at odd multiples of period * 2**(bits-1-b).
+    dist = torch.stack([stripe_edge_distance(x, period * 2 ** (layout.bits - 1 - b)) for b in range(layout.bits)], -3)
+    soft = _soften(gray, dist, sigma.unsqueeze(-3))
+    comp = complementary_intensity(x, layout.bits, period).unsqueeze(-3)
+    comp = _soften(comp, stripe_edge_distance(x, period / 2).unsqueeze(-3), sigma.unsqueeze(-3))
+    ones = torch.ones_like(comp)
+    return torch.cat([ps, soft, 1 - soft, comp, ones, torch.zeros_like(comp)], dim=-3)

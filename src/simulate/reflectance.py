@@ -1,0 +1,79 @@
+"""Reflectance: Lambert plus a GGX / Cook-Torrance specular lobe with Schlick Fresnel.
+
+``shading`` is the radiance the camera sees per unit projector intensity,
+normalised so a white Lambertian facing the projector at the working
+distance gives 1:
+
+    S = (albedo + pi * specular * D F G / (4 cos_l cos_v)) * cos_l * (d0 / d)^2
+
+with ``D`` the GGX (Trowbridge-Reitz) distribution of ``alpha = roughness^2``,
+``G`` Smith's separable shadowing in Schlick's form (``k = alpha / 2``) and
+``F`` Schlick's Fresnel from the metal's ``f0``. A smooth metal's lobe is
+hundreds of times brighter than its diffuse part: that is what saturates.
+
+Shapes: directions ``(..., 3)`` unit vectors, maps ``(...)``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+__all__ = ["fresnel_schlick", "ggx_distribution", "lobe_terms", "shading", "smith_g1"]
+
+
+def ggx_distribution(cos_h: Tensor, alpha: Tensor) -> Tensor:
+    """GGX normal distribution ``D(h)`` for ``cos_h = n.h``."""
+    a2 = alpha * alpha
+    denom = cos_h * cos_h * (a2 - 1) + 1
+    return a2 / (math.pi * denom * denom)
+
+
+def smith_g1(cos: Tensor, alpha: Tensor) -> Tensor:
+    """Schlick-GGX masking of one direction (``k = alpha / 2``)."""
+    k = alpha / 2
+    return cos / (cos * (1 - k) + k)
+
+
+def fresnel_schlick(cos_d: Tensor, f0: Tensor) -> Tensor:
+    """Schlick's Fresnel reflectance at ``cos_d = v.h``."""
+    return f0 + (1 - f0) * (1 - cos_d).clamp(0.0, 1.0) ** 5
+
+
+def _dot(a: Tensor, b: Tensor) -> Tensor:
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
+
+def lobe_terms(normal: Tensor, to_camera: Tensor, to_light: Tensor, roughness: Tensor, f0: Tensor) -> tuple[Tensor, Tensor]:
+    """``(cos_l, lobe)``: the light's cosine and the specular lobe ``pi D F G / (4 cos_l cos_v)``.
+
+    Shared by both twins (the matte twin only drops the lobe's weight on the
+    coated objects), so it is evaluated once per scene.
+    """
+    cos_l = _dot(normal, to_light).clamp(min=0.0)
+    cos_v = _dot(normal, to_camera).clamp(min=1e-4)
+    half = to_light + to_camera
+    half = half / half.norm(dim=-1, keepdim=True).clamp(min=1e-9)
+    cos_h = _dot(normal, half).clamp(min=0.0)
+    cos_d = _dot(to_camera, half).clamp(min=0.0)
+    alpha = (roughness * roughness).clamp(min=1e-4)
+    k = alpha / 2
+    # G / (4 cos_l cos_v) written without the divisions, which are 0/0 at grazing angles.
+    visibility = 1.0 / ((cos_l * (1 - k) + k) * (cos_v * (1 - k) + k))
+    lobe = ggx_distribution(cos_h, alpha) * fresnel_schlick(cos_d, f0) * visibility * (math.pi / 4)
+    return cos_l, lobe
+
+
+def shading(normal: Tensor, to_camera: Tensor, to_light: Tensor, falloff: Tensor, albedo: Tensor,
+            specular: Tensor, roughness: Tensor, f0: Tensor) -> Tensor:
+    """Radiance per unit projector intensity (see module docstring); 0 where the light is behind.
+
+    Args:
+        normal, to_camera, to_light: unit vectors ``(..., 3)``.
+        falloff: ``(d0 / d)^2`` of the projector distance ``(...)``.
+        albedo, specular, roughness, f0: material maps ``(...)``.
+    """
+    cos_l, lobe = lobe_terms(normal, to_camera, to_light, roughness, f0)
+    return (albedo + specular * lobe) * cos_l * falloff

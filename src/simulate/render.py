@@ -1,0 +1,294 @@
+"""The digital twin: scene -> geometry -> shading -> every capture of both twins, batched.
+
+Direct illumination only (FIELD_NOTES, Rendering): a camera pixel sees the
+surface point ``X`` lit by the projector ray through ``X``, so geometry and
+shading are computed once per scene and every pattern frame is a per-pixel
+map ``I_f = k (S E(P_f(x_p)) + ambient)`` (``sensor.py``). Inter-reflections
+between parts of the object are not modelled.
+
+Per scene and pixel: the ray-cast hit (height-field march, or ray casting
+of a user mesh), its normal and object id, the projector coordinate
+``x_p`` of the hit (``geometry.project``), projector visibility (frustum,
+shadow ray, back-facing), the material, and the two shadings: shiny (GGX
+metal) and diffuse (matte-coated objects, same background).
+
+``TwinRenderer.render(scenes)`` returns the batched sample dict of
+docs/CONTRACTS.md (``shiny/<seq>``, ``diffuse/<seq>``, ``bracket/*``,
+``truth/*``, ``npr``, ``family``, ``index``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import torch
+from torch import Tensor
+
+from src.structured_light.decode import modulation, saturation_mask
+from src.structured_light.geometry import camera_rays, project
+
+from . import heightfield
+from .config import SimConfig
+from .draw import Draw
+from .fringes import FrameLayout, blur_sigma, pattern_stack
+from .reflectance import lobe_terms
+from .rig import build_rig, projector_centre
+from .scenes import CHANNELS, ScenePlan, SceneMaps, build_maps, plan_scene
+from .seeding import sample_generator, sample_seed
+from .sensor import emission, expose_into, finish, gaussian_blur, split_black
+
+__all__ = ["Geometry", "TwinRenderer"]
+
+_CH = {name: i for i, name in enumerate(CHANNELS)}
+_FG_HEIGHT = 0.05  # mm: hits lower than this are the plane, whatever texel is nearest
+
+
+@dataclass
+class Geometry:
+    """Per-pixel buffers of a batch, ``(B, N)`` with ``N = H * W`` (vectors ``(B, N, 3)``)."""
+
+    points: Tensor  # camera frame, mm
+    normals: Tensor  # camera frame, unit
+    ids: Tensor  # 0 background plane, k object k
+    plane_xy: Tensor  # (B, N, 2) plane coordinates of the hit (material lookup)
+    shadowed: Tensor  # bool: the projector cannot see the point (cast shadow)
+
+
+def _mat_vec(M: Tensor, v: Tensor) -> Tensor:
+    """``M (B, 3, 3) @ v (B, N, 3)`` written out per component.
+
+    Elementwise only: a batched matmul may pick thread-count dependent
+    kernels, and the twin promises identical bytes in every process.
+    """
+    return torch.stack(
+        [v[..., 0] * M[:, None, i, 0] + v[..., 1] * M[:, None, i, 1] + v[..., 2] * M[:, None, i, 2] for i in range(3)], -1)
+
+
+def _normalize(v: Tensor) -> Tensor:
+    return v / torch.sqrt(v[..., 0] ** 2 + v[..., 1] ** 2 + v[..., 2] ** 2).clamp(min=1e-12)[..., None]
+
+
+class TwinRenderer:
+    """Renders scenes of one dataset: fixed config, image size, device, families and meshes.
+
+    Args:
+        config: simulator settings.
+        size: ``(H, W)`` of the camera images.
+        device: where the maps, rays and frames live.
+        meshes: user meshes (:class:`src.simulate.mesh.MeshLibrary`) or None.
+    """
+
+    def __init__(self, config: SimConfig, size: tuple[int, int] = (256, 256), device: str | torch.device = "cpu",
+                 meshes=None) -> None:
+        self.config = config
+        self.size = (int(size[0]), int(size[1]))
+        self.device = torch.device(device)
+        self.rig = build_rig(config.rig, self.size)
+        rays = camera_rays(self.rig.camera)  # (H, W, 3), z = 1, float64
+        rays = rays / rays.norm(dim=-1, keepdim=True)
+        self.rays64 = rays.reshape(-1, 3)
+        self.rays = self.rays64.to(self.device, torch.float32)
+        H, W = self.size
+        border = torch.cat([rays[0], rays[-1], rays[:, 0], rays[:, -1]])
+        self.border_rays = border
+        self.grid_size = int(math.ceil(config.scene.texels_per_pixel * max(H, W)))
+        self.layout = FrameLayout(tuple(int(n) for n in config.sequence.steps), config.sequence.bits)
+        self.families = tuple(f for f in config.scene.families if f != "mesh")
+        self.meshes = meshes
+        self.centre = projector_centre(self.rig)
+        seq = config.sequence
+        slices = self.layout.slices()
+        self.bracket_index = torch.cat([torch.arange(slices[s].start, slices[s].stop) for s in seq.bracket_sequences])
+        self.bracket_slices = {}
+        start = 0
+        for s in seq.bracket_sequences:
+            n = slices[s].stop - slices[s].start
+            self.bracket_slices[s] = slice(start, start + n)
+            start += n
+
+    # ----------------------------------------------------------------------------- planning
+    def plan(self, seed: int, scene: int) -> tuple[ScenePlan, Draw]:
+        """The plan of global scene ``scene`` and the draw stream that continues into its textures."""
+        d = Draw(sample_generator(seed, scene))
+        n_meshes = len(self.meshes) if self.meshes is not None else 0
+        extent = self.meshes.extent if self.meshes is not None else None
+        plan = plan_scene(d, self.config, self.border_rays, self.grid_size, self.config.scene.families, n_meshes, extent)
+        return plan, d
+
+    # ----------------------------------------------------------------------------- geometry
+    def geometry(self, plans: Sequence[ScenePlan], maps: Sequence[SceneMaps]) -> Geometry:
+        """Ray-cast every pixel of every scene (height field, or mesh scenes through the mesh library)."""
+        dev, sc = self.device, self.config.scene
+        B = len(plans)
+        basis = torch.stack([p.plane_basis for p in plans]).to(dev, torch.float32)  # (B, 3, 3) columns e1 e2 n
+        origin = torch.stack([p.plane_origin for p in plans]).to(dev, torch.float32)  # (B, 3)
+        basis_t = basis.transpose(1, 2).contiguous()
+        cam_plane = -_mat_vec(basis_t, origin[:, None, :])[:, 0]  # camera centre in plane coordinates (B, 3)
+        light = self.centre.to(dev, torch.float32)
+        light_plane = _mat_vec(basis_t, (light[None, :] - origin)[:, None, :])[:, 0]
+        stack = torch.stack([m.maps for m in maps])
+        frame = heightfield.GridFrame(
+            torch.tensor([p.grid_origin for p in plans], device=dev, dtype=torch.float32),
+            torch.tensor([p.texel for p in plans], device=dev, dtype=torch.float32), self.grid_size)
+        hmax = torch.tensor([m.hmax + 0.5 for m in maps], device=dev, dtype=torch.float32)
+        ids_grid = torch.stack([m.ids for m in maps])[:, None]
+        dirs = _mat_vec(basis_t, self.rays[None].expand(B, -1, -1))  # (B, N, 3) plane coordinates
+        height = stack[:, :1]
+        # On the CPU only the rays that can meet an object are marched (see heightfield).
+        boxes = heightfield.object_boxes(ids_grid[:, 0], frame, max(len(p.objects) for p in plans)) \
+            if dev.type == "cpu" else None
+        t = heightfield.trace(height, frame, cam_plane, dirs, hmax, sc.march_steps, sc.refine_steps, boxes)
+        hit = cam_plane[:, None, :] + t[..., None] * dirs
+        slopes = heightfield.sample_maps(stack[:, 1:3], frame, hit[..., :2])  # (B, 2, N)
+        nearest = heightfield.sample_maps(ids_grid, frame, hit[..., :2], mode="nearest")[:, 0]
+        ids = torch.where(hit[..., 2] > _FG_HEIGHT, nearest, torch.zeros_like(nearest))
+        n_plane = _normalize(torch.stack([-slopes[:, 0], -slopes[:, 1], torch.ones_like(slopes[:, 0])], -1))
+        shadowed = heightfield.shadow(height, frame, hit, light_plane, hmax, sc.shadow_steps, boxes)
+        points = origin[:, None, :] + _mat_vec(basis, hit)
+        normals = _mat_vec(basis, n_plane)
+        geo = Geometry(points, normals, ids.round().long(), hit[..., :2], shadowed)
+        mesh_rows = [b for b, p in enumerate(plans) if p.objects and p.objects[0].family == "mesh"]
+        if mesh_rows:
+            self.meshes.trace(self, plans, geo, mesh_rows)
+        return geo
+
+    # ----------------------------------------------------------------------------- shading + frames
+    def render(self, seed: int, scenes: Sequence[int], noise: bool = True, bracket_full: bool = False) -> dict:
+        """Batched sample dict (docs/CONTRACTS.md) of global scene indices ``scenes`` under ``seed``.
+
+        ``bracket_full``: also return every sequence at every bracket exposure
+        (``bracket_full/<seq>`` ``(B, E, n, H, W)``), which scan export needs.
+        """
+        planned = [self.plan(seed, s) for s in scenes]
+        plans = [p for p, _ in planned]
+        maps = [build_maps(p, d, self.config, self.device, mesh_objects=p.objects[0].family == "mesh")
+                for p, d in planned]
+        geo = self.geometry(plans, maps)
+        return self._capture(seed, scenes, plans, maps, geo, noise, bracket_full)
+
+    def _materials(self, plans, maps, geo: Geometry) -> dict[str, Tensor]:
+        dev = self.device
+        stack = torch.stack([m.maps for m in maps])
+        frame = heightfield.GridFrame(
+            torch.tensor([p.grid_origin for p in plans], device=dev, dtype=torch.float32),
+            torch.tensor([p.texel for p in plans], device=dev, dtype=torch.float32), self.grid_size)
+        mats = heightfield.sample_maps(stack[:, 3:], frame, geo.plane_xy)
+        get = {name: mats[:, _CH[name] - 3] for name in CHANNELS[3:]}
+        obj = geo.ids > 0
+        bg_spec = torch.tensor([p.background["specular"] for p in plans], device=dev)[:, None]
+        bg_rough = torch.tensor([p.background["roughness"] for p in plans], device=dev)[:, None]
+        zero = torch.zeros_like(get["albedo"])
+        return {
+            "albedo": torch.where(obj, get["albedo"], get["background"]),
+            "specular": torch.where(obj, get["specular"], bg_spec.expand_as(zero)),
+            "roughness": torch.where(obj, get["roughness"], bg_rough.expand_as(zero)),
+            "f0": torch.where(obj, get["f0"], torch.full_like(zero, 0.04)),
+            "coating": torch.where(obj, get["coating"], get["background"]),
+            "coated_specular": torch.where(obj, zero, bg_spec.expand_as(zero)),
+        }
+
+    def _capture(self, seed, scenes, plans, maps, geo: Geometry, noise: bool, bracket_full: bool) -> dict:
+        cfg, cam, seq = self.config, self.config.camera, self.config.sequence
+        dev = self.device
+        H, W = self.size
+        B = len(plans)
+        mat = self._materials(plans, maps, geo)
+        light = self.centre.to(dev, torch.float32)
+        to_light = light - geo.points
+        dist = torch.sqrt((to_light**2).sum(-1))
+        to_light = to_light / dist[..., None]
+        to_cam = _normalize(-geo.points)
+        falloff = (cfg.rig.working_distance_mm / dist) ** 2
+        cos_l, lobe = lobe_terms(geo.normals, to_cam, to_light, mat["roughness"], mat["f0"])
+        uv = project(self.rig.projector, geo.points, self.rig.R, self.rig.T)
+        pw, ph = self.rig.projector.size
+        u, v = uv[..., 0], uv[..., 1]
+        lit = (~geo.shadowed) & (cos_l > 0) & (u >= -0.5) & (u <= pw - 0.5) & (v >= -0.5) & (v <= ph - 0.5)
+        lit = lit & torch.isfinite(u)
+        weight = cos_l * falloff * lit
+        shade_s = (mat["albedo"] + mat["specular"] * lobe) * weight
+        shade_d = (mat["coating"] + mat["coated_specular"] * lobe) * weight
+        ambient = torch.tensor([p.ambient for p in plans], device=dev)[:, None]
+        amb_s = ambient * (mat["albedo"] + 0.5 * mat["specular"] * mat["f0"])
+        amb_d = ambient * (mat["coating"] + 0.5 * mat["coated_specular"] * 0.04)
+
+        def img(t: Tensor) -> Tensor:
+            return t.reshape(B, H, W)
+
+        x_nan = img(torch.where(lit, u, torch.full_like(u, float("nan"))))
+        sigma = blur_sigma(x_nan, cam.defocus_px, cam.pixel_footprint)
+        emitted = emission(pattern_stack(torch.nan_to_num(x_nan, nan=0.0), sigma, self.layout, seq.period, seq.offset), cam)
+
+        nf = self.layout.frames
+        times = torch.tensor(cam.bracket, dtype=torch.float32)
+        nb = len(self.bracket_index)
+        bracket_frames = nf if bracket_full else nb
+        total = 2 * nf + len(cam.bracket) * bracket_frames
+        buffer = torch.empty(B, total, H, W, device=dev)
+        k = cam.sensitivity * cam.gain * cam.exposure
+        S_s, A_s = split_black(img(shade_s), img(amb_s), cam)
+        S_d, A_d = split_black(img(shade_d), img(amb_d), cam)
+        expose_into(buffer[:, :nf], S_s, A_s, emitted, k, cam)
+        expose_into(buffer[:, nf:2 * nf], S_d, A_d, emitted, k, cam)
+        sub = emitted if bracket_full else emitted[:, self.bracket_index.to(dev)]
+        for e, t_e in enumerate(cam.bracket):
+            a = 2 * nf + e * bracket_frames
+            expose_into(buffer[:, a:a + bracket_frames], S_s, A_s, sub, k * t_e, cam)
+        if cam.camera_blur_px > 0:
+            buffer = gaussian_blur(buffer, cam.camera_blur_px)
+        z = scratch = None
+        if noise:
+            z, scratch = self._scratch(buffer.shape)
+            for b, s in enumerate(scenes):
+                g = torch.Generator(device=dev).manual_seed(sample_seed(seed, s) ^ 0x5DEECE66D)
+                z[b].normal_(generator=g)
+        finish(buffer, z, cam.gain, cam, scratch)
+
+        out: dict[str, Tensor] = {}
+        for name, sl in self.layout.slices().items():
+            out[f"shiny/{name}"] = buffer[:, sl]
+            out[f"diffuse/{name}"] = buffer[:, nf + sl.start:nf + sl.stop]
+        E = len(cam.bracket)
+        br = buffer[:, 2 * nf:].reshape(B, E, bracket_frames, H, W)
+        if bracket_full:
+            for name, sl in self.layout.slices().items():
+                out[f"bracket_full/{name}"] = br[:, :, sl]
+            for name in seq.bracket_sequences:
+                out[f"bracket/{name}"] = br[:, :, self.layout.slices()[name]]
+        else:
+            for name, sl in self.bracket_slices.items():
+                out[f"bracket/{name}"] = br[:, :, sl]
+        out["bracket/times"] = (times * 1.0).expand(B, E).clone().to(dev)
+
+        mask = img(geo.ids > 0)
+        phase = img(torch.where(lit, u * (2 * math.pi / seq.period), torch.full_like(u, float("nan"))))
+        out["truth/phase"] = phase
+        out["truth/depth"] = img(geo.points[..., 2])
+        out["truth/mask"] = mask
+        out["truth/ids"] = img(geo.ids)
+        out["npr"] = self.npr(out[f"shiny/{seq.npr_sequence}"], mask)
+        out["family"] = torch.tensor([p.family for p in plans], device=dev)
+        out["index"] = torch.tensor(list(scenes), device=dev)
+        return out
+
+    def _scratch(self, shape: torch.Size) -> tuple[Tensor, Tensor]:
+        """Two reusable buffers of ``shape`` (noise draws, noise deviation), kept between calls."""
+        cached = getattr(self, "_scratch_buffers", None)
+        if cached is None or cached[0].shape != shape:
+            cached = (torch.empty(shape, device=self.device), torch.empty(shape, device=self.device))
+            self._scratch_buffers = cached
+        return cached
+
+    def npr(self, frames: Tensor, mask: Tensor) -> Tensor:
+        """Non-phase regions: foreground pixels whose shiny frames ``(B, N, H, W)`` give no valid phase.
+
+        Saturated (any frame >= 254/255), under-modulated (B < min_modulation
+        grey levels) or underexposed (brightest frame < camera.dark_level).
+        """
+        seq, cam = self.config.sequence, self.config.camera
+        sat = saturation_mask(frames)
+        weak = modulation(frames) * 255.0 < seq.min_modulation
+        dark = frames.amax(dim=-3) * 255.0 < cam.dark_level
+        return mask & (sat | weak | dark)

@@ -1,0 +1,94 @@
+"""Camera image formation: exposure, gain, projector response, noise, 8-bit quantisation, clipping.
+
+Per frame ``f`` and pixel (grey levels of the 8-bit camera)::
+
+    E_f   = black + (1 - black) * P_f ** gamma               projector output (black: DLP leakage)
+    I_f   = k_f * (S * E_f + ambient) + black_level          k_f = sensitivity * gain * exposure_f
+    noisy = I_f + sqrt((gain * read)^2 + gain * shot * I_f) * z,   z ~ N(0, 1)
+    out   = clip(round(noisy), 0, 255) / 255
+
+``S`` is the shading (radiance per unit projector intensity, 0 in shadow),
+``ambient`` the ambient radiance. Saturation is the clip at 255; dark,
+low-albedo regions fall into the read-noise floor and the quantisation step.
+The whole frame buffer of a sample is written in place with one normal draw
+(the sample's own generator), which is what keeps this stage at a few
+passes over memory.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from .config import CameraConfig
+
+__all__ = ["emission", "expose_into", "finish", "gaussian_blur", "split_black"]
+
+FULL_SCALE = 255.0
+
+
+def emission(patterns: Tensor, camera: CameraConfig) -> Tensor:
+    """The pattern-dependent part of the projector output, ``P ** gamma`` (any shape).
+
+    The projector's black level ``b`` enters through :func:`split_black`:
+    ``S * (b + (1 - b) P^gamma) = S (1 - b) P^gamma + S b``.
+    """
+    return patterns if camera.gamma == 1.0 else patterns.clamp(min=0.0) ** camera.gamma
+
+
+def split_black(shading: Tensor, ambient: Tensor, camera: CameraConfig) -> tuple[Tensor, Tensor]:
+    """``(shading', ambient')`` with the projector black level moved into the pattern-free term."""
+    b = camera.projector_black
+    return shading * (1.0 - b), ambient + shading * b
+
+
+def expose_into(out: Tensor, shading: Tensor, ambient: Tensor, emitted: Tensor, scale: float,
+                camera: CameraConfig) -> None:
+    """Write the noise-free signal of frames ``emitted (B, F, H, W)`` into ``out (B, F, H, W)``.
+
+    ``shading``, ``ambient``: ``(B, H, W)``; ``scale`` the grey levels per unit radiance.
+    """
+    s = (shading * scale).unsqueeze(1)
+    a = (ambient * scale + camera.black_level).unsqueeze(1)
+    torch.addcmul(a.expand_as(out), s.expand_as(out), emitted, out=out)
+
+
+def gaussian_blur(frames: Tensor, sigma: float) -> Tensor:
+    """Separable Gaussian blur of ``(B, F, H, W)`` frames (reflect padding); identity for sigma 0."""
+    if sigma <= 0:
+        return frames
+    radius = max(1, int(math.ceil(3 * sigma)))
+    t = torch.arange(-radius, radius + 1, device=frames.device, dtype=frames.dtype)
+    k = torch.exp(-0.5 * (t / sigma) ** 2)
+    k = k / k.sum()
+    B, Fr, H, W = frames.shape
+    x = frames.reshape(B * Fr, 1, H, W)
+    x = F.conv2d(F.pad(x, (radius, radius, 0, 0), mode="reflect"), k.view(1, 1, 1, -1))
+    x = F.conv2d(F.pad(x, (0, 0, radius, radius), mode="reflect"), k.view(1, 1, -1, 1))
+    return x.reshape(B, Fr, H, W)
+
+
+def finish(signal: Tensor, noise: Tensor | None, gain: float, camera: CameraConfig,
+           scratch: Tensor | None = None) -> Tensor:
+    """Noise, quantisation and clipping, in place: ``signal (B, F, H, W)`` grey levels -> [0, 1].
+
+    Args:
+        signal: noise-free grey levels (overwritten and returned).
+        noise: standard normal draws of the same shape, or None for a noise-free capture.
+        gain: the camera gain (scales read and shot noise).
+        camera: the read / shot noise settings.
+        scratch: optional buffer of the signal's shape for the noise deviation
+            (reusing one saves the page faults of a fresh 20 MB tensor per sample).
+    """
+    if noise is not None:
+        shot, read = gain * camera.shot_noise, gain * camera.read_noise
+        if shot > 0:
+            # sigma = sqrt(read^2 + shot * I) = sqrt(shot) * sqrt(I + read^2 / shot)
+            sigma = torch.add(signal, read * read / shot, out=scratch) if scratch is not None else signal + read * read / shot
+            signal.addcmul_(sigma.sqrt_(), noise, value=math.sqrt(shot))
+        else:
+            signal.add_(noise, alpha=read)
+    return signal.round_().clamp_(0.0, FULL_SCALE).mul_(1.0 / FULL_SCALE)
