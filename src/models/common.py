@@ -70,8 +70,10 @@ def net_config(net: Any, channels: int, phase_input: str) -> dict:
     if "phase_input" in config:
         if config["phase_input"] != phase_input:
             raise ValueError(f"net.phase_input={config['phase_input']!r} but the module's phase_input={phase_input!r}")
-    elif phase_input != "never" or _takes(config, "phase_input"):
+    elif _takes(config, "phase_input"):
         config["phase_input"] = phase_input
+    elif phase_input != "never":
+        raise ValueError(f"net {config.get('_target_')} takes no phase input: set phase_input: never (got {phase_input!r})")
     return config
 
 
@@ -85,12 +87,7 @@ def _takes(config: Mapping, argument: str) -> bool:
 
 
 def build_net(config: Mapping, phase_input: str) -> nn.Module:
-    try:
-        net = build(config, "net")
-    except TypeError as error:
-        if "phase_input" in str(error):
-            raise ValueError(f"net {config['_target_']} takes no phase input: set phase_input: never ({error})") from error
-        raise
+    net = build(config, "net")
     found = getattr(net, "phase_input", "never")
     if found != phase_input:
         raise ValueError(f"net {config['_target_']} has phase_input={found!r}, the module {phase_input!r}")
