@@ -192,15 +192,18 @@ def opencv_gray_sample(scan: dict, pixels: int, seed: int = 0):
 
 
 # ----------------------------------------------------------------------------- timing
-def timed(fn, repeat: int) -> tuple[float, float]:
+def timed(fn, repeat: int) -> tuple[float, float, float]:
+    """(min wall ms, median wall ms, min process CPU ms): CPU time is what a shared,
+    loaded machine distorts least."""
     fn()  # warm-up
-    times = []
+    walls, cpus = [], []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         fn()
-        times.append(time.perf_counter() - t0)
-    times.sort()
-    return times[0] * 1e3, times[len(times) // 2] * 1e3
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+    walls.sort()
+    return walls[0] * 1e3, walls[len(walls) // 2] * 1e3, min(cpus) * 1e3
 
 
 def main() -> None:
@@ -263,7 +266,7 @@ def main() -> None:
         if args.opencv_pixels:
             per_px, acc, count = opencv_gray_sample(scan, args.opencv_pixels)
             full = per_px * CAMERA[0] * CAMERA[1] * 1e3
-            rows.append((f"(c) OpenCV GrayCodePattern.getProjPixel ({count} images), extrapolated", "1624x1240", full, full))
+            rows.append((f"(c) OpenCV GrayCodePattern.getProjPixel ({count} images), extrapolated", "1624x1240", full, full, full))
             notes.append(
                 f"getProjPixel: {per_px * 1e6:.1f} us/pixel over {args.opencv_pixels} pixels "
                 f"({acc:.1%} exact column+row), x {CAMERA[0] * CAMERA[1]} pixels"
@@ -272,10 +275,10 @@ def main() -> None:
         notes.append("OpenCV-contrib not installed: (c) skipped")
 
     table = Table(title=f"Decoding one scan on the CPU ({platform.processor() or platform.machine()}, {os.cpu_count()} cores)")
-    for col in ("implementation", "image", "min ms", "median ms", "x vs (a) uint8"):
+    for col in ("implementation", "image", "wall min ms", "wall median ms", "CPU min ms", "wall min / (a)"):
         table.add_column(col, justify="left" if col in ("implementation", "image") else "right")
-    for name, size, tmin, tmed in rows:
-        table.add_row(name, size, f"{tmin:.1f}", f"{tmed:.1f}", f"{tmin / ours_t:.1f}")
+    for name, size, tmin, tmed, tcpu in rows:
+        table.add_row(name, size, f"{tmin:.1f}", f"{tmed:.1f}", f"{tcpu:.1f}", f"{tmin / ours_t:.1f}")
     console.print(table)
     console.print(f"(b) / (a): {numpy_t[0] / ours_t:.1f}x faster than the numpy reference (min vs min)")
     for note in notes:

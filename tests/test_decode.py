@@ -362,3 +362,56 @@ def test_cuda_matches_cpu():
     gpu = decode_sequence(cap["ps"].cuda(), cap["gray"].cuda(), period=16.0, complementary=cap["comp"].cuda())
     assert torch.equal(gpu.order.cpu(), cpu.order)
     torch.testing.assert_close(gpu.phase.cpu(), cpu.phase, atol=1e-4, rtol=0, equal_nan=True)
+
+
+# ----------------------------------------------------------------------------- noisy data vs references
+def np_decode_reference(ps, gray, comp, min_modulation=1.5):
+    """Plain numpy decoding of uint8 captures in grey levels (SCAN_FORMAT, background threshold)."""
+    frames = ps.astype(np.float64)
+    n = frames.shape[0]
+    d = 2 * np.pi * np.arange(n) / n
+    s = np.round(np.tensordot(np.sin(d), frames, axes=1), 9)
+    c = np.round(np.tensordot(np.cos(d), frames, axes=1), 9)
+    wrapped = np.mod(np.arctan2(-s, c), 2 * np.pi)
+    mod = 2.0 / n * np.sqrt(s**2 + c**2)
+    bg = frames.mean(axis=0)
+    g = (gray > bg).astype(np.int64)
+    k = np.zeros_like(g[0])
+    b = np.zeros_like(g[0])
+    for plane in g:
+        b = b ^ plane
+        k = 2 * k + b
+    m = 2 * k + (b ^ (comp[0] > bg))
+    k2 = (m + 1) // 2
+    order = np.where(wrapped < np.pi / 2, k2, np.where(wrapped > 3 * np.pi / 2, k2 - 1, k))
+    valid = (mod >= min_modulation) & ~(ps >= 254).any(axis=0)
+    return wrapped + 2 * np.pi * order, order, valid
+
+
+@pytest.mark.parametrize("bits", [5, 8])
+def test_noisy_uint8_scan_matches_numpy_reference_and_public_pieces(bits):
+    gen = torch.Generator().manual_seed(bits)
+    period = 6.0
+    x = torch.rand(1, 48, 64, generator=gen, dtype=torch.float64) * period * 2**bits
+    gain = 0.05 + 0.6 * torch.rand(1, 48, 64, generator=gen, dtype=torch.float64)
+
+    def capture(p):
+        noisy = (0.1 + gain[:, None] * p) * 255 + 3.0 * torch.randn(p.shape, generator=gen, dtype=torch.float64)
+        return noisy.round().clamp(0, 255).to(torch.uint8)
+
+    ps = capture(phase_shift_intensity(x, 4, period))
+    ps[0, 1, :4, :4] = 255  # a saturated corner
+    gray = capture(gray_code_intensity(x, bits, period))
+    comp = capture(complementary_intensity(x, bits, period)[:, None])
+    res = decode_sequence(ps, gray, period=period, complementary=comp)
+    ref_phase, ref_order, ref_valid = np_decode_reference(ps[0].numpy(), gray[0].numpy(), comp[0].numpy())
+    assert torch.equal(res.valid[0], torch.from_numpy(ref_valid))
+    assert 0.2 < res.valid.float().mean() < 1.0  # the mask does work here
+    assert torch.equal(res.order[0], torch.from_numpy(ref_order))
+    v = res.valid[0].numpy()
+    np.testing.assert_allclose(res.phase[0].numpy()[v], ref_phase[v], atol=1e-4, rtol=1e-6)
+    # The fused decode_sequence path equals the public building blocks.
+    bits_planes = gray_bits(gray, gray_threshold("background", background=background(ps)))
+    comp_bit = gray_bits(comp, gray_threshold("background", background=background(ps)))[:, 0]
+    composed = absolute_phase(wrapped_phase(ps), fringe_order(bits_planes), complementary_order(bits_planes, comp_bit))
+    torch.testing.assert_close(res.phase, composed.masked_fill(~res.valid, float("nan")), equal_nan=True, atol=1e-4, rtol=1e-6)

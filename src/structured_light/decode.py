@@ -89,18 +89,17 @@ def to_intensity(t: Tensor) -> Tensor:
 
 
 def _step_weights(steps: int, offset: float, dtype: torch.dtype, device: torch.device) -> Tensor:
-    """``(3, N)`` rows giving ``[sum I, -(N/2) B cos(phi), -(N/2) B sin(phi)]`` in one product.
+    """``(3, N)`` rows giving ``[sum I, (N/2) B cos(phi), (N/2) B sin(phi)]`` in one product.
 
     ``phi`` is the phase with the pattern ``offset`` removed: rotating the (cos, sin) rows by
-    ``-offset`` costs nothing per pixel. The rows are negated so that
-    ``atan2(row2, row1) + pi`` lands in ``[0, 2*pi]`` without a remainder pass. They are
-    computed in float64 and snapped to exact 0/+-1 where they are (N = 4, offset 0 or -pi:
-    plain differences ``I0 - I2``), so integer frames give exact sums.
+    ``-offset`` costs nothing per pixel. The rows are computed in float64 and snapped to
+    exact 0/+-1 where they are (N = 4, offset 0 or -pi: plain differences ``I0 - I2``), so
+    integer frames give exact sums.
     """
     d = torch.arange(steps, dtype=torch.float64) * (TWO_PI / steps)
     cos_row, sin_row = torch.cos(d), -torch.sin(d)  # sum I*cos d = (N/2) B cos(psi), psi = phi + offset
     co, so = math.cos(offset), math.sin(offset)
-    w = torch.stack([torch.ones_like(d), -(co * cos_row + so * sin_row), -(co * sin_row - so * cos_row)])
+    w = torch.stack([torch.ones_like(d), co * cos_row + so * sin_row, co * sin_row - so * cos_row])
     w = torch.where((w - w.round()).abs() < 1e-12, w.round(), w)
     return w.to(dtype=dtype, device=device)
 
@@ -117,6 +116,10 @@ def _raw_terms(frames: Tensor, offset: float = 0.0) -> _Terms:
     dtype = _work_dtype(frames)
     flat = frames.reshape(-1, steps, h * w).to(dtype)
     sums = torch.matmul(_step_weights(steps, offset, dtype, frames.device), flat)  # (b, 3, h*w)
+    # Negate in place so that atan2(-s, -c) + pi lands in [0, 2*pi] without a remainder
+    # pass; negation (unlike weights of the other sign) keeps s = +0 -> -0, so an exact
+    # phi = 0 (I1 == I3 for N = 4) stays 0 instead of becoming 2*pi.
+    sums[:, 1:].neg_()
     sums = sums.reshape(*frames.shape[:-3], 3, h, w)
     return _Terms(sums[..., 0, :, :], sums[..., 1, :, :], sums[..., 2, :, :])
 
@@ -241,30 +244,22 @@ class SaturationAwareFit(NamedTuple):
     n_used: Tensor
 
 
-def saturation_aware_fit(frames: Tensor, level: float = 254.0 / 255.0, offset: float = 0.0) -> SaturationAwareFit:
-    """Fit ``I_i = A + u cos d_i + v sin'(d_i)`` to the unsaturated frames of every pixel.
+def _least_squares_phase(values: Tensor, keep: Tensor, offset: float) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Closed-form weighted N-step fit of pixels ``values``/``keep`` ``(..., N, P)``.
 
-    With 0/1 weights ``w_i`` (frame below ``level``) the normal equations are a 3x3 system
-    per pixel in ``p = [A, B cos(phi), B sin(phi)]`` with rows ``r_i = [1, cos d_i, -sin d_i]``;
-    it is solved in closed form (adjugate), vectorised over pixels and differentiable.
-    Any 3 distinct phase steps make it non-singular. With no saturated frame it reduces to
-    the standard N-step formulas.
+    Returns ``(phase, modulation, background, ok)``, each ``(..., P)``, in ``values``' units;
+    NaN where fewer than 3 frames are kept.
     """
-    _check_frames(frames)
-    steps, h, w = frames.shape[-3:]
-    dtype = _work_dtype(frames)
-    keep = ~_frame_saturation(frames, level)  # (..., N, H, W)
-    weight = keep.to(dtype)
+    steps = values.shape[-2]
     d = torch.arange(steps, dtype=torch.float64) * (TWO_PI / steps)
-    rows = torch.stack([torch.ones_like(d), torch.cos(d), -torch.sin(d)]).to(dtype=dtype, device=frames.device)
+    rows = torch.stack([torch.ones_like(d), torch.cos(d), -torch.sin(d)]).to(dtype=values.dtype, device=values.device)
     # Normal matrix entries sum_i w_i r_a r_b for (a, b) in the upper triangle.
     pairs = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]
     outer = torch.stack([rows[a] * rows[b] for a, b in pairs])  # (6, N)
-    lead = frames.shape[:-3]
-    flat_w = weight.reshape(-1, steps, h * w)
-    m = torch.matmul(outer, flat_w).reshape(*lead, 6, h, w)
-    q = torch.matmul(rows, (to_intensity(frames) * weight).reshape(-1, steps, h * w)).reshape(*lead, 3, h, w)
-    m00, m01, m02, m11, m12, m22 = m.unbind(-3)
+    weight = keep.to(values.dtype)
+    # (..., 6, P) and (..., 3, P): every per-pixel quantity below is a contiguous row.
+    m00, m01, m02, m11, m12, m22 = (outer @ weight).unbind(-2)
+    q0, q1, q2 = (rows @ (values * weight)).unbind(-2)
     a00 = m11 * m22 - m12 * m12
     a01 = m02 * m12 - m01 * m22
     a02 = m01 * m12 - m02 * m11
@@ -272,11 +267,9 @@ def saturation_aware_fit(frames: Tensor, level: float = 254.0 / 255.0, offset: f
     a12 = m01 * m02 - m00 * m12
     a22 = m00 * m11 - m01 * m01
     det = m00 * a00 + m01 * a01 + m02 * a02
-    n_used = keep.sum(dim=-3)
-    ok = n_used >= 3
+    ok = keep.sum(dim=-2) >= 3
     # Keep the unused branch finite so gradients through torch.where stay finite.
     inv_det = 1.0 / torch.where(ok, det, torch.ones_like(det))
-    q0, q1, q2 = q.unbind(-3)
     bg = (a00 * q0 + a01 * q1 + a02 * q2) * inv_det
     u = (a01 * q0 + a11 * q1 + a12 * q2) * inv_det
     v = (a02 * q0 + a12 * q1 + a22 * q2) * inv_det
@@ -284,12 +277,64 @@ def saturation_aware_fit(frames: Tensor, level: float = 254.0 / 255.0, offset: f
     if offset:
         phase = phase - offset
     nan = torch.full_like(bg, float("nan"))
-    return SaturationAwareFit(
-        phase=torch.where(ok, _wrap(phase), nan),
-        modulation=torch.where(ok, torch.hypot(u, v), nan),
-        background=torch.where(ok, bg, nan),
-        n_used=n_used,
+    return (
+        torch.where(ok, _wrap(phase), nan),
+        torch.where(ok, torch.hypot(u, v), nan),
+        torch.where(ok, bg, nan),
+        ok,
     )
+
+
+def _saturation_aware(frames: Tensor, level: float, offset: float) -> tuple[SaturationAwareFit, _Terms]:
+    """The fit in the frames' raw units, plus the plain N-step sums (for the background)."""
+    steps, h, w = frames.shape[-3:]
+    keep = ~_frame_saturation(frames, level)  # (..., N, H, W)
+    n_used = keep.sum(dim=-3)
+    terms = _raw_terms(frames, offset)
+    lost = (n_used < steps).reshape(-1, h * w)
+    n_lost = int(lost.sum())
+    flat = frames.reshape(-1, steps, h * w)
+    if n_lost > lost.numel() // 4:
+        # Mostly saturated: fitting every pixel beats gathering and scattering the subset.
+        fitted = _least_squares_phase(flat.to(_work_dtype(frames)), keep.reshape(-1, steps, h * w), offset)
+        phase, mod, bg = (t.reshape(n_used.shape) for t in fitted[:3])
+        return SaturationAwareFit(phase, mod, bg, n_used), terms
+    phase = _wrapped_from_terms(terms)
+    mod = _modulation_from_terms(terms, steps)
+    bg = terms.total / steps
+    if n_lost:
+        # Only pixels that lost frames need the per-pixel 3x3 least squares.
+        b_idx, p_idx = lost.nonzero(as_tuple=True)
+        values = flat[b_idx, :, p_idx].T.to(_work_dtype(frames))  # (N, M)
+        kept = keep.reshape(-1, steps, h * w)[b_idx, :, p_idx].T
+        fitted = _least_squares_phase(values, kept, offset)
+        outputs = []
+        for full, sub in zip((phase, mod, bg), fitted[:3]):
+            full = full.reshape(-1, h * w)
+            if _tracks_grad(full) or sub.requires_grad:
+                full = full.index_put((b_idx, p_idx), sub)
+            else:
+                full.index_put_((b_idx, p_idx), sub)
+            outputs.append(full.reshape(n_used.shape))
+        phase, mod, bg = outputs
+    return SaturationAwareFit(phase, mod, bg, n_used), terms
+
+
+def saturation_aware_fit(frames: Tensor, level: float = 254.0 / 255.0, offset: float = 0.0) -> SaturationAwareFit:
+    """Fit ``I_i = A + B cos(phi + offset + d_i)`` to the unsaturated frames of every pixel.
+
+    With 0/1 weights ``w_i`` (frame below ``level``) the normal equations are a 3x3 system
+    per pixel in ``p = [A, B cos(phi), B sin(phi)]`` with rows ``r_i = [1, cos d_i, -sin d_i]``;
+    it is solved in closed form (adjugate), vectorised, differentiable, and only for the
+    pixels that lost a frame (the others get the identical plain N-step result). Any 3
+    distinct phase steps make it non-singular.
+    """
+    _check_frames(frames)
+    fit, _ = _saturation_aware(frames, level, offset)
+    scale = 1.0 / raw_full_scale(frames)
+    if scale == 1.0:
+        return fit
+    return fit._replace(modulation=fit.modulation * scale, background=fit.background * scale)
 
 
 def saturation_aware_phase(
@@ -602,11 +647,12 @@ def decode_sequence(
 
     n_used = None
     if saturation_aware:
-        fit = saturation_aware_fit(ps_frames, saturation_level, offset)
-        wrapped, mod, bg, n_used = fit
+        fit, terms = _saturation_aware(ps_frames, saturation_level, offset)
+        wrapped, mod, bg, n_used = fit  # raw units
+        bg = bg / raw_scale if raw_scale != 1.0 else bg
         # The Gray images clip where the fringes did, so threshold them against the mean of
         # the captured (clipped) frames, not the fitted background, which may exceed 1.
-        bg_raw = ps_frames.sum(dim=-3, dtype=_work_dtype(ps_frames)) / steps
+        bg_raw = terms.total / steps
     else:
         terms = _raw_terms(ps_frames, offset)
         wrapped = _wrapped_from_terms(terms)
@@ -633,15 +679,17 @@ def decode_sequence(
         order = _gray_to_binary(_pack_gray(bits), bits.shape[-3])
     phase = torch.add(wrapped, order.to(wrapped.dtype), alpha=TWO_PI)
 
-    if ps_frames.is_floating_point() or saturation_aware:
-        valid = valid_mask(mod, min_modulation, full_scale, None if saturation_aware else saturated)
-    else:
-        # Integer frames: threshold in their own grey levels, where B = 1.5 is an exact tie
-        # (sqrt(9) / 2), not a rounding accident; the modulation is finite, skip isfinite.
-        valid = (mod >= min_modulation * raw_scale / full_scale).logical_and_(saturated.logical_not())
-        mod = mod.mul_(1.0 / raw_scale) if not _tracks_grad(mod) else mod / raw_scale
-    if n_used is not None:
+    # Threshold in the frames' own units: for integer frames B = 1.5 grey levels is then an
+    # exact tie (sqrt(9) / 2), not a rounding accident.
+    valid = mod >= min_modulation * raw_scale / full_scale
+    if ps_frames.is_floating_point():
+        valid &= torch.isfinite(mod)
+    if saturation_aware:
         valid &= n_used >= 3
+    else:
+        valid &= saturated.logical_not()
+    if raw_scale != 1.0:
+        mod = mod / raw_scale if _tracks_grad(mod) else mod.mul_(1.0 / raw_scale)
     phase.masked_fill_(valid.logical_not(), float("nan"))
     return DecodeResult(
         phase=phase,
