@@ -415,3 +415,21 @@ def test_noisy_uint8_scan_matches_numpy_reference_and_public_pieces(bits):
     comp_bit = gray_bits(comp, gray_threshold("background", background=background(ps)))[:, 0]
     composed = absolute_phase(wrapped_phase(ps), fringe_order(bits_planes), complementary_order(bits_planes, comp_bit))
     torch.testing.assert_close(res.phase, composed.masked_fill(~res.valid, float("nan")), equal_nan=True, atol=1e-4, rtol=1e-6)
+
+
+def test_background_frames_threshold_the_gray_code():
+    """SCAN_FORMAT: the Gray code is read against the first sequence's background."""
+    period, bits = 8.0, 4
+    x = coordinate_map(period, bits, 10, 12, seed=5)
+    first = render(x, 4, period, bits)
+    # A dim 3-step sequence whose own background (0.05 + 0.15/2) sits below every Gray image.
+    dim = 0.05 + 0.15 * phase_shift_intensity(x, 3, period)
+    own = decode_sequence(dim, first["gray"], period=period, complementary=first["comp"])
+    assert not torch.allclose(own.phase, TWO_PI * x / period, atol=1e-4)
+    fixed = decode_sequence(dim, first["gray"], period=period, complementary=first["comp"], background_frames=first["ps"])
+    torch.testing.assert_close(fixed.phase, TWO_PI * x / period, atol=1e-4, rtol=0)
+    q = lambda t: (t * 255).round().to(torch.uint8)  # noqa: E731
+    fixed8 = decode_sequence(q(dim), q(first["gray"]), period=period, complementary=q(first["comp"]), background_frames=q(first["ps"]))
+    torch.testing.assert_close(fixed8.phase.double(), TWO_PI * x / period, atol=0.03, rtol=0)
+    with pytest.raises(ValueError, match="background_frames"):
+        decode_sequence(dim, first["gray"], period=period, background_frames=first["ps"][..., :5])

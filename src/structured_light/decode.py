@@ -611,6 +611,7 @@ def decode_sequence(
     saturation_aware: bool = False,
     saturation_level: float = 254.0 / 255.0,
     coded_width: int | None = None,
+    background_frames: Tensor | None = None,
 ) -> DecodeResult:
     """Decode one phase-shift sequence with its Gray code into absolute phase.
 
@@ -629,6 +630,9 @@ def decode_sequence(
         saturation_level: frames at or above this (image units) count as saturated.
         coded_width: projector pixels along the coded axis; when given, checks that the
             Gray code has enough bits (:func:`check_gray_capacity`).
+        background_frames: phase-shift frames ``(B, N', H, W)`` whose background thresholds
+            the Gray code in ``"background"`` mode; SCAN_FORMAT says the *first* sequence's,
+            so pass it when decoding another one. Default: ``ps_frames``.
     """
     _check_frames(ps_frames, "ps_frames")
     _check_tensor(gray, "gray", 3, "Gray-code images (B, bits, H, W)")
@@ -662,12 +666,22 @@ def decode_sequence(
     saturated = saturation_mask(ps_frames, saturation_level)
 
     mode = _resolve_mode(threshold, inverse, white, black)
-    if mode == "background" and not gray.is_floating_point() and gray.dtype == ps_frames.dtype:
+    bg_frames = ps_frames
+    if mode == "background" and background_frames is not None:
+        bg_frames = _check_frames(background_frames, "background_frames")
+        if bg_frames.shape[:-3] != ps_frames.shape[:-3] or bg_frames.shape[-2:] != ps_frames.shape[-2:]:
+            raise ValueError(
+                f"background_frames: expected (B, N', H, W) matching ps_frames {tuple(ps_frames.shape)}, "
+                f"got {tuple(bg_frames.shape)}"
+            )
+        bg_raw = bg_frames.sum(dim=-3, dtype=_work_dtype(bg_frames)) / bg_frames.shape[-3]
+    if mode == "background" and not gray.is_floating_point() and gray.dtype == bg_frames.dtype:
         # Same integer units: compare against floor(total / N) (the cast truncates; A >= 0),
         # exact, and no float copy of the Gray images.
         reference = bg_raw.to(gray.dtype).unsqueeze(-3)
     else:
-        reference = gray_threshold(mode, inverse=inverse, white=white, black=black, background=bg_raw / raw_scale)
+        background_map = bg_raw / raw_full_scale(bg_frames)
+        reference = gray_threshold(mode, inverse=inverse, white=white, black=black, background=background_map)
     bits = gray_bits(gray, reference)
     if complementary is not None:
         comp = _stack_dims(complementary, gray, "complementary")
