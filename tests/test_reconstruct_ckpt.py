@@ -1,0 +1,136 @@
+"""End to end: reconstruct with a restoration checkpoint (python -m src.reconstruct ... ckpt=PATH).
+
+No committed fixture checkpoint exists, so the test trains one itself: a small
+MA-FusionNet (frames = N, 100 Lightning steps on 48 analytic toy scenes with
+specular highlights, ~15 s on one CPU thread), saved by Lightning's
+``Trainer.save_checkpoint``. Shiny test scenes are exported as scan folders
+(io.write_scan, with truth) and reconstructed with and without the checkpoint.
+"""
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from plyfile import PlyData
+
+from src.reconstruct import ReconstructError, load_config, run
+from src.structured_light.io import PhaseShiftSpec, Projector, Scan, read_scan, write_scan
+from tests.test_restorer import make_checkpoint
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLE = ROOT / "data" / "examples" / "shiny_bump"  # 320x256, calibrated, truth, ps4 + ps3, period 40
+PERIOD = 16.0
+SMALL_NET = dict(_target_="src.models.components.mafusionnet.MAFusionNet", stem_width=8, phase_width=4,
+                 widths=[12, 16, 24, 32, 32], depths=[1, 1, 1, 1], heads=[1, 1, 1, 1], mlp_ratio=1.0)
+
+
+@pytest.fixture(scope="module")
+def trained_ckpt(tmp_path_factory):
+    """A restoration checkpoint trained briefly on toy shiny/matte pairs (ps4)."""
+    import lightning as L
+
+    from src.models.restoration_module import RestorationModule
+    from src.models.toy_fringes import toy_batch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        L.seed_everything(0, verbose=False)
+        data = toy_batch(48, 64, (4,), PERIOD, 5, seed=1)
+        samples = [{k: data[k][i] for k in ("shiny/ps4", "diffuse/ps4", "npr")} for i in range(48)]
+        loader = torch.utils.data.DataLoader(samples, batch_size=8, shuffle=True)
+        module = RestorationModule(
+            net=SMALL_NET, sequence="ps4", frames="N", phase_input="never", period=PERIOD, crop_size=64,
+            evaluate_capture=False, loss={"mse": 1.0, "ssim": 0.0, "grad": 0.0}, scheduler=None,
+            optimizer={"_target_": "torch.optim.Adam", "_partial_": True, "lr": 3e-3})
+        trainer = L.Trainer(max_steps=100, logger=False, enable_checkpointing=False, accelerator="cpu",
+                            enable_progress_bar=False, enable_model_summary=False, limit_val_batches=0,
+                            num_sanity_val_steps=0)
+        trainer.fit(module, loader)
+        path = tmp_path_factory.mktemp("ckpt") / "toy_ps4.ckpt"
+        trainer.save_checkpoint(path)
+    finally:
+        torch.set_num_threads(threads)
+    return path
+
+
+def toy_scan(index: int, size: int = 96, bit_depth: int = 8) -> Scan:
+    """A shiny toy test scene (not in the training seeds) as a scan with truth."""
+    from src.models.toy_fringes import toy_batch
+
+    d = {k: v[0] for k, v in toy_batch(1, size, (4,), PERIOD, 5, seed=1000 + index).items()}
+    return Scan(phase_shift={"ps4": d["shiny/ps4"]}, gray=d["shiny/gray"], gray_inverse=d["shiny/gray_inverse"],
+                complementary=d["shiny/complementary"][0],
+                projector=Projector(width=2 * size, height=2 * size, axis="x"),
+                sequences={"ps4": PhaseShiftSpec(period=PERIOD)}, bit_depth=bit_depth,
+                truth={"phase": d["truth/phase"].numpy(), "mask": d["truth/mask"].numpy()})
+
+
+@pytest.fixture(scope="module")
+def scans(tmp_path_factory):
+    root = tmp_path_factory.mktemp("scans")
+    return [write_scan(root / f"toy_{i}", toy_scan(i)) for i in range(2)]
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def test_checkpoint_raises_coverage_over_classic_decoding(trained_ckpt, scans, tmp_path):
+    for k, scan_dir in enumerate(scans):
+        classic = run(load_config(scan=str(scan_dir), out=str(tmp_path / f"classic_{k}")))["evaluation"]
+        out = tmp_path / f"model_{k}"
+        model = run(load_config(scan=str(scan_dir), out=str(out), ckpt=str(trained_ckpt)))["evaluation"]
+        assert model["reference"] == classic["reference"] == "truth"
+        # more points, and more *correct* points (within 0.1 rad of the truth)
+        assert model["coverage"] > classic["coverage"] + 0.05, (model, classic)
+        assert model["accurate_coverage"] > classic["accurate_coverage"] + 0.02, (model, classic)
+        # restored copies of every input fringe, same names, and a confidence map
+        scan = read_scan(scan_dir)
+        names = scan.sequences["ps4"].files
+        assert sorted(p.name for p in (out / "restored").iterdir()) == sorted(names)
+        conf = np.load(out / "confidence.npy")
+        assert conf.shape == scan.image_size and conf.min() >= 0 and conf.max() <= 1
+        n_clipped = (scan.phase_shift["ps4"] >= 254 / 255).sum(0).numpy()
+        clipped = (n_clipped >= 2) & scan.truth["mask"]  # classic 4-step cannot measure these
+        clean = (n_clipped == 0) & scan.truth["mask"]
+        assert clipped.sum() > 50
+        # a metrologist sees where the network replaced the measurement
+        assert np.median(conf[clipped]) > 0.3 and np.median(conf[clean]) < 0.1, \
+            (np.median(conf[clipped]), np.median(conf[clean]))
+
+
+def test_points_carry_confidence(tmp_path):
+    """On a calibrated scan the point cloud carries the confidence per point."""
+    ckpt = make_checkpoint(tmp_path / "p40.ckpt", sequence="ps4", period=40.0)  # untrained: fills clipped pixels
+    out = tmp_path / "bump"
+    summary = run(load_config(scan=str(EXAMPLE), out=str(out), ckpt=str(ckpt)))
+    vertex = PlyData.read(str(out / "points.ply"))["vertex"]
+    assert {"x", "y", "z", "confidence"} <= {p.name for p in vertex.properties}
+    assert len(vertex["confidence"]) == summary["counts"]["points"]
+    conf = np.load(out / "confidence.npy")
+    from PIL import Image
+    valid = np.asarray(Image.open(out / "valid.png")) > 0
+    np.testing.assert_allclose(vertex["confidence"], conf[valid], atol=1e-6)
+    assert (vertex["confidence"] > 0.99).any() and (vertex["confidence"] < 0.01).any()
+
+
+def test_bad_inputs_give_clear_errors(trained_ckpt, scans, tmp_path):
+    seg = make_checkpoint(tmp_path / "seg.ckpt", kind="segmenter")
+    with pytest.raises(ReconstructError, match="model_kind is 'segmenter'"):
+        run(load_config(scan=str(scans[0]), out=str(tmp_path / "a"), ckpt=str(seg)))
+    # the example scan's ps3 sequence: other steps; its ps4: other fringe period
+    with pytest.raises(ReconstructError, match=r"'ps3' has 3 steps"):
+        run(load_config(scan=str(EXAMPLE), out=str(tmp_path / "b"), ckpt=str(trained_ckpt), sequence="ps3"))
+    with pytest.raises(ReconstructError, match="period 40 px"):
+        run(load_config(scan=str(EXAMPLE), out=str(tmp_path / "c"), ckpt=str(trained_ckpt)))
+    deep = write_scan(tmp_path / "deep", toy_scan(0, bit_depth=16))
+    with pytest.raises(ReconstructError, match="scan images are 16-bit"):
+        run(load_config(scan=str(deep), out=str(tmp_path / "d"), ckpt=str(trained_ckpt)))
+    with pytest.raises(ReconstructError, match="not found"):
+        run(load_config(scan=str(scans[0]), out=str(tmp_path / "e"), ckpt=str(tmp_path / "none.ckpt")))
+    assert not any((tmp_path / n).exists() for n in "abcde")
