@@ -63,7 +63,7 @@ def check_checkpoint(path: Path, kind: str) -> dict:
 
 @pytest.mark.parametrize(
     "name", ["mafusionnet_tiny", "mafusionnet_paper", "mafusionnet_lite", "mafusionnet_no_dc", "mafusionnet_no_rama",
-             "mafusionnet_no_dc_rama", "unet", "dcmcnet", "gan", "segmenter"],
+             "mafusionnet_no_dc_rama", "unet", "dcmcnet", "gan", "segmenter", "unet_tiny", "dcmcnet_tiny", "gan_tiny"],
 )
 def test_model_configs_instantiate(name):
     with initialize_config_dir(config_dir=CONF, version_base="1.3"):

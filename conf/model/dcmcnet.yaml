@@ -5,7 +5,7 @@ defaults:
 phase_input: never
 net:
   _target_: src.models.components.dcmcnet.DcMcNet
-  widths: [32, 64, 128, 256, 320]
+  widths: [16, 32, 64, 128, 256]   # MA-FusionNet paper preset's pyramid (stem 16 at full res, then 32..256)
   blocks: 2
   dilations: [2, 4]
   output: residual

@@ -11,7 +11,7 @@ optimizer:
   betas: [0.5, 0.999]
 net:
   _target_: src.models.components.unet.UNet
-  widths: [32, 64, 128, 256, 320]
+  widths: [16, 32, 64, 128, 256]
   output: residual
   dropout: 0.5
 discriminator:

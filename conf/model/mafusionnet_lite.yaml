@@ -5,9 +5,9 @@ defaults:
   - _self_
 
 net:
-  stem_width: 12
-  phase_width: 6
-  widths: [24, 48, 96, 224, 320]
+  stem_width: 8
+  phase_width: 4
+  widths: [24, 48, 96, 192, 256]
   depths: [1, 1, 2, 1]
   mlp_ratio: 2.0
   rama_stages: [4, 5]

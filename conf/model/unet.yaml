@@ -5,5 +5,5 @@ defaults:
 phase_input: never
 net:
   _target_: src.models.components.unet.UNet
-  widths: [32, 64, 128, 256, 320]
+  widths: [16, 32, 64, 128, 256]   # same pyramid as mafusionnet_paper / dcmcnet
   output: residual

@@ -180,6 +180,9 @@ class RestorationModule(L.LightningModule):
     def setup(self, stage: str | None = None) -> None:
         if self.rig is None:
             self.rig = datamodule_attr(self, "rig")
+        if self.hparams.period is None and datamodule_attr(self, "period") is not None:
+            # Record it: the checkpoint then tells the restorer which fringe period it was trained on.
+            self.hparams.period = float(datamodule_attr(self, "period"))
         if stage in (None, "fit", "validate", "test") and not self.evaluators:
             names = ["restored"] + (["capture"] if self.hparams.evaluate_capture else [])
             for name in names:
