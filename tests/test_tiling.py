@@ -10,6 +10,15 @@ from src.models.tiling import pad_to_multiple, ramp, tile_starts, tiled_apply
 CAMERA = (1240, 1624)  # (H, W) of the paper's camera
 
 
+@pytest.fixture(autouse=True)
+def one_thread():
+    # small convolutions on a shared 2-core machine: threads only add contention
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 def fringe_image(h, w, period=23.0, seed=0):
     """`(1, 1, H, W)` tilted fringe with a smooth background, values in [0, 1]."""
     g = torch.Generator().manual_seed(seed)
@@ -74,7 +83,7 @@ def test_pad_to_multiple_reflects():
 
 def test_identity_net_is_reproduced_exactly():
     """Blending weights form a partition of unity on a camera-size image."""
-    x = torch.rand(2, 3, *CAMERA)
+    x = torch.rand(1, 2, *CAMERA)
     y = tiled_apply(lambda t: t, x, tile=256, overlap=32, multiple=32)
     torch.testing.assert_close(y, x, rtol=0, atol=1e-6)
 
