@@ -49,7 +49,7 @@ class RigConfig:
     focal_mm: float = 12.0
     camera_dist: tuple[float, ...] = (-0.08, 0.10, 0.0, 0.0, 0.0)  # k1 k2 p1 p2 k3 (OpenCV)
     projector_size: tuple[int, int] = (1280, 720)  # (w, h) pixels
-    projector_focal_px: float = 1600.0  # throw ratio 1.25
+    projector_focal_px: float = 1400.0  # throw ratio 1.1: the 16:9 field covers the camera's
     projector_dist: tuple[float, ...] = (0.02, 0.0, 0.0, 0.0, 0.0)
     baseline_mm: float = 160.0
     working_distance_mm: float = 420.0

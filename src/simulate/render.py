@@ -39,7 +39,7 @@ from .scenes import CHANNELS, ScenePlan, SceneMaps, build_maps, plan_scene
 from .seeding import sample_generator, sample_seed
 from .sensor import emission, expose_into, finish, gaussian_blur, split_black
 
-__all__ = ["Geometry", "TwinRenderer"]
+__all__ = ["Geometry", "Shading", "TwinRenderer"]
 
 _CH = {name: i for i, name in enumerate(CHANNELS)}
 _FG_HEIGHT = 0.05  # mm: hits lower than this are the plane, whatever texel is nearest
@@ -68,6 +68,22 @@ def _mat_vec(M: Tensor, v: Tensor) -> Tensor:
 
 def _normalize(v: Tensor) -> Tensor:
     return v / torch.sqrt(v[..., 0] ** 2 + v[..., 1] ** 2 + v[..., 2] ** 2).clamp(min=1e-12)[..., None]
+
+
+@dataclass
+class Shading:
+    """Radiance terms of a batch, ``(B, H, W)`` each (grey levels = sensitivity x gain x exposure x these).
+
+    ``shiny``/``diffuse``: radiance per unit projector intensity (0 where the
+    projector does not reach); ``*_ambient``: ambient radiance;
+    ``projector_x``: projector column seen by each pixel, NaN where unlit.
+    """
+
+    shiny: Tensor
+    shiny_ambient: Tensor
+    diffuse: Tensor
+    diffuse_ambient: Tensor
+    projector_x: Tensor
 
 
 class TwinRenderer:
@@ -189,8 +205,9 @@ class TwinRenderer:
             "coated_specular": torch.where(obj, zero, bg_spec.expand_as(zero)),
         }
 
-    def _capture(self, seed, scenes, plans, maps, geo: Geometry, noise: bool, bracket_full: bool) -> dict:
-        cfg, cam, seq = self.config, self.config.camera, self.config.sequence
+    def shade(self, plans: Sequence[ScenePlan], maps: Sequence[SceneMaps], geo: Geometry) -> Shading:
+        """Per-pixel radiance terms of both twins and the projector coordinate, ``(B, H, W)`` maps."""
+        cfg = self.config
         dev = self.device
         H, W = self.size
         B = len(plans)
@@ -208,28 +225,38 @@ class TwinRenderer:
         lit = (~geo.shadowed) & (cos_l > 0) & (u >= -0.5) & (u <= pw - 0.5) & (v >= -0.5) & (v <= ph - 0.5)
         lit = lit & torch.isfinite(u)
         weight = cos_l * falloff * lit
-        shade_s = (mat["albedo"] + mat["specular"] * lobe) * weight
-        shade_d = (mat["coating"] + mat["coated_specular"] * lobe) * weight
         ambient = torch.tensor([p.ambient for p in plans], device=dev)[:, None]
-        amb_s = ambient * (mat["albedo"] + 0.5 * mat["specular"] * mat["f0"])
-        amb_d = ambient * (mat["coating"] + 0.5 * mat["coated_specular"] * 0.04)
 
         def img(t: Tensor) -> Tensor:
             return t.reshape(B, H, W)
 
-        x_nan = img(torch.where(lit, u, torch.full_like(u, float("nan"))))
-        sigma = blur_sigma(x_nan, cam.defocus_px, cam.pixel_footprint)
-        emitted = emission(pattern_stack(torch.nan_to_num(x_nan, nan=0.0), sigma, self.layout, seq.period, seq.offset), cam)
+        return Shading(
+            shiny=img((mat["albedo"] + mat["specular"] * lobe) * weight),
+            shiny_ambient=img(ambient * (mat["albedo"] + 0.5 * mat["specular"] * mat["f0"])),
+            diffuse=img((mat["coating"] + mat["coated_specular"] * lobe) * weight),
+            diffuse_ambient=img(ambient * (mat["coating"] + 0.5 * mat["coated_specular"] * 0.04)),
+            projector_x=img(torch.where(lit, u, torch.full_like(u, float("nan")))),
+        )
 
+    def form_images(self, shading: Shading, noise_seeds: Sequence[int] | None,
+                    bracket_full: bool = False) -> tuple[Tensor, dict[str, slice | tuple]]:
+        """Every frame of both twins and the bracket, ``(B, F, H, W)`` in [0, 1] (8-bit levels).
+
+        ``noise_seeds``: one noise seed per scene (None: noise-free). Returns
+        the frame buffer; :meth:`split_frames` names its parts.
+        """
+        cam, seq = self.config.camera, self.config.sequence
+        dev = self.device
+        B, H, W = shading.shiny.shape
+        sigma = blur_sigma(shading.projector_x, cam.defocus_px, cam.pixel_footprint)
+        x = torch.nan_to_num(shading.projector_x, nan=0.0)
+        emitted = emission(pattern_stack(x, sigma, self.layout, seq.period, seq.offset), cam)
         nf = self.layout.frames
-        times = torch.tensor(cam.bracket, dtype=torch.float32)
-        nb = len(self.bracket_index)
-        bracket_frames = nf if bracket_full else nb
-        total = 2 * nf + len(cam.bracket) * bracket_frames
-        buffer = torch.empty(B, total, H, W, device=dev)
+        bracket_frames = nf if bracket_full else len(self.bracket_index)
+        buffer = torch.empty(B, 2 * nf + len(cam.bracket) * bracket_frames, H, W, device=dev)
         k = cam.sensitivity * cam.gain * cam.exposure
-        S_s, A_s = split_black(img(shade_s), img(amb_s), cam)
-        S_d, A_d = split_black(img(shade_d), img(amb_d), cam)
+        S_s, A_s = split_black(shading.shiny, shading.shiny_ambient, cam)
+        S_d, A_d = split_black(shading.diffuse, shading.diffuse_ambient, cam)
         expose_into(buffer[:, :nf], S_s, A_s, emitted, k, cam)
         expose_into(buffer[:, nf:2 * nf], S_d, A_d, emitted, k, cam)
         sub = emitted if bracket_full else emitted[:, self.bracket_index.to(dev)]
@@ -239,19 +266,23 @@ class TwinRenderer:
         if cam.camera_blur_px > 0:
             buffer = gaussian_blur(buffer, cam.camera_blur_px)
         z = scratch = None
-        if noise:
+        if noise_seeds is not None:
             z, scratch = self._scratch(buffer.shape)
-            for b, s in enumerate(scenes):
-                g = torch.Generator(device=dev).manual_seed(sample_seed(seed, s) ^ 0x5DEECE66D)
-                z[b].normal_(generator=g)
-        finish(buffer, z, cam.gain, cam, scratch)
+            for b, s in enumerate(noise_seeds):
+                z[b].normal_(generator=torch.Generator(device=dev).manual_seed(int(s)))
+        return finish(buffer, z, cam.gain, cam, scratch)
 
+    def split_frames(self, buffer: Tensor, bracket_full: bool = False) -> dict[str, Tensor]:
+        """Name the parts of a :meth:`form_images` buffer (views, CONTRACTS keys)."""
+        cam, seq = self.config.camera, self.config.sequence
+        B, _, H, W = buffer.shape
+        nf = self.layout.frames
         out: dict[str, Tensor] = {}
         for name, sl in self.layout.slices().items():
             out[f"shiny/{name}"] = buffer[:, sl]
             out[f"diffuse/{name}"] = buffer[:, nf + sl.start:nf + sl.stop]
         E = len(cam.bracket)
-        br = buffer[:, 2 * nf:].reshape(B, E, bracket_frames, H, W)
+        br = buffer[:, 2 * nf:].reshape(B, E, -1, H, W)
         if bracket_full:
             for name, sl in self.layout.slices().items():
                 out[f"bracket_full/{name}"] = br[:, :, sl]
@@ -260,17 +291,25 @@ class TwinRenderer:
         else:
             for name, sl in self.bracket_slices.items():
                 out[f"bracket/{name}"] = br[:, :, sl]
-        out["bracket/times"] = (times * 1.0).expand(B, E).clone().to(dev)
+        out["bracket/times"] = torch.tensor(cam.bracket, dtype=torch.float32, device=buffer.device).expand(B, E).clone()
+        return out
 
-        mask = img(geo.ids > 0)
-        phase = img(torch.where(lit, u * (2 * math.pi / seq.period), torch.full_like(u, float("nan"))))
-        out["truth/phase"] = phase
-        out["truth/depth"] = img(geo.points[..., 2])
+    def _capture(self, seed, scenes, plans, maps, geo: Geometry, noise: bool, bracket_full: bool) -> dict:
+        seq = self.config.sequence
+        B = len(plans)
+        H, W = self.size
+        shading = self.shade(plans, maps, geo)
+        seeds = [sample_seed(seed, s) ^ 0x5DEECE66D for s in scenes] if noise else None
+        out = self.split_frames(self.form_images(shading, seeds, bracket_full), bracket_full)
+        mask = (geo.ids > 0).reshape(B, H, W)
+        out["truth/phase"] = shading.projector_x * (2 * math.pi / seq.period)
+        out["truth/depth"] = geo.points[..., 2].reshape(B, H, W)
         out["truth/mask"] = mask
-        out["truth/ids"] = img(geo.ids)
+        out["truth/ids"] = geo.ids.reshape(B, H, W)
+        out["truth/normals"] = geo.normals.reshape(B, H, W, 3).permute(0, 3, 1, 2).contiguous()
         out["npr"] = self.npr(out[f"shiny/{seq.npr_sequence}"], mask)
-        out["family"] = torch.tensor([p.family for p in plans], device=dev)
-        out["index"] = torch.tensor(list(scenes), device=dev)
+        out["family"] = torch.tensor([p.family for p in plans], device=self.device)
+        out["index"] = torch.tensor(list(scenes), device=self.device)
         return out
 
     def _scratch(self, shape: torch.Size) -> tuple[Tensor, Tensor]:

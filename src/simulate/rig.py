@@ -5,7 +5,7 @@ fx = 12 / 0.0045 = 2667 px). A training image of size ``(H, W)`` is the
 largest centred crop of the sensor with aspect ``W/H`` resized to ``W x H``:
 for 256x256 the 1240x1240 centre crop scaled by 256/1240 (fx = 551 px, the
 field is ~195 mm wide at 420 mm). Distortion coefficients are normalised, so
-they are unchanged by the crop and resize. The projector (1280x720, fx 1600
+they are unchanged by the crop and resize. The projector (1280x720, fx 1400
 px) sits ``baseline`` mm along camera +x, its axis turned to cross the
 camera's at the working distance (20.9 deg for 160 mm at 420 mm).
 

@@ -1,0 +1,34 @@
+# python -m src.generate [n=N] [split=all|train|val|test] [out=DIR]      shards for training
+# python -m src.generate scans=DIR n=8 split=test seed=0                 scan folders (shiny + diffuse)
+# python -m src.generate sheet=PATH.png n=6                              contact sheet
+# Simulator settings: conf/simulate/default.yaml (override e.g. simulate.camera.exposure=1.5).
+# Documentation: docs/simulate.md.
+
+defaults:
+  - simulate: default
+  - _self_
+  - override hydra/hydra_logging: none
+  - override hydra/job_logging: none
+
+seed: 0
+n: 100                 # samples (split=all: split 70/20/10 over train/val/test)
+split: all             # train | val | test | all
+size: [256, 256]       # [H, W] camera images
+out: data/synthetic    # shard folder (resumable; a folder holding another dataset is refused)
+shard_size: 32
+render_batch: 4        # samples per renderer call
+device: cpu            # cpu | cuda
+noise: true
+scans: null            # DIR: export n samples of `split` as scan folders instead of shards
+sheet: null            # PATH.png: save a contact sheet of n samples of `split` instead
+realism: 12            # print the realism check on this many test scenes (0: skip)
+meshes: []             # user meshes (STL/PLY/OBJ): scenes show them instead of procedural objects
+mesh_pose: random      # random | as_is (file coordinates are camera-frame mm)
+threads: null          # torch CPU threads (null: torch's default)
+
+hydra:
+  output_subdir: null
+  run:
+    dir: .
+  job:
+    chdir: false

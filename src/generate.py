@@ -1,0 +1,107 @@
+"""Generate digital-twin data: training shards, scan folders, a contact sheet; print the realism check.
+
+    python -m src.generate n=1000 out=data/synthetic            # shards, 70/20/10 train/val/test
+    python -m src.generate scans=DIR n=8 split=test seed=0       # DIR/<name>_shiny/, DIR/<name>_diffuse/
+    python -m src.generate sheet=sheet.png n=6                   # what the network trains on
+    python -m src.generate n=0 realism=48                        # only the realism check
+
+Shards are resumable and atomic (``src/simulate/shards.py``); scan folders
+follow ../shared/SCAN_FORMAT.md with truth and calibration. Bad input is a
+one-line message and exit code 2. Settings: conf/generate.yaml and
+conf/simulate/default.yaml; documentation: docs/simulate.md.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import hydra
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from src.simulate.config import ConfigError, SimConfig
+from src.simulate.dataset import SyntheticFringeDataset
+from src.simulate.mesh import MeshError
+from src.simulate.realism import format_report, realism_report
+from src.simulate.seeding import SceneIndex, SplitError
+from src.simulate.shards import ShardError
+
+CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+
+
+class GenerateError(ValueError):
+    """Bad generate arguments."""
+
+
+def _datasets(cfg: DictConfig, sim: SimConfig, n: int) -> list[SyntheticFringeDataset]:
+    kwargs = dict(seed=int(cfg.seed), size=tuple(cfg.size), config=sim, device=cfg.device,
+                  meshes=list(cfg.meshes) or None, mesh_pose=cfg.mesh_pose, noise=bool(cfg.noise))
+    if cfg.split != "all":
+        return [SyntheticFringeDataset(split=cfg.split, n=n, **kwargs)]
+    index = SceneIndex()
+    counts = {name: round(n * frac) for name, frac in index.fractions.items()}
+    return [SyntheticFringeDataset(split=name, n=count, **kwargs) for name, count in counts.items() if count > 0]
+
+
+def realism(cfg: DictConfig, sim: SimConfig, scenes: int) -> dict:
+    """The realism check on the first ``scenes`` test scenes at the configured size (printed)."""
+    ds = SyntheticFringeDataset("test", int(cfg.seed), tuple(cfg.size), scenes, config=sim, device=cfg.device,
+                                noise=bool(cfg.noise))
+    batches = (ds.render_batch(range(a, min(scenes, a + 4))) for a in range(0, scenes, 4))
+    report = realism_report(batches, ds.period, sim.sequence.steps, sim.sequence.min_modulation)
+    print(format_report(report))
+    return report
+
+
+def run(cfg: DictConfig) -> None:
+    """Everything ``main`` does, raising instead of exiting."""
+    if cfg.threads is not None:
+        torch.set_num_threads(int(cfg.threads))
+    sim = SimConfig.from_dict(OmegaConf.to_container(cfg.simulate, resolve=True))
+    n = int(cfg.n)
+    if n < 0:
+        raise GenerateError(f"n={n}: expected a number of samples >= 0")
+    if cfg.scans is not None and cfg.sheet is not None:
+        raise GenerateError("scans= and sheet= are separate modes; give one of them")
+    start = time.perf_counter()
+    if cfg.sheet is not None:
+        from src.simulate.sheet import contact_sheet
+
+        ds = SyntheticFringeDataset(split="test" if cfg.split == "all" else cfg.split, n=max(n, 1), seed=int(cfg.seed),
+                                    size=tuple(cfg.size), config=sim, device=cfg.device, meshes=list(cfg.meshes) or None,
+                                    mesh_pose=cfg.mesh_pose, noise=bool(cfg.noise))
+        print(f"contact sheet: {contact_sheet(ds, cfg.sheet, n=max(n, 1))}")
+    elif cfg.scans is not None:
+        from src.simulate.export import export_scans
+
+        if n == 0:
+            raise GenerateError("scans=DIR needs n >= 1 scenes")
+        for ds in _datasets(cfg, sim, n):
+            print(f"exporting {len(ds)} {ds.split} scene(s) to {cfg.scans}")
+            export_scans(ds, cfg.scans)
+    elif n > 0:
+        from src.simulate.shards import write_shards
+
+        datasets = _datasets(cfg, sim, n)
+        print(f"rendering {sum(len(d) for d in datasets)} samples into {cfg.out} "
+              f"({', '.join(f'{d.split} {len(d)}' for d in datasets)})")
+        write_shards(cfg.out, datasets, shard_size=int(cfg.shard_size), render_batch=int(cfg.render_batch))
+    if n > 0:
+        print(f"done in {time.perf_counter() - start:.1f} s")
+    if int(cfg.realism) > 0:
+        realism(cfg, sim, int(cfg.realism))
+
+
+@hydra.main(config_path=CONFIG_DIR, config_name="generate", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    try:
+        run(cfg)
+    except (ConfigError, SplitError, MeshError, ShardError, GenerateError, FileExistsError, ValueError) as err:
+        print(f"generate: error: {err}", file=sys.stderr)
+        sys.exit(2)
+
+
+if __name__ == "__main__":
+    main()

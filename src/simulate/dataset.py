@@ -1,0 +1,147 @@
+"""On-the-fly training data: ``SyntheticFringeDataset(split, seed, size, n)``.
+
+Sample ``i`` of a split is rendered when asked for, deterministically from
+``(seed, split, i)`` (see ``seeding.py``), on the CPU or a GPU; the same
+sample is the same bytes on the CPU in every run and process. Keys and
+shapes are those of docs/CONTRACTS.md (single samples, no batch dimension):
+
+- ``shiny/<seq>``, ``diffuse/<seq>`` for ``ps3 (3, H, W)``, ``ps4``, ``ps12``,
+  ``gray (5, H, W)``, ``gray_inverse``, ``complementary (1, H, W)``,
+  ``white (1, H, W)``, ``black (1, H, W)``: float32 in [0, 1], 8-bit levels;
+- ``bracket/ps4 (E, 4, H, W)``, ``bracket/gray (E, 5, H, W)``, ``bracket/times (E,)``;
+- ``truth/phase``, ``truth/depth`` (float32, NaN where undefined),
+  ``truth/mask`` (bool), ``truth/ids`` (long), ``npr`` (bool), ``family``, ``index``.
+
+``render_batch(indices)`` renders several samples at once (batched tensors,
+what a GPU wants).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping, Sequence
+
+import torch
+from torch.utils.data import Dataset
+
+from .config import SimConfig
+from .render import TwinRenderer
+from .seeding import SceneIndex, SplitError
+
+__all__ = ["SyntheticFringeDataset"]
+
+
+class SyntheticFringeDataset(Dataset):
+    """Paired shiny / matte-coated fringe captures of procedural (or user-mesh) scenes.
+
+    Args:
+        split: ``"train"``, ``"val"``, ``"test"`` (70/20/10 by scene index) or ``"all"``.
+        seed: dataset seed; with ``split`` and ``i`` it fixes sample ``i`` entirely.
+        size: ``(H, W)`` of the camera images (camera intrinsics scaled, see ``rig.py``).
+        n: number of samples.
+        config: a :class:`SimConfig` or a nested mapping of its fields (None: defaults).
+        device: where to render (``"cpu"``, ``"cuda"``); CPU results are bit-exact.
+        meshes: user mesh files; scenes then show one of them (``scene.mesh_fraction``).
+        mesh_pose: ``"random"`` or ``"as_is"`` (see ``mesh.py``).
+        splits: split fractions (multiples of 0.01), default 70/20/10.
+        noise: sensor noise on (off gives noise-free 8-bit captures).
+    """
+
+    def __init__(self, split: str = "train", seed: int = 0, size: Sequence[int] = (256, 256), n: int = 1000,
+                 config: SimConfig | Mapping[str, Any] | None = None, device: str | torch.device = "cpu",
+                 meshes: Sequence[str] | None = None, mesh_pose: str = "random",
+                 splits: Mapping[str, float] | None = None, noise: bool = True) -> None:
+        self.config = config if isinstance(config, SimConfig) else SimConfig.from_dict(config)
+        self.index = SceneIndex(splits)
+        self.index.check(split)
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise SplitError(f"n: a dataset needs at least one sample, got n={n!r} for split {split!r}")
+        if len(size) != 2 or any(int(s) < 8 for s in size):
+            raise ValueError(f"size: expected (H, W) with both >= 8 pixels, got {tuple(size)}")
+        self.split, self.seed, self.n, self.noise = split, int(seed), n, noise
+        self.size = (int(size[0]), int(size[1]))
+        library = None
+        if meshes:
+            from .mesh import MeshLibrary
+
+            library = MeshLibrary(meshes, pose=mesh_pose,
+                                  volume=(self.config.scene.volume_near, self.config.scene.volume_far))
+        self.renderer = TwinRenderer(self.config, self.size, device, library)
+
+    # ----------------------------------------------------------------------------- metadata
+    @property
+    def rig(self):
+        """The bench as ``src.structured_light.geometry.Rig`` at the image size."""
+        return self.renderer.rig
+
+    @property
+    def period(self) -> float:
+        """Projector pixels per fringe period of every phase-shift sequence."""
+        return float(self.config.sequence.period)
+
+    @property
+    def bits(self) -> int:
+        """Gray-code bits (without the complementary bit)."""
+        return int(self.config.sequence.bits)
+
+    @property
+    def families(self) -> tuple[str, ...]:
+        """Object family names; ``family`` indexes this (``len(families)`` = user mesh)."""
+        return self.renderer.families
+
+    @property
+    def sequence_steps(self) -> dict[str, int]:
+        """``{"ps3": 3, ...}``: the phase-shift sequences rendered."""
+        return {f"ps{n}": int(n) for n in self.config.sequence.steps}
+
+    @property
+    def scene_ids(self) -> list[int]:
+        """Global scene index of every sample (each sample is its own scene)."""
+        return [self.index.scene(self.split, i) for i in range(self.n)]
+
+    # ----------------------------------------------------------------------------- access
+    def __len__(self) -> int:
+        return self.n
+
+    def _scene(self, i: int) -> int:
+        if isinstance(i, torch.Tensor):
+            i = int(i)
+        if i < 0:
+            i += self.n
+        if not 0 <= i < self.n:
+            raise IndexError(f"sample {i} out of range for a dataset of {self.n} ({self.split!r} split)")
+        return self.index.scene(self.split, i)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        batch = self.renderer.render(self.seed, [self._scene(i)], noise=self.noise)
+        return {k: v[0] for k, v in batch.items()}
+
+    def render_batch(self, indices: Sequence[int], bracket_full: bool = False) -> dict[str, torch.Tensor]:
+        """Samples ``indices`` as one batch (leading dimension ``B``)."""
+        return self.renderer.render(self.seed, [self._scene(i) for i in indices], noise=self.noise,
+                                    bracket_full=bracket_full)
+
+    def subset(self, indices: Sequence[int]) -> "DatasetView":
+        """A lazy view of some samples (renders on access, keeps the metadata)."""
+        return DatasetView(self, list(indices))
+
+
+class DatasetView(Dataset):
+    """Samples ``indices`` of a :class:`SyntheticFringeDataset`, rendered on access."""
+
+    def __init__(self, base: SyntheticFringeDataset, indices: list[int]) -> None:
+        self.base, self.indices = base, indices
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        return self.base[self.indices[i]]
+
+    def __getattr__(self, name: str):
+        if name in ("rig", "period", "bits", "families", "sequence_steps", "config", "size", "seed", "split"):
+            return getattr(self.base, name)
+        raise AttributeError(name)
+
+    @property
+    def scene_ids(self) -> list[int]:
+        return [self.base.index.scene(self.base.split, i) for i in self.indices]
