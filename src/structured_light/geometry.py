@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 from torch import Tensor
@@ -115,29 +116,103 @@ class Rig:
 
 
 # ----------------------------------------------------------------------------- lens model
-def _intrinsics(model: PinholeModel, device: torch.device):
-    K = model.K.to(device)
-    k1, k2, p1, p2, k3 = model.dist.to(device).unbind()
-    return K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2], (k1, k2, p1, p2, k3)
+class _Lens(NamedTuple):
+    fx: float | Tensor
+    fy: float | Tensor
+    skew: float | Tensor
+    cx: float | Tensor
+    cy: float | Tensor
+    k1: float | Tensor
+    k2: float | Tensor
+    p1: float | Tensor
+    p2: float | Tensor
+    k3: float | Tensor
+    tangential: bool
+
+
+def _lens(model: PinholeModel, device: torch.device) -> _Lens:
+    """Intrinsics as Python floats (fewer, fused per-pixel ops), or as tensors when a
+    calibration parameter requires grad, so gradients reach it."""
+    if model.K.requires_grad or model.dist.requires_grad:
+        K, dist = model.K.to(device), model.dist.to(device)
+        return _Lens(K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2], *dist.unbind(), True)
+    (fx, skew, cx), (_, fy, cy), _ = model.K.tolist()
+    k1, k2, p1, p2, k3 = model.dist.tolist()
+    return _Lens(fx, fy, skew, cx, cy, k1, k2, p1, p2, k3, p1 != 0 or p2 != 0)
 
 
 def _out_dtype(t: Tensor) -> torch.dtype:
     return t.dtype if t.is_floating_point() else _F64
 
 
-def _distort_xy(x: Tensor, y: Tensor, dist) -> tuple[Tensor, Tensor]:
-    k1, k2, p1, p2, k3 = dist
-    r2 = x * x + y * y
-    radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    xy = x * y
-    return x * radial + 2 * p1 * xy + p2 * (r2 + 2 * x * x), y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * xy
+def _distort_xy(x: Tensor, y: Tensor, lens: _Lens) -> tuple[Tensor, Tensor]:
+    """OpenCV distortion of normalized ``x, y`` (same shape, float64)."""
+    r2 = torch.addcmul(x * x, y, y)
+    radial = (r2 * lens.k3).add_(lens.k2).mul_(r2).add_(lens.k1).mul_(r2).add_(1.0)
+    xd, yd = x * radial, y * radial
+    if lens.tangential:
+        xy2 = (x * y).mul_(2.0)
+        xd = xd + lens.p1 * xy2 + lens.p2 * (r2 + 2 * x * x)
+        yd = yd + lens.p1 * (r2 + 2 * y * y) + lens.p2 * xy2
+    return xd, yd
+
+
+def _to_pixels(xd: Tensor, yd: Tensor, lens: _Lens) -> tuple[Tensor, Tensor]:
+    u = xd * lens.fx + lens.cx
+    if not (isinstance(lens.skew, float) and lens.skew == 0.0):
+        u = u + lens.skew * yd
+    return u, yd * lens.fy + lens.cy
+
+
+def _from_pixels(u: Tensor, v: Tensor, lens: _Lens) -> tuple[Tensor, Tensor]:
+    yd = (v - lens.cy) / lens.fy
+    xd = u - lens.cx
+    if not (isinstance(lens.skew, float) and lens.skew == 0.0):
+        xd = xd - lens.skew * yd
+    return xd / lens.fx, yd
+
+
+def _undistort_xy(
+    xd: Tensor, yd: Tensor, lens: _Lens, iterations: int, init: tuple[Tensor, Tensor] | None = None, tol: float = 1e-13
+) -> tuple[Tensor, Tensor]:
+    """Newton's method for ``distort(x, y) = (xd, yd)``; stops early once every step < ``tol``."""
+    x, y = (xd, yd) if init is None else init
+    k1, k2, k3, p1, p2 = lens.k1, lens.k2, lens.k3, lens.p1, lens.p2
+    for _ in range(iterations):
+        r2 = torch.addcmul(x * x, y, y)
+        radial = (r2 * k3).add_(k2).mul_(r2).add_(k1).mul_(r2).add_(1.0)
+        dradial = (r2 * (3 * k3)).add_(2 * k2).mul_(r2).add_(k1)  # d radial / d r2
+        ex = x * radial - xd
+        ey = y * radial - yd
+        jxx = torch.addcmul(radial, x * x, dradial, value=2.0)
+        jyy = torch.addcmul(radial, y * y, dradial, value=2.0)
+        jxy = (x * y).mul_(dradial).mul_(2.0)  # the Jacobian is symmetric
+        if lens.tangential:
+            xy2 = 2 * x * y
+            ex = ex + p1 * xy2 + p2 * (r2 + 2 * x * x)
+            ey = ey + p1 * (r2 + 2 * y * y) + p2 * xy2
+            jxx = jxx + 2 * p1 * y + 6 * p2 * x
+            jyy = jyy + 6 * p1 * y + 2 * p2 * x
+            jxy = jxy + 2 * p1 * x + 2 * p2 * y
+        det = jxx * jyy - jxy * jxy
+        step_x = (jyy * ex - jxy * ey) / det
+        step_y = (jxx * ey - jxy * ex) / det
+        x, y = x - step_x, y - step_y
+        step = torch.maximum(step_x.detach().abs(), step_y.detach().abs()).nan_to_num_(0.0, 0.0, 0.0)
+        if step.numel() == 0 or float(step.max()) < tol:
+            break
+    return x, y
+
+
+def _converged(x: Tensor, y: Tensor, xd: Tensor, yd: Tensor, lens: _Lens) -> Tensor:
+    ex, ey = _distort_xy(x, y, lens)
+    return ((ex - xd).abs() + (ey - yd).abs()) < 1e-9 * (1 + xd.abs() + yd.abs())
 
 
 def distort_normalized(model: PinholeModel, xy: Tensor) -> Tensor:
     """OpenCV lens distortion of ideal normalized coordinates ``(..., 2)`` -> ``(..., 2)``."""
     xy64 = xy.to(_F64)
-    *_, dist = _intrinsics(model, xy.device)
-    xd, yd = _distort_xy(xy64[..., 0], xy64[..., 1], dist)
+    xd, yd = _distort_xy(xy64[..., 0], xy64[..., 1], _lens(model, xy.device))
     return torch.stack([xd, yd], -1).to(_out_dtype(xy))
 
 
@@ -146,46 +221,29 @@ def distort(model: PinholeModel, xy_norm: Tensor) -> Tensor:
 
     The inverse of :func:`undistort`.
     """
-    fx, fy, s, cx, cy, dist = _intrinsics(model, xy_norm.device)
+    lens = _lens(model, xy_norm.device)
     xy64 = xy_norm.to(_F64)
-    xd, yd = _distort_xy(xy64[..., 0], xy64[..., 1], dist)
-    return torch.stack([fx * xd + s * yd + cx, fy * yd + cy], -1).to(_out_dtype(xy_norm))
+    u, v = _to_pixels(*_distort_xy(xy64[..., 0], xy64[..., 1], lens), lens)
+    return torch.stack([u, v], -1).to(_out_dtype(xy_norm))
 
 
-def undistort(model: PinholeModel, uv: Tensor, iterations: int = 8, init: Tensor | None = None) -> Tensor:
+def undistort(model: PinholeModel, uv: Tensor, iterations: int = 10) -> Tensor:
     """Distorted pixel coordinates ``(..., 2)`` -> ideal normalized coordinates ``(..., 2)``.
 
     Newton's method on the distortion map with its analytic Jacobian, started from the
-    distorted normalized point (or ``init``); it converges quadratically where OpenCV's
-    fixed-point iteration converges linearly. Points where it does not converge to
-    1e-9 (beyond the fold of a strong barrel distortion) come back NaN.
+    distorted normalized point; it converges quadratically (typically 3-5 steps) where
+    OpenCV's fixed-point iteration converges linearly. Points where it does not converge
+    to 1e-9 (beyond the fold of a strong barrel distortion) come back NaN.
     """
     if uv.shape[-1:] != (2,):
         raise ValueError(f"uv: expected pixel coordinates (..., 2), got shape {tuple(uv.shape)}")
-    fx, fy, s, cx, cy, dist = _intrinsics(model, uv.device)
+    lens = _lens(model, uv.device)
     uv64 = uv.to(_F64)
-    yd = (uv64[..., 1] - cy) / fy
-    xd = (uv64[..., 0] - cx - s * yd) / fx
+    xd, yd = _from_pixels(uv64[..., 0], uv64[..., 1], lens)
     if not model.has_distortion:
         return torch.stack([xd, yd], -1).to(_out_dtype(uv))
-    k1, k2, p1, p2, k3 = dist
-    x, y = (xd, yd) if init is None else (init[..., 0].to(_F64), init[..., 1].to(_F64))
-    for _ in range(iterations):
-        r2 = x * x + y * y
-        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        dradial = k1 + r2 * (2 * k2 + r2 * (3 * k3))  # d radial / d r2
-        xy = x * y
-        ex = x * radial + 2 * p1 * xy + p2 * (r2 + 2 * x * x) - xd
-        ey = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * xy - yd
-        jxx = radial + 2 * x * x * dradial + 2 * p1 * y + 6 * p2 * x
-        jyy = radial + 2 * y * y * dradial + 6 * p1 * y + 2 * p2 * x
-        jxy = 2 * xy * dradial + 2 * p1 * x + 2 * p2 * y  # the Jacobian is symmetric
-        det = jxx * jyy - jxy * jxy
-        x = x - (jyy * ex - jxy * ey) / det
-        y = y - (jxx * ey - jxy * ex) / det
-    ex, ey = _distort_xy(x, y, dist)
-    converged = ((ex - xd).abs() + (ey - yd).abs()) < 1e-9 * (1 + xd.abs() + yd.abs())
-    out = torch.stack([x, y], -1).masked_fill(~converged[..., None], float("nan"))
+    x, y = _undistort_xy(xd, yd, lens, iterations)
+    out = torch.stack([x, y], -1).masked_fill(~_converged(x, y, xd, yd, lens)[..., None], float("nan"))
     return out.to(_out_dtype(uv))
 
 
@@ -217,17 +275,37 @@ def _pixel_grid(height: int, width: int, device) -> Tensor:
     return torch.stack([u, v], -1)
 
 
+_RAYS_CACHE: dict[tuple, Tensor] = {}
+
+
+def _rays(model: PinholeModel, device) -> Tensor:
+    """Cached camera rays: undistorting 2 megapixels takes a while and calibrations repeat."""
+    device = torch.device(device if device is not None else model.K.device)
+    differentiable = model.K.requires_grad or model.dist.requires_grad
+    key = (tuple(model.K.flatten().tolist()), tuple(model.dist.tolist()), model.size, str(device))
+    if not differentiable and key in _RAYS_CACHE:
+        return _RAYS_CACHE[key]
+    w, h = model.size
+    xy = undistort(model, _pixel_grid(h, w, device))
+    rays = torch.cat([xy, torch.ones_like(xy[..., :1])], -1)
+    if not differentiable:
+        if len(_RAYS_CACHE) >= 4:
+            _RAYS_CACHE.pop(next(iter(_RAYS_CACHE)))
+        _RAYS_CACHE[key] = rays
+    return rays
+
+
 def camera_rays(model: PinholeModel, height: int | None = None, width: int | None = None, device=None) -> Tensor:
     """Undistorted viewing ray of every pixel, ``(H, W, 3)`` float64 with ``z = 1``.
 
     So a point at depth ``z`` along pixel ``(v, u)`` is ``z * rays[v, u]``. ``height``/``width``
-    default to ``model.size`` and must match it when given.
+    default to ``model.size`` and must match it when given. NaN where the lens model cannot
+    be inverted (far outside a strongly distorted field).
     """
     w, h = model.size
     if (height is not None and height != h) or (width is not None and width != w):
         raise ValueError(f"camera_rays: image {height}x{width} (HxW) does not match {model.name}.size {w}x{h} (WxH)")
-    xy = undistort(model, _pixel_grid(h, w, device if device is not None else model.K.device))
-    return torch.cat([xy, torch.ones_like(xy[..., :1])], -1)
+    return _rays(model, device).clone()
 
 
 # ----------------------------------------------------------------------------- triangulation
@@ -240,8 +318,9 @@ def triangulate(
     rig: Rig,
     proj_x: Tensor,
     axis: str = "x",
-    iterations: int = 8,
+    iterations: int = 10,
     rays: Tensor | None = None,
+    tol: float = 1e-5,
 ) -> Tensor:
     """3D point of every camera pixel from its projector coordinate along the coded axis.
 
@@ -249,16 +328,20 @@ def triangulate(
     centre that contains its projector column (``axis="x"``; row for ``"y"``). The projector
     coordinate is a *distorted* pixel coordinate, so undistorting it needs the other
     projector coordinate too: start from the principal point, then repeatedly take it from
-    the current 3D estimate's projection, undistort, and re-intersect. Without projector
-    distortion one pass is exact.
+    the current 3D estimate's projection, undistort, and re-intersect, until it moves less
+    than ``tol`` pixels (at most ``iterations`` passes; typically 3-4). Without projector
+    distortion one pass is exact. Only pixels with a finite ``proj_x`` are computed.
 
     Args:
         rig: calibration.
         proj_x: ``(B, H, W)`` (or ``(H, W)``) projector pixel coordinate, NaN where unknown;
             ``H, W`` must match ``rig.camera.size``.
-        axis: coded projector axis, ``"x"`` or ``"y"``.
-        iterations: distortion-correction passes.
-        rays: optional precomputed :func:`camera_rays` ``(H, W, 3)``.
+        axis: coded projector axis, ``"x"`` or ``"y"``; it must run along the baseline
+            (planes of the other axis nearly contain the baseline: no depth resolution).
+        iterations: maximum distortion-correction passes.
+        rays: optional precomputed :func:`camera_rays` ``(H, W, 3)`` (else cached per model).
+        tol: convergence threshold on the other projector coordinate, pixels; it enters
+            the points only through the distortion's cross terms (1e-5 px: ~1e-11 relative).
 
     Returns:
         ``(B, H, W, 3)`` points in the camera frame, mm; NaN where ``proj_x`` is NaN, the ray
@@ -272,34 +355,46 @@ def triangulate(
             f"proj_x: expected (B, H, W) with H, W = {h}, {w} (rig.camera.size), got shape {tuple(proj_x.shape)}"
         )
     device = proj_x.device
-    if rays is None:
-        rays = camera_rays(rig.camera, device=device)
-    rays = rays.to(device=device, dtype=_F64)
+    rays = (_rays(rig.camera, device) if rays is None else rays).to(device=device, dtype=_F64)
+    coded_all = proj_x.to(_F64).reshape(-1, h * w)
+    b_idx, p_idx = torch.isfinite(coded_all).nonzero(as_tuple=True)
+    coded = coded_all[b_idx, p_idx]  # (M,)
+    d = rays.reshape(-1, 3)[p_idx].T  # (3, M): contiguous rows below
     R, T = rig.R.to(device), rig.T.to(device)
-    coded = proj_x.to(_F64)
-    rotated = rays @ R.T  # R d: ray direction in the projector frame, (H, W, 3)
+    rd = R @ d  # ray directions in the projector frame
     c = 0 if axis == "x" else 1  # index of the coded coordinate
-    f_p = rig.projector.K.to(device)
-    other = torch.full_like(coded, float(f_p[1 - c, 2]))  # principal point to start
-    passes = iterations if rig.projector.has_distortion else 1
-    xy_p = None
-    for _ in range(passes):
-        uv = torch.stack([coded, other] if c == 0 else [other, coded], -1)
-        xy_p = undistort(rig.projector, uv, iterations=8 if xy_p is None else 3, init=xy_p)
-        a = xy_p[..., c]
+    lens = _lens(rig.projector, device)
+    # Pass 0 ignores the projector distortion (pinhole plane); each later pass undistorts
+    # (coded, other) warm-started from the previous estimate's normalized projection, which
+    # is within the distortion correction of the answer, so Newton needs 1-2 steps.
+    a = _from_pixels(coded, torch.full_like(coded, lens.cy), lens)[0] if c == 0 else None
+    if c == 1:
+        a = _from_pixels(torch.full_like(coded, lens.cx), coded, lens)[1]
+    other = None
+    for _ in range(max(1, iterations) if rig.projector.has_distortion else 1):
         # Plane {X_p : X_p[c] = a * X_p[2]} through the projector centre; X_p = t R d + T.
-        denom = rotated[..., c] - a * rotated[..., 2]
-        t = -(T[c] - a * T[2]) / denom
-        X_p = t[..., None] * rotated + T
-        z_p = X_p[..., 2]
-        ahead = z_p > 0
-        xy = X_p[..., :2] / torch.where(ahead, z_p, torch.ones_like(z_p))[..., None]
-        other = distort(rig.projector, xy)[..., 1 - c]
-        # Keep a valid projector point for the next warm start.
-        xy_p = torch.where(torch.isfinite(xy_p), xy_p, torch.zeros_like(xy_p))
-    points = t[..., None] * rays
-    bad = ~(torch.isfinite(t) & (t > 0) & ahead & torch.isfinite(coded))
-    return points.masked_fill(bad[..., None], float("nan")).to(_out_dtype(proj_x))
+        t = (a * T[2] - T[c]) / (rd[c] - a * rd[2])
+        X_p = rd * t + T[:, None]
+        ahead = X_p[2] > 0
+        z = torch.where(ahead, X_p[2], torch.ones_like(X_p[2]))
+        xn, yn = X_p[0] / z, X_p[1] / z
+        if not rig.projector.has_distortion:
+            break
+        new_other = _to_pixels(*_distort_xy(xn, yn, lens), lens)[1 - c]
+        if other is not None:
+            moved = (new_other - other).detach().abs().nan_to_num_(0.0, 0.0, 0.0)
+            if moved.numel() == 0 or float(moved.max()) < tol:
+                break
+        other = new_other
+        u, v = (coded, other) if c == 0 else (other, coded)
+        xd, yd = _from_pixels(u, v, lens)
+        init = (torch.nan_to_num(xn), torch.nan_to_num(yn))
+        a = _undistort_xy(xd, yd, lens, 10, init, tol=1e-12)[c]
+    good = torch.isfinite(t) & (t > 0) & ahead
+    points = (d * t).T.masked_fill(~good[:, None], float("nan"))  # (M, 3)
+    out = torch.full((coded_all.shape[0], h * w, 3), float("nan"), dtype=_F64, device=device)
+    out = out.index_put((b_idx, p_idx), points)
+    return out.reshape(*proj_x.shape, 3).to(_out_dtype(proj_x))
 
 
 def depth_map(points: Tensor) -> Tensor:
