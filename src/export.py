@@ -179,6 +179,9 @@ def export(ckpt: str | os.PathLike, fmt: str = "onnx", out: str | os.PathLike | 
         if max(errors) > check_tol:
             raise ExportError(f"{path}: exported {fmt} model differs from PyTorch by {max(errors):.3g} "
                               f"(> check_tol={check_tol:g}); not written")
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; the export is an ordinary file
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
