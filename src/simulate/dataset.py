@@ -63,8 +63,9 @@ class SyntheticFringeDataset(Dataset):
         if meshes:
             from .mesh import MeshLibrary
 
-            library = MeshLibrary(meshes, pose=mesh_pose,
-                                  volume=(self.config.scene.volume_near, self.config.scene.volume_far))
+            sc = self.config.scene
+            library = MeshLibrary(meshes, pose=mesh_pose, volume=(sc.volume_near, sc.volume_far),
+                                  max_height=sc.object_height[1])
         self.renderer = TwinRenderer(self.config, self.size, device, library)
 
     # ----------------------------------------------------------------------------- metadata

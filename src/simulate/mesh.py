@@ -7,14 +7,15 @@ one mesh on the background plane:
 
 - ``pose="random"``: centred, scaled so its largest extent is the scene's
   ``mesh_size``, turned by a uniformly random 3-D rotation and set down on
-  the plane at a random place and heading (like the procedural objects);
+  the plane at a random place and heading (like the procedural objects),
+  shrunk further if it would stand taller than ``scene.object_height``;
 - ``pose="as_is"``: the file's coordinates are camera-frame millimetres (a
   CAD model placed in front of the camera); it must lie in front of the
   camera, inside the measurement volume and the field of view, or the
   library refuses it with an error saying where it is.
 
-Camera rays are cast with ``trimesh.ray`` (``ray_pyembree`` through
-``embreex`` when installed, ~100x faster than the pure-numpy fallback);
+Camera rays are cast with ``trimesh.ray.ray_pyembree`` when ``embreex`` is
+installed, else with a brute-force torch caster (small meshes only);
 shadow rays run from every visible point to the projector centre. Normals
 are interpolated from the vertex normals.
 """
@@ -63,6 +64,43 @@ def _rotation(u: Sequence[float]) -> np.ndarray:
     ])
 
 
+class BruteForceCaster:
+    """First-hit ray casting without embree: Moller-Trumbore over every triangle, in chunks (torch).
+
+    Fine for small meshes and images (tests, a quick look); install
+    ``embreex`` for real CAD models.
+    """
+
+    def __init__(self, mesh, budget: int = 1 << 22) -> None:
+        tri = torch.from_numpy(np.array(mesh.triangles, dtype=np.float64))  # a writable copy
+        self.v0, self.e1, self.e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+        self.budget = budget
+
+    def intersects_location(self, origins: np.ndarray, dirs: np.ndarray, multiple_hits: bool = False):
+        o, d = torch.from_numpy(np.asarray(origins, np.float64)), torch.from_numpy(np.asarray(dirs, np.float64))
+        best_t = torch.full((len(o),), math.inf, dtype=torch.float64)
+        best_f = torch.full((len(o),), -1, dtype=torch.long)
+        step = max(1, self.budget // max(len(self.v0), 1))
+        for a in range(0, len(o), step):
+            oo, dd = o[a:a + step, None, :], d[a:a + step, None, :]
+            p = torch.linalg.cross(dd.expand(-1, len(self.e2), -1), self.e2[None].expand(len(dd), -1, -1))
+            det = (self.e1[None] * p).sum(-1)
+            inv = 1.0 / torch.where(det.abs() > 1e-12, det, torch.full_like(det, math.inf))
+            tv = oo - self.v0[None]
+            u = (tv * p).sum(-1) * inv
+            q = torch.linalg.cross(tv, self.e1[None].expand_as(tv))
+            v = (dd * q).sum(-1) * inv
+            t = (self.e2[None] * q).sum(-1) * inv
+            ok = (det.abs() > 1e-12) & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 1e-9)
+            t = torch.where(ok, t, torch.full_like(t, math.inf))
+            tmin, fmin = t.min(dim=1)
+            best_t[a:a + step], best_f[a:a + step] = tmin, torch.where(torch.isfinite(tmin), fmin, -1)
+        hit = torch.isfinite(best_t)
+        rays = torch.nonzero(hit).squeeze(1)
+        loc = o[rays] + best_t[rays, None] * d[rays]
+        return loc.numpy(), rays.numpy(), best_f[rays].numpy()
+
+
 class MeshLibrary:
     """User meshes for mesh scenes.
 
@@ -70,10 +108,11 @@ class MeshLibrary:
         paths: mesh files (STL, PLY, OBJ, anything ``trimesh.load`` reads as one mesh).
         pose: ``"random"`` or ``"as_is"`` (see module docstring).
         volume: ``(near, far)`` camera-axis depth range of the measurement volume, mm.
+        max_height: tallest a randomly posed mesh may stand above the plane, mm (it is scaled down to fit).
     """
 
     def __init__(self, paths: Sequence[str | os.PathLike], pose: str = "random",
-                 volume: tuple[float, float] = (300.0, 520.0)) -> None:
+                 volume: tuple[float, float] = (300.0, 520.0), max_height: float = 50.0) -> None:
         try:
             import trimesh
         except ImportError as err:  # pragma: no cover - trimesh is a dev dependency
@@ -82,7 +121,7 @@ class MeshLibrary:
             raise MeshError(f"mesh pose: expected 'random' or 'as_is', got {pose!r}")
         if not paths:
             raise MeshError("meshes: the list of mesh files is empty")
-        self.pose, self.volume = pose, volume
+        self.pose, self.volume, self.max_height = pose, volume, max_height
         self.paths = [Path(p) for p in paths]
         self.meshes = []
         for path in self.paths:
@@ -127,6 +166,8 @@ class MeshLibrary:
         c, s = math.cos(obj.yaw), math.sin(obj.yaw)
         v = v @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]).T
         v[:, 2] -= v[:, 2].min()  # rest on the plane
+        if v[:, 2].max() > self.max_height:  # standing tall: shrink it into the measurement volume
+            v *= self.max_height / v[:, 2].max()
         v[:, 0] += obj.centre[0]
         v[:, 1] += obj.centre[1]
         basis = plan.plane_basis.numpy()
@@ -153,13 +194,11 @@ class MeshLibrary:
 
     # ------------------------------------------------------------------ ray casting
     def _intersector(self, mesh):
-        import trimesh
-
         if has_embree():
             from trimesh.ray.ray_pyembree import RayMeshIntersector
-        else:
-            from trimesh.ray.ray_triangle import RayMeshIntersector
-        return RayMeshIntersector(mesh)
+
+            return RayMeshIntersector(mesh)
+        return BruteForceCaster(mesh)
 
     def trace(self, renderer, plans, geo, rows: Sequence[int]) -> None:
         """Overwrite the geometry buffers of mesh scenes ``rows`` with the mesh hits and their shadows."""
