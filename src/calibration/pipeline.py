@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import logging
 
-import numpy as np
 
 from .capture import CalibrationCapture
 from .corners import detect_features, projector_coordinate_map, projector_features
