@@ -72,7 +72,7 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
 
 
-def time_forward(fn, budget: float, min_runs: int = 3, max_runs: int = 20) -> tuple[float, float]:
+def time_forward(fn, budget: float, min_runs: int = 3, max_runs: int = 10) -> tuple[float, float]:
     """``(best, median)`` seconds of ``fn()`` after a warm-up; best-of is what a shared machine can be trusted for."""
     fn()  # warm-up: oneDNN primitive creation, allocator growth
     times: list[float] = []
@@ -166,7 +166,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--sizes", type=int, nargs="+", default=[256, 512])
     parser.add_argument("--models", nargs="+", default=DEFAULT_MODELS)
-    parser.add_argument("--budget", type=float, default=3.0, help="seconds of timed runs per model and size")
+    parser.add_argument("--budget", type=float, default=2.0, help="seconds of timed runs per model and size")
     parser.add_argument("--train-tiny", action="store_true", help="also time the tiny preset's training step")
     parser.add_argument("--out", type=Path, default=None, help="also write the rows as JSON (new file, never overwritten)")
     parser.add_argument("--child", help=argparse.SUPPRESS)

@@ -205,13 +205,15 @@ def recalibrated_eval(net: torch.nn.Module, x: torch.Tensor) -> torch.Tensor:
 
 
 def test_overfit_restores_saturated_pixels_better_than_identity():
-    """A short CPU overfit on toy saturated fringes: loss falls and clipped pixels beat the capture."""
+    """A short CPU overfit of the tiny preset on toy saturated fringes: loss falls, clipped pixels beat the capture."""
     torch.manual_seed(0)
     batch = toy_batch(2, 48, sequences=(3,), seed=3)
     x, y = batch["shiny/ps3"].reshape(-1, 1, 48, 48), batch["diffuse/ps3"].reshape(-1, 1, 48, 48)
     saturated = x >= 254 / 255
     assert saturated.float().mean() > 0.03
-    net = MAFusionNet(stem_width=6, phase_width=4, widths=(12, 24, 32, 48, 64), depths=(1, 1, 1, 1), heads=(1, 1, 2, 2), mlp_ratio=2.0, phase_input="never")
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        cfg = compose(overrides=["+model=mafusionnet_tiny"])
+    net = hydra.utils.instantiate(cfg.model.net, channels=1, phase_input="never")  # the tiny preset's net
     loss_fn = FringeLoss()
     optimizer = torch.optim.Adam(net.parameters(), lr=3e-3)
 

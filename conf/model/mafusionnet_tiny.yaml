@@ -8,9 +8,9 @@ optimizer:
   lr: 2.0e-3
 scheduler: null
 net:
-  stem_width: 6
+  stem_width: 4                 # full-resolution layers dominate the CPU time: keep them thin
   phase_width: 4
-  widths: [12, 24, 32, 48, 64]
+  widths: [12, 16, 24, 32, 48]
   depths: [1, 1, 1, 1]
   heads: [1, 1, 2, 2]
   mlp_ratio: 2.0
