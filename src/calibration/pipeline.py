@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import logging
 
-
 from .capture import CalibrationCapture
 from .corners import detect_features, projector_coordinate_map, projector_features
 from .stereo import CalibrationResult, calibrate_rig
