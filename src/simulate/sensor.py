@@ -91,4 +91,5 @@ def finish(signal: Tensor, noise: Tensor | None, gain: float, camera: CameraConf
             signal.addcmul_(sigma.sqrt_(), noise, value=math.sqrt(shot))
         else:
             signal.add_(noise, alpha=read)
-    return signal.round_().clamp_(0.0, FULL_SCALE).mul_(1.0 / FULL_SCALE)
+    # divide (not multiply by 1/255): the same float32 as uint8 / 255 everywhere else
+    return signal.round_().clamp_(0.0, FULL_SCALE).div_(FULL_SCALE)
