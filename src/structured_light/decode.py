@@ -135,21 +135,22 @@ def _wrap(phase: Tensor) -> Tensor:
     return phase.masked_fill(phase >= TWO_PI, 0.0)
 
 
-def _wrapped_from_terms(terms: _Terms) -> Tensor:
+def _wrapped_from_terms(terms: _Terms, out: Tensor | None = None) -> Tensor:
     # atan2(-s, -c) + pi = atan2(s, c) mod 2*pi, in [0, 2*pi]; a result that rounds onto
     # 2*pi is clamped to the float just below (same angle to within one ulp).
-    phase = torch.atan2(terms.neg_sin, terms.neg_cos)
-    if _tracks_grad(phase):
+    if _tracks_grad(terms.neg_sin):
+        phase = torch.atan2(terms.neg_sin, terms.neg_cos)
         return (phase + math.pi).clamp(max=_below_two_pi(phase.dtype))
+    phase = torch.atan2(terms.neg_sin, terms.neg_cos, out=out)
     return phase.add_(math.pi).clamp_(max=_below_two_pi(phase.dtype))
 
 
-def _modulation_from_terms(terms: _Terms, steps: int, raw_scale: float = 1.0) -> Tensor:
+def _modulation_from_terms(terms: _Terms, steps: int, raw_scale: float = 1.0, out: Tensor | None = None) -> Tensor:
     scale = 2.0 / (steps * raw_scale)
     if _tracks_grad(terms.neg_sin):
         return torch.hypot(terms.neg_sin, terms.neg_cos) * scale
     # sqrt(s*s + c*c) in place: half the time of hypot, and the sums are far from overflow.
-    mod = terms.neg_sin * terms.neg_sin
+    mod = torch.mul(terms.neg_sin, terms.neg_sin, out=out)
     return mod.addcmul_(terms.neg_cos, terms.neg_cos).sqrt_().mul_(scale)
 
 
@@ -199,15 +200,15 @@ def modulation(frames: Tensor) -> Tensor:
     return _modulation_from_terms(_raw_terms(frames), steps, raw_full_scale(frames))
 
 
-def saturation_mask(frames: Tensor, level: float = 254.0 / 255.0) -> Tensor:
+def saturation_mask(frames: Tensor, level: float = 254.0 / 255.0, out: Tensor | None = None) -> Tensor:
     """``(B, H, W)`` bool: any frame at or above ``level`` (image units, i.e. >= 254 of 255)."""
     _check_tensor(frames, "frames", 3, "frames (B, N, H, W)")
     peak = frames.amax(dim=-3)
-    if frames.is_floating_point():
-        return peak >= level
-    # integer images: I/full >= level  <=>  I >= ceil(level*full); the epsilon absorbs
-    # 254/255*255 evaluating to 254.00000000000003.
-    return peak >= math.ceil(level * raw_full_scale(frames) - 1e-6)
+    if not frames.is_floating_point():
+        # integer images: I/full >= level  <=>  I >= ceil(level*full); the epsilon absorbs
+        # 254/255*255 evaluating to 254.00000000000003.
+        level = math.ceil(level * raw_full_scale(frames) - 1e-6)
+    return torch.ge(peak, level, out=out)
 
 
 def valid_mask(
@@ -636,7 +637,8 @@ def decode_sequence(
     """
     _check_frames(ps_frames, "ps_frames")
     _check_tensor(gray, "gray", 3, "Gray-code images (B, bits, H, W)")
-    if gray.shape[:-3] != ps_frames.shape[:-3] or gray.shape[-2:] != ps_frames.shape[-2:]:
+    lead, (h, w) = ps_frames.shape[:-3], ps_frames.shape[-2:]
+    if gray.shape[:-3] != lead or gray.shape[-2:] != (h, w):
         raise ValueError(
             f"gray: expected (B, bits, H, W) matching ps_frames {tuple(ps_frames.shape)}, got {tuple(gray.shape)}"
         )
@@ -646,73 +648,111 @@ def decode_sequence(
         check_gray_capacity(coded_width, period, gray.shape[-3])
     white = None if white is None else _stack_dims(white, gray, "white")
     black = None if black is None else _stack_dims(black, gray, "black")
-    steps = ps_frames.shape[-3]
-    raw_scale = raw_full_scale(ps_frames)
-
-    n_used = None
-    if saturation_aware:
-        fit, terms = _saturation_aware(ps_frames, saturation_level, offset)
-        wrapped, mod, bg, n_used = fit  # raw units
-        bg = bg / raw_scale if raw_scale != 1.0 else bg
-        # The Gray images clip where the fringes did, so threshold them against the mean of
-        # the captured (clipped) frames, not the fitted background, which may exceed 1.
-        bg_raw = terms.total / steps
-    else:
-        terms = _raw_terms(ps_frames, offset)
-        wrapped = _wrapped_from_terms(terms)
-        mod = _modulation_from_terms(terms, steps)  # raw units until the threshold is applied
-        bg_raw = terms.total / steps  # raw units: exact for integer frames, so ties stay ties
-        bg = bg_raw / raw_scale if raw_scale != 1.0 else bg_raw
-    saturated = saturation_mask(ps_frames, saturation_level)
-
+    comp = None if complementary is None else _stack_dims(complementary, gray, "complementary")
     mode = _resolve_mode(threshold, inverse, white, black)
-    bg_frames = ps_frames
     if mode == "background" and background_frames is not None:
-        bg_frames = _check_frames(background_frames, "background_frames")
-        if bg_frames.shape[:-3] != ps_frames.shape[:-3] or bg_frames.shape[-2:] != ps_frames.shape[-2:]:
+        _check_frames(background_frames, "background_frames")
+        if background_frames.shape[:-3] != lead or background_frames.shape[-2:] != (h, w):
             raise ValueError(
                 f"background_frames: expected (B, N', H, W) matching ps_frames {tuple(ps_frames.shape)}, "
-                f"got {tuple(bg_frames.shape)}"
+                f"got {tuple(background_frames.shape)}"
             )
-        bg_raw = bg_frames.sum(dim=-3, dtype=_work_dtype(bg_frames)) / bg_frames.shape[-3]
-    if mode == "background" and not gray.is_floating_point() and gray.dtype == bg_frames.dtype:
-        # Same integer units: compare against floor(total / N) (the cast truncates; A >= 0),
-        # exact, and no float copy of the Gray images.
-        reference = bg_raw.to(gray.dtype).unsqueeze(-3)
     else:
-        background_map = bg_raw / raw_full_scale(bg_frames)
-        reference = gray_threshold(mode, inverse=inverse, white=white, black=black, background=background_map)
+        background_frames = None
+    inputs = dict(ps=ps_frames, gray=gray, inverse=inverse, comp=comp, white=white, black=black, bg_frames=background_frames)
+    options = dict(
+        offset=offset, mode=mode, min_modulation=min_modulation, full_scale=full_scale, level=saturation_level
+    )
+    if saturation_aware:
+        return _decode_block(**inputs, **options, period=period, saturation_aware=True)
+    grad = any(t is not None and t.requires_grad for t in inputs.values()) and torch.is_grad_enabled()
+    rows = max(1, _BLOCK_PIXELS // w)
+    if grad or ps_frames.device.type != "cpu" or h <= 2 * rows:
+        return _decode_block(**inputs, **options, period=period)
+    # CPU: decode row blocks that stay in cache, straight into the full-size outputs; the
+    # pipeline is memory-bound and this saves ~25 %.
+    dtype = _work_dtype(ps_frames)
+    empty = lambda dt: torch.empty((*lead, h, w), dtype=dt)  # noqa: E731
+    result = DecodeResult(
+        phase=empty(dtype), wrapped=empty(dtype), order=empty(torch.int64), modulation=empty(dtype),
+        background=empty(dtype), saturated=empty(torch.bool), valid=empty(torch.bool), period=float(period),
+    )
+    for r in range(0, h, rows):
+        block = {k: None if t is None else t[..., r : r + rows, :] for k, t in inputs.items()}
+        out = DecodeResult(**{f: getattr(result, f)[..., r : r + rows, :] for f in _MAP_FIELDS}, period=float(period))
+        _decode_block(**block, **options, period=period, out=out)
+    return result
+
+
+_BLOCK_PIXELS = 1 << 18  # ~1 MB per float32 map: the working set of a block stays in L2/L3
+_MAP_FIELDS = ("phase", "wrapped", "order", "modulation", "background", "saturated", "valid")
+
+
+def _decode_block(
+    ps: Tensor,
+    gray: Tensor,
+    inverse: Tensor | None,
+    comp: Tensor | None,
+    white: Tensor | None,
+    black: Tensor | None,
+    bg_frames: Tensor | None,
+    *,
+    offset: float,
+    mode: str,
+    min_modulation: float,
+    full_scale: float,
+    level: float,
+    period: float,
+    saturation_aware: bool = False,
+    out: DecodeResult | None = None,
+) -> DecodeResult:
+    """The decoder proper, on whole maps or on a row block writing into ``out``'s views."""
+    o = (lambda name: None) if out is None else (lambda name: getattr(out, name))  # noqa: E731
+    steps = ps.shape[-3]
+    raw_scale = raw_full_scale(ps)
+    n_used = None
+    if saturation_aware:
+        fit, terms = _saturation_aware(ps, level, offset)
+        wrapped, mod, bg, n_used = fit  # raw units
+        bg = bg / raw_scale if raw_scale != 1.0 else bg
+    else:
+        terms = _raw_terms(ps, offset)
+        wrapped = _wrapped_from_terms(terms, out=o("wrapped"))
+        mod = _modulation_from_terms(terms, steps, out=o("modulation"))  # raw units until thresholded
+        bg = torch.mul(terms.total, 1.0 / (steps * raw_scale), out=o("background"))
+    saturated = saturation_mask(ps, level, out=o("saturated"))
+
+    # Gray code. The background threshold is exact in integer units: floor(total / N).
+    if mode == "background":
+        bg_frames = ps if bg_frames is None else bg_frames
+        total = terms.total if bg_frames is ps else bg_frames.sum(dim=-3, dtype=_work_dtype(bg_frames))
+        bg_raw = total / bg_frames.shape[-3]
+        if not gray.is_floating_point() and gray.dtype == bg_frames.dtype:
+            reference = bg_raw.to(gray.dtype).unsqueeze(-3)  # the cast truncates; A >= 0
+        else:
+            reference = gray_threshold("background", background=bg_raw / raw_full_scale(bg_frames))
+    else:
+        reference = gray_threshold(mode, inverse=inverse, white=white, black=black)
     bits = gray_bits(gray, reference)
-    if complementary is not None:
-        comp = _stack_dims(complementary, gray, "complementary")
-        comp_ref = _complementary_reference(mode, reference, gray, inverse)
-        comp_bit = gray_bits(comp, comp_ref)[..., 0, :, :]
+    if comp is not None:
+        comp_bit = gray_bits(comp, _complementary_reference(mode, reference, gray, inverse))[..., 0, :, :]
         half_order = _gray_to_binary(_pack_gray([*bits.unbind(-3), comp_bit]), bits.shape[-3] + 1)
         order = _corrected_order(wrapped, half_order)
     else:
         order = _gray_to_binary(_pack_gray(bits), bits.shape[-3])
-    phase = torch.add(wrapped, order.to(wrapped.dtype), alpha=TWO_PI)
+    phase = torch.add(wrapped, order.to(wrapped.dtype), alpha=TWO_PI, out=o("phase"))
+    order = order.long() if out is None else out.order.copy_(order)
 
     # Threshold in the frames' own units: for integer frames B = 1.5 grey levels is then an
     # exact tie (sqrt(9) / 2), not a rounding accident.
-    valid = mod >= min_modulation * raw_scale / full_scale
-    if ps_frames.is_floating_point():
+    valid = torch.ge(mod, min_modulation * raw_scale / full_scale, out=o("valid"))
+    if ps.is_floating_point():
         valid &= torch.isfinite(mod)
-    if saturation_aware:
-        valid &= n_used >= 3
-    else:
-        valid &= saturated.logical_not()
+    valid &= (n_used >= 3) if saturation_aware else saturated.logical_not()
     if raw_scale != 1.0:
         mod = mod / raw_scale if _tracks_grad(mod) else mod.mul_(1.0 / raw_scale)
     phase.masked_fill_(valid.logical_not(), float("nan"))
     return DecodeResult(
-        phase=phase,
-        wrapped=wrapped,
-        order=order.long(),
-        modulation=mod,
-        background=bg,
-        saturated=saturated,
-        valid=valid,
-        period=float(period),
-        n_used=n_used,
+        phase=phase, wrapped=wrapped, order=order, modulation=mod, background=bg,
+        saturated=saturated, valid=valid, period=float(period), n_used=n_used,
     )
