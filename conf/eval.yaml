@@ -21,5 +21,6 @@ evaluate:
   device: null
   tile: 256
   overlap: 32
+  validity: modulation         # modulation (paper eq. 16-17: B >= 1.5 makes a point) | modulation_unsaturated (also drop clipped pixels)
   decode:
     min_modulation: 1.5

@@ -3,7 +3,6 @@
 # on the built-in digital twin, sized to train, test and print the results
 # table within 10 minutes on 2 CPU cores. docs/training.md has every knob.
 defaults:
-  - _self_
   - data: synthetic
   - model: mafusionnet_tiny
   - augment: mgaf
@@ -13,6 +12,7 @@ defaults:
   - paths: default
   - hydra: default
   - hparams_search: null
+  - _self_                     # last: the settings below win over the groups' (experiments still win)
   # experiment/ is deliberately not listed: select one with +experiment=NAME
 
 task_name: train
@@ -27,6 +27,10 @@ monitor:                       # what ModelCheckpoint keeps as "best"
   mode: min
 optimized_metric: null         # set by hparams_search (the value Optuna optimises)
 
+model:
+  frames: N                    # the whole 3-step stack per forward: ~2x cheaper on the CPU than the
+                               # paper's frame-by-frame (+experiment=paper sets frames: 1)
+
 # Whole-pipeline test on full test images after training (src/eval.py).
 evaluate:
   enabled: true
@@ -36,5 +40,6 @@ evaluate:
   device: null                 # null = cuda when available
   tile: 256
   overlap: 32
+  validity: modulation         # modulation (paper eq. 16-17: B >= 1.5 makes a point) | modulation_unsaturated (also drop clipped pixels)
   decode:
     min_modulation: 1.5        # paper's B = 1.5 (8-bit grey levels)

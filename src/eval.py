@@ -72,7 +72,8 @@ def evaluate_pipeline(cfg: DictConfig, datamodule, ckpt: str | None, loggers: li
                                     restore=(lambda f: restorer.restore(f)[0]) if restorer is not None else None,
                                     decode=OmegaConf.to_container(cfg.get("decode") or {}, resolve=True),
                                     keep=int(cfg.get("figure_scenes", 2)),
-                                    families=list(getattr(source, "families", []) or []))
+                                    families=list(getattr(source, "families", []) or []),
+                                    validity=str(cfg.get("validity", "modulation")))
     seconds = time.perf_counter() - started
     summary = summarize(records)
     by_family = summarize(records, by="family")

@@ -2,7 +2,7 @@
 _target_: src.data.datamodule.FringeDataModule
 scenes:
   _target_: src.data.synthetic.SyntheticScenes
-  n: 200                       # scenes, all splits together
+  n: 120                       # scenes, all splits together (84 / 24 / 12)
   size: [128, 128]             # rendered image size [H, W]
   seed: 0
   cache: memory                # memory | disk (shards in cache_dir, reused by later runs) | none (render per access)
@@ -11,7 +11,7 @@ scenes:
 split: {train: 0.7, val: 0.2, test: 0.1}
 split_seed: 0
 sequence: ps3                  # the restored phase-shift sequence (model input shiny/ps3 -> target diffuse/ps3)
-crop_size: 96                  # training/validation crops; testing uses full images
+crop_size: 64                  # training/validation crops; testing uses full images
 flip: true
 batch_size: 8
 eval_batch_size: 8

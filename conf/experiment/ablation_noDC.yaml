@@ -1,7 +1,6 @@
 # @package _global_
 # (b) of paper table 3: the stage-1 deformable conv replaced by a standard conv.
 defaults:
-  - override /model: mafusionnet_tiny
   - override /augment: mgaf
 experiment_name: ablation_noDC
 model:

@@ -1,7 +1,6 @@
 # @package _global_
 # (d) of paper table 3: neither deformable conv nor RAMA, MGAF kept.
 defaults:
-  - override /model: mafusionnet_tiny
   - override /augment: mgaf
 experiment_name: ablation_noDC_noRAMA
 model:

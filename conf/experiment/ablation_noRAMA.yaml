@@ -1,7 +1,6 @@
 # @package _global_
 # (c) of paper table 3: RAMA blocks replaced by residual conv blocks.
 defaults:
-  - override /model: mafusionnet_tiny
   - override /augment: mgaf
 experiment_name: ablation_noRAMA
 model:

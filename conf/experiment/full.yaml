@@ -1,7 +1,6 @@
 # @package _global_
-# (e) of paper table 3: the full MA-FusionNet, MGAF + DC + RAMA (tiny preset on the CPU;
-# combine with +experiment=paper or model=mafusionnet_paper for the paper's widths).
+# (e) of paper table 3: the full MA-FusionNet, MGAF + DC + RAMA, at the model preset in use
+# (tiny by default; paper scale: +experiment=[paper,full]).
 defaults:
-  - override /model: mafusionnet_tiny
   - override /augment: mgaf
 experiment_name: full

@@ -19,6 +19,7 @@ data:
   num_workers: 8
   pin_memory: true
 model:
+  frames: 1                    # the paper restores one frame per forward
   optimizer:
     lr: 1.0e-4
   scheduler:
@@ -28,4 +29,5 @@ model:
     gamma: 0.5
 trainer:
   max_epochs: 100
+  max_time: null
   log_every_n_steps: 20

@@ -2,6 +2,7 @@ _target_: lightning.pytorch.trainer.Trainer
 default_root_dir: ${paths.output_dir}
 min_epochs: 1
 max_epochs: 12
+max_time: null                 # "DD:HH:MM:SS": stop fitting after this wall time
 accelerator: cpu
 devices: 1
 check_val_every_n_epoch: 1

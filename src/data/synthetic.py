@@ -1,4 +1,4 @@
-"""The digital twin (``src.simulate.SyntheticFringeDataset``) as a scene source.
+"""The digital twin (``src.simulate``'s ``TwinRenderer``) as a scene source.
 
 Scenes are rendered once, up front, into memory (the renderer is fast and a
 training step must not wait for it), optionally persisted as shards under
@@ -45,12 +45,16 @@ class SyntheticScenes:
         seed: data set seed (scene ``i`` is a pure function of ``seed`` and ``i``).
         cache: ``memory``, ``disk`` or ``none`` (module docstring).
         cache_dir: where ``disk`` shards go.
-        simulator: further ``SyntheticFringeDataset`` keyword arguments.
+        simulator: ``SimConfig`` settings (nested mapping, validated by the simulator).
+        render_batch: scenes rendered per batched renderer call.
+        noise: sensor noise on (the realistic default).
     """
 
     def __init__(self, n: int, size: Sequence[int] = (128, 128), seed: int = 0, cache: str = "memory",
-                 cache_dir: str | None = None, simulator: Mapping[str, Any] | None = None) -> None:
-        from src.simulate import SyntheticFringeDataset
+                 cache_dir: str | None = None, simulator: Mapping[str, Any] | None = None,
+                 render_batch: int = 16, noise: bool = True) -> None:
+        from src.simulate.config import SimConfig
+        from src.simulate.render import TwinRenderer
 
         if cache not in CACHE_MODES:
             raise ValueError(f"data.scenes.cache={cache!r}: expected one of {CACHE_MODES}")
@@ -59,18 +63,20 @@ class SyntheticScenes:
         self.n, self.size, self.seed, self.cache = int(n), tuple(int(s) for s in size), int(seed), cache
         self.cache_dir = Path(cache_dir) if cache_dir else None
         self.simulator = dict(simulator or {})
-        self.dataset = SyntheticFringeDataset(split="all", seed=self.seed, size=self.size, n=self.n, **self.simulator)
+        self.render_batch, self.noise = int(render_batch), bool(noise)
+        config = SimConfig.from_dict(self.simulator)
+        self.renderer = TwinRenderer(config, size=self.size)
         self.scene_ids = list(range(self.n))
-        self.rig = getattr(self.dataset, "rig", None)
-        self.period = getattr(self.dataset, "period", None)
-        self.bits = getattr(self.dataset, "bits", None)
-        self.families = list(getattr(self.dataset, "families", []) or [])
+        self.rig = self.renderer.rig
+        self.period = float(config.sequence.period)
+        self.bits = int(config.sequence.bits)
+        self.families = list(self.renderer.families)
 
     def __len__(self) -> int:
         return self.n
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
-        return self.dataset[index]
+        return self._render([index], None)[0]
 
     def fingerprint(self, keys: Sequence[str] | None) -> str:
         spec = {"n": self.n, "size": self.size, "seed": self.seed, "simulator": self.simulator,
@@ -78,7 +84,18 @@ class SyntheticScenes:
         return hashlib.blake2b(json.dumps(spec, sort_keys=True, default=str).encode(), digest_size=8).hexdigest()
 
     def _render(self, indices: Sequence[int], keys: Sequence[str] | None) -> list[dict[str, torch.Tensor]]:
-        return [select_keys(self[i], keys) for i in indices]
+        """Render in batches (one renderer call per ``render_batch`` scenes) and unbatch."""
+        out: list[dict[str, torch.Tensor]] = []
+        for start in range(0, len(indices), self.render_batch):
+            chunk = [int(i) for i in indices[start : start + self.render_batch]]
+            if any(not 0 <= i < self.n for i in chunk):
+                raise IndexError(f"scene index out of range 0..{self.n - 1}: {chunk}")
+            batch = self.renderer.render(self.seed, chunk, noise=self.noise)
+            batch["index"] = torch.tensor(chunk)
+            for b in range(len(chunk)):
+                # clone: a view would keep the whole batch tensor alive
+                out.append(select_keys({k: v[b].clone() for k, v in batch.items()}, keys))
+        return out
 
     def subset(self, indices: Sequence[int], keys: Sequence[str] | None = None) -> Sequence[dict[str, torch.Tensor]]:
         """The scenes ``indices`` with only ``keys`` (None = all), cached per ``cache``."""

@@ -109,10 +109,15 @@ class SceneOutput:
     target: Tensor | None = None
 
 
+VALIDITY = ("modulation", "modulation_unsaturated")
+NEVER_SATURATED = 2.0  # a saturation level above full scale: no pixel counts as saturated
+
+
 def evaluate_scenes(scenes: Sequence[Mapping[str, Tensor]], methods: Sequence[Method], *, period: float,
                     rig=None, restore: Callable[[Tensor], Tensor] | None = None,
                     decode: Mapping | None = None, keep: int = 2,
-                    families: Sequence[str] | None = None) -> tuple[list[dict], list[SceneOutput]]:
+                    families: Sequence[str] | None = None,
+                    validity: str = "modulation") -> tuple[list[dict], list[SceneOutput]]:
     """Per-scene, per-method metrics on full-size scenes.
 
     Args:
@@ -120,6 +125,11 @@ def evaluate_scenes(scenes: Sequence[Mapping[str, Tensor]], methods: Sequence[Me
         restore: ``(N, H, W) -> (N, H, W)`` restored frames (``model`` method).
         decode: decode settings (``min_modulation``, ``saturation_level``...).
         keep: how many scenes keep their maps for figures.
+        validity: which decoded pixels make a point. ``modulation`` (the
+            paper, eq. 16-17: B >= min_modulation, so a saturated pixel with
+            enough modulation makes a point, right or wrong) or
+            ``modulation_unsaturated`` (also drop pixels with a clipped
+            frame). The saturation-aware method always fits the unclipped frames.
 
     Returns:
         records: one dict per (scene, method): ``method``, ``label``,
@@ -128,10 +138,14 @@ def evaluate_scenes(scenes: Sequence[Mapping[str, Tensor]], methods: Sequence[Me
     records: list[dict] = []
     kept: list[SceneOutput] = []
     evaluators: dict[str, RestorationEvaluator] = {}
+    if validity not in VALIDITY:
+        raise ValueError(f"evaluate.validity={validity!r}: expected one of {VALIDITY}")
     for m in methods:
         kwargs = dict(decode or {})
         if m.saturation_aware:
             kwargs["saturation_aware"] = True
+        elif validity == "modulation":
+            kwargs["saturation_level"] = NEVER_SATURATED
         evaluators[m.key] = RestorationEvaluator(period, sequence=m.sequence, decode=kwargs)
         evaluators[m.key].rig = rig
     for position, sample in enumerate(scenes):
