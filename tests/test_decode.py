@@ -433,3 +433,26 @@ def test_background_frames_threshold_the_gray_code():
     torch.testing.assert_close(fixed8.phase.double(), TWO_PI * x / period, atol=0.03, rtol=0)
     with pytest.raises(ValueError, match="background_frames"):
         decode_sequence(dim, first["gray"], period=period, background_frames=first["ps"][..., :5])
+
+
+@pytest.mark.parametrize("mode", ["inverse", "white_black", "background"])
+def test_blocked_cpu_path_equals_whole_map_decoding(monkeypatch, mode):
+    """decode_sequence decodes large CPU maps in row blocks; force blocks on a small map."""
+    from src.structured_light import decode as decode_module
+
+    period, bits = 6.0, 5
+    x = torch.rand(2, 37, 29, generator=torch.Generator().manual_seed(7), dtype=torch.float64) * period * 2**bits
+    cap = {k: (v * 255).round().to(torch.uint8) for k, v in render(x, 4, period, bits, a=0.1, b=0.85).items()}
+    cap["ps"][0, 2, 3:6, 4:9] = 255
+    kwargs = dict(period=period, complementary=cap["comp"], inverse=cap["inverse"], white=cap["white"], black=cap["black"], threshold=mode)
+    whole = decode_sequence(cap["ps"], cap["gray"], **kwargs)
+    monkeypatch.setattr(decode_module, "_BLOCK_PIXELS", 29 * 4)  # 4-row blocks, last one partial
+    blocked = decode_sequence(cap["ps"], cap["gray"], **kwargs)
+    for field in ("order", "saturated", "valid"):
+        assert torch.equal(getattr(blocked, field), getattr(whole, field)), field
+    for field in ("phase", "wrapped", "modulation", "background"):  # atan2 may differ by 1 ulp (SIMD vs tail)
+        torch.testing.assert_close(getattr(blocked, field), getattr(whole, field), equal_nan=True, rtol=1e-6, atol=1e-6, msg=field)
+    assert not whole.valid.all() and whole.valid.any()
+    plain = decode_sequence(cap["ps"], cap["gray"], period=period, background_frames=cap["ps"][:, :3])
+    monkeypatch.setattr(decode_module, "_BLOCK_PIXELS", 1 << 18)
+    torch.testing.assert_close(plain.phase, decode_sequence(cap["ps"], cap["gray"], period=period, background_frames=cap["ps"][:, :3]).phase, equal_nan=True)
