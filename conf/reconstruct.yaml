@@ -4,7 +4,7 @@
 
 scan: ???                # scan folder (with scan.yaml)
 out: ???                 # output folder: created; a non-empty one is refused unless overwrite=true
-sequence: null           # phase-shift sequence to decode; null: ps4 if the scan has it, else the first listed
+sequence: null           # phase-shift sequence to decode; null: the model's sequence with ckpt, else ps4 if present, else the first listed
 min_modulation: 1.5      # validity threshold on the modulation B, in 8-bit grey levels (paper: B = 1.5)
 saturation_aware: false  # phase from the unsaturated frames only (least squares, needs >= 3 of them)
 saturation_level: null   # fraction of full scale counted as saturated; null: (full - 1) / full, i.e. 254/255 for 8 bit

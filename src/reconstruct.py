@@ -224,19 +224,28 @@ def _reorder_against_first_background(result: DecodeResult, capture: Capture, fi
     result.phase = phase.masked_fill(~result.valid, float("nan"))
 
 
-def _restore(ckpt: str, device: str | None, scan: Scan, sequence: str, frames: torch.Tensor,
+def _load_restorer(ckpt: str, device: str | None):
+    """The checkpoint's ``FringeRestorer``; its errors name the file."""
+    try:
+        from src.models.restorer import CheckpointError, FringeRestorer
+    except ImportError as err:
+        raise ReconstructError(f"ckpt={ckpt}: the restorer (src.models.restorer) is not available: {err}") from None
+    try:
+        return FringeRestorer.from_checkpoint(ckpt, device=device)
+    except CheckpointError as err:
+        raise ReconstructError(f"ckpt: {err}") from None
+
+
+def _restore(restorer, scan: Scan, sequence: str, frames: torch.Tensor,
              decode_phase) -> tuple[torch.Tensor, torch.Tensor]:
     """Restore ``frames (N, H, W)`` with the checkpoint -> ``(restored (N, H, W), confidence (H, W))``.
 
     ``decode_phase()`` gives the classic absolute phase ``(H, W)``, asked for only by
     nets trained with ``phase_input: always``.
     """
+    from src.models.restorer import CheckpointError
+
     try:
-        from src.models.restorer import CheckpointError, FringeRestorer
-    except ImportError as err:
-        raise ReconstructError(f"ckpt={ckpt}: the restorer (src.models.restorer) is not available: {err}") from None
-    try:
-        restorer = FringeRestorer.from_checkpoint(ckpt, device=device)
         restorer.check_scan(sequence, frames.shape[0], scan.bit_depth, period=scan.sequences[sequence].period)
     except CheckpointError as err:
         raise ReconstructError(f"ckpt: {err}") from None  # the message names the file
@@ -288,7 +297,12 @@ def reconstruct(cfg: DictConfig, stages: _Stages | None = None) -> Reconstructio
     stages = stages or _Stages(False)
     with stages.stage("read"):
         scan = read_scan(Path(str(_option(cfg, "scan"))))
-        sequence = _choose_sequence(scan, cfg.sequence)
+        restorer = None if cfg.ckpt is None else _load_restorer(str(cfg.ckpt), cfg.device)
+        # with a model, default to the sequence it was trained to restore when the scan has it
+        wanted = cfg.sequence
+        if wanted is None and restorer is not None and restorer.sequence in scan.phase_shift:
+            wanted = restorer.sequence
+        sequence = _choose_sequence(scan, wanted)
         level = _saturation_level(scan, cfg.saturation_level)
         fuse = cfg.fuse_exposures
         if fuse is None:
@@ -303,11 +317,10 @@ def reconstruct(cfg: DictConfig, stages: _Stages | None = None) -> Reconstructio
         frames = capture.phase_shift[sequence]
         options = {"min_modulation": float(cfg.min_modulation), "saturation_aware": cfg.saturation_aware,
                    "level": level}
-        restored = confidence = None
-        if cfg.ckpt is not None:
-            restored, confidence = _restore(
-                str(cfg.ckpt), cfg.device, scan, sequence, frames,
-                lambda: decode_capture(capture, scan, sequence, frames, **options).phase[0])
+        restored = confidence = classic = None
+        if restorer is not None:
+            classic = decode_capture(capture, scan, sequence, frames, **options)
+            restored, confidence = _restore(restorer, scan, sequence, frames, lambda: classic.phase[0])
             frames = restored
         result = decode_capture(capture, scan, sequence, frames, **options)
         phase = result.phase[0]
@@ -331,6 +344,9 @@ def reconstruct(cfg: DictConfig, stages: _Stages | None = None) -> Reconstructio
     reference = _reference(scan, sequence, capture, cfg, level)
     if reference is not None:
         summary["evaluation"] = {"reference": reference[2], **evaluate(phase_np, made_np, reference[0], reference[1])}
+        if classic is not None:
+            summary["classic_evaluation"], summary["gain_over_classic"] = _compare_with_classic(
+                classic, summary["evaluation"], reference)
         if "depth" in scan.truth and depth is not None:
             ref_depth = reference[0] & made_np & np.isfinite(scan.truth["depth"])
             err = np.abs(depth[ref_depth].astype(np.float64) - scan.truth["depth"][ref_depth])
@@ -381,6 +397,23 @@ def _summary(scan: Scan, cfg: DictConfig, sequence: str, level: float, capture: 
             "points": int(made.sum()),
         },
     }
+
+
+def _compare_with_classic(classic: DecodeResult, restored_eval: dict,
+                          reference: tuple[np.ndarray, np.ndarray, str]) -> tuple[dict, dict]:
+    """Classic decoding of the unrestored capture, and what the model changed against it.
+
+    Classic points are the decoded pixels (the same validity rule as the restored
+    decode); the gains are restored minus classic, so a positive coverage gain and a
+    negative phase-error gain are improvements.
+    """
+    phase = classic.phase[0].float().numpy()
+    classic_eval = evaluate(phase, np.isfinite(phase), reference[0], reference[1])
+    gain = {}
+    for key in ("coverage", "accurate_coverage", "phase_mae_rad"):
+        a, b = restored_eval.get(key), classic_eval.get(key)
+        gain[key] = None if a is None or b is None else float(a) - float(b)
+    return classic_eval, gain
 
 
 def _write(out: Path, rec: Reconstruction, bit_depth: int) -> None:

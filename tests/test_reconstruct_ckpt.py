@@ -84,7 +84,11 @@ def test_checkpoint_raises_coverage_over_classic_decoding(trained_ckpt, scans, t
     for k, scan_dir in enumerate(scans):
         classic = run(load_config(scan=str(scan_dir), out=str(tmp_path / f"classic_{k}")))["evaluation"]
         out = tmp_path / f"model_{k}"
-        model = run(load_config(scan=str(scan_dir), out=str(out), ckpt=str(trained_ckpt)))["evaluation"]
+        summary = run(load_config(scan=str(scan_dir), out=str(out), ckpt=str(trained_ckpt)))
+        model = summary["evaluation"]
+        # summary.json says by how much the model beat classic decoding of the same capture
+        assert summary["classic_evaluation"]["coverage"] == pytest.approx(classic["coverage"])
+        assert summary["gain_over_classic"]["coverage"] == pytest.approx(model["coverage"] - classic["coverage"])
         assert model["reference"] == classic["reference"] == "truth"
         # more points, and more *correct* points (within 0.1 rad of the truth)
         assert model["coverage"] > classic["coverage"] + 0.05, (model, classic)
