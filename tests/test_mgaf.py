@@ -104,3 +104,25 @@ def test_mgaf_probability_and_jitter_bounds():
         MGAF(mask_source="segmenter")
     with pytest.raises(ValueError, match=">= 2"):
         MGAF().prepare(pool[:1])
+
+
+def test_segmenter_masks_feed_mgaf(tmp_path):
+    from src.data.segmenter_mask import add_segmenter_masks
+    from src.models.restorer import CheckpointError
+    from src.models.segmenter_module import SegmenterModule
+
+    module = SegmenterModule(net={"_target_": "src.models.components.unet.UNet", "out_channels": 1,
+                                  "widths": [4, 8], "output": "logits"}, loss={"bce": 1.0, "dice": 1.0})
+    path = tmp_path / "seg.ckpt"
+    torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams)}, path)
+    pool = [fringe_sample(i, size=30, blob=(14, 14, 4)) for i in range(3)]
+    add_segmenter_masks(pool, path, "shiny/ps3")
+    assert all(s["mgaf/mask"].shape == (30, 30) and s["mgaf/mask"].dtype == torch.bool for s in pool)
+    # An untrained net predicts anything; force a known mask to check MGAF reads this key.
+    for s in pool:
+        s["mgaf/mask"] = s["truth/mask"].clone()
+    mgaf = MGAF(p=1.0, mask_source="segmenter", mask_checkpoint=str(path), min_area=4).prepare(pool)
+    assert torch.equal(mgaf.analyse(pool[0])[0], pool[0]["truth/mask"])
+    torch.save({"state_dict": {}, "hyper_parameters": {"model_kind": "restoration"}}, tmp_path / "r.ckpt")
+    with pytest.raises(CheckpointError, match="segmenter checkpoint"):
+        add_segmenter_masks(pool, tmp_path / "r.ckpt", "shiny/ps3")

@@ -164,7 +164,12 @@ def evaluate_scenes(scenes: Sequence[Mapping[str, Tensor]], methods: Sequence[Me
                 frames = restore(frames)
                 out.restored = frames
                 out.target = source.get(f"diffuse/{m.sequence}")
-            phase = evaluator.update(frames[None], _batched(source), refs)
+            batch_m = _batched(source)
+            if not m.restore:
+                # Fringe PSNR/SSIM of an unrestored capture is not in the tables and
+                # costs more than the decoding: leave the target out.
+                batch_m.pop(f"diffuse/{m.sequence}", None)
+            phase = evaluator.update(frames[None], batch_m, refs)
             values = {k: float(v) for k, v in evaluator.compute().items()}
             records.append({"method": m.key, "label": m.label, "scene": int(sample.get("index", torch.tensor(position))),
                             "family": families[family_id] if families and family_id >= 0 else str(family_id), **values})

@@ -1,0 +1,71 @@
+"""Pipeline evaluation: the network and the classic baselines share one code path."""
+import math
+
+import pytest
+import torch
+
+from src.utils.evaluation import METHODS, exposure_fused, resolve_methods, summarize
+
+
+@pytest.fixture(scope="module")
+def toy_scenes():
+    from src.data.toy import ToyScenes
+
+    return ToyScenes(n=3, size=48).subset([0, 1, 2])
+
+
+def test_identity_restoration_equals_classic_decoding(toy_scenes):
+    from src.utils.evaluation import evaluate_scenes
+
+    methods = resolve_methods(["model", "ps3", "ps12"], restore=lambda f: f)
+    records, kept = evaluate_scenes(toy_scenes, methods, period=16.0, restore=lambda f: f, keep=1)
+    by = {(r["scene"], r["method"]): r for r in records}
+    for scene in (0, 1, 2):
+        assert by[(scene, "model")]["aae_ref12"] == pytest.approx(by[(scene, "ps3")]["aae_ref12"])
+        assert by[(scene, "model")]["coverage_accurate"] == pytest.approx(by[(scene, "ps3")]["coverage_accurate"])
+    summary = summarize(records)
+    # More steps average the clipping out: the 12-step decoding is the more accurate.
+    assert summary["ps12"]["aae_ref12"] < summary["ps3"]["aae_ref12"]
+    assert torch.equal(kept[0].restored, kept[0].inputs)
+
+
+def test_validity_modes_differ_only_on_clipped_pixels(toy_scenes):
+    from src.utils.evaluation import evaluate_scenes
+
+    methods = resolve_methods(["ps3"], None)
+    paper, _ = evaluate_scenes(toy_scenes, methods, period=16.0, validity="modulation")
+    strict, _ = evaluate_scenes(toy_scenes, methods, period=16.0, validity="modulation_unsaturated")
+    assert summarize(paper)["ps3"]["coverage_raw"] > summarize(strict)["ps3"]["coverage_raw"]
+    with pytest.raises(ValueError, match="evaluate.validity"):
+        evaluate_scenes(toy_scenes, methods, period=16.0, validity="nope")
+
+
+def test_exposure_fusion_takes_the_brightest_unclipped_exposure():
+    main = torch.full((4, 2, 2), 1.0)          # time 1.0: clipped everywhere but pixel (0, 0)
+    main[:, 0, 0] = 0.5
+    short = torch.full((2, 4, 2, 2), 0.3)      # times 0.5 and 0.25
+    short[1] = 0.1
+    sample = {"shiny/ps4": main, "bracket/ps4": short, "shiny/gray": main[:2].clone(),
+              "bracket/gray": short[:, :2].clone(), "bracket/times": torch.tensor([0.5, 0.25]),
+              "shiny/white": torch.ones(1, 2, 2)}
+    fused = exposure_fused(sample, "ps4")
+    assert fused["shiny/ps4"][0, 0, 0] == 0.5 and fused["shiny/ps4"][0, 1, 1] == pytest.approx(0.3)
+    assert "shiny/white" not in fused  # no bracket white image: not mixed across exposures
+
+
+def test_summary_means_stds_and_families():
+    records = [{"method": "ps3", "label": "3-step", "scene": i, "family": "blade" if i < 2 else "gear",
+                "aae_ref12": float(i + 1)} for i in range(3)]
+    records.append({"method": "ps3", "label": "3-step", "scene": 3, "family": "gear", "aae_ref12": math.nan})
+    s = summarize(records)["ps3"]
+    assert s["aae_ref12"] == pytest.approx(2.0) and s["aae_ref12_std"] == pytest.approx(1.0) and s["scenes"] == 4
+    fam = summarize(records, by="family")
+    assert fam["blade"]["ps3"]["aae_ref12"] == pytest.approx(1.5) and fam["gear"]["ps3"]["aae_ref12"] == pytest.approx(3.0)
+
+
+def test_methods_are_checked():
+    with pytest.raises(ValueError, match="unknown"):
+        resolve_methods(["ps5"], None)
+    with pytest.raises(ValueError, match="ckpt_path"):
+        resolve_methods(["model"], None)
+    assert METHODS["ps12_sat"].saturation_aware and METHODS["me"].multi_exposure
