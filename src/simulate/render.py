@@ -37,7 +37,7 @@ from .reflectance import lobe_terms
 from .rig import build_rig, projector_centre
 from .scenes import CHANNELS, ScenePlan, SceneMaps, build_maps, plan_scene
 from .seeding import sample_generator, sample_seed
-from .sensor import emission, expose_into, finish, gaussian_blur, split_black
+from .sensor import emission, exposure_terms, expose_into, finish, gaussian_blur, split_black
 
 __all__ = ["Geometry", "Shading", "TwinRenderer"]
 
@@ -239,7 +239,7 @@ class TwinRenderer:
         )
 
     def form_images(self, shading: Shading, noise_seeds: Sequence[int] | None,
-                    bracket_full: bool = False) -> tuple[Tensor, dict[str, slice | tuple]]:
+                    bracket_full: bool = False) -> Tensor:
         """Every frame of both twins and the bracket, ``(B, F, H, W)`` in [0, 1] (8-bit levels).
 
         ``noise_seeds``: one noise seed per scene (None: noise-free). Returns
@@ -257,20 +257,33 @@ class TwinRenderer:
         k = cam.sensitivity * cam.gain * cam.exposure
         S_s, A_s = split_black(shading.shiny, shading.shiny_ambient, cam)
         S_d, A_d = split_black(shading.diffuse, shading.diffuse_ambient, cam)
-        expose_into(buffer[:, :nf], S_s, A_s, emitted, k, cam)
-        expose_into(buffer[:, nf:2 * nf], S_d, A_d, emitted, k, cam)
         sub = emitted if bracket_full else emitted[:, self.bracket_index.to(dev)]
-        for e, t_e in enumerate(cam.bracket):
-            a = 2 * nf + e * bracket_frames
-            expose_into(buffer[:, a:a + bracket_frames], S_s, A_s, sub, k * t_e, cam)
-        if cam.camera_blur_px > 0:
-            buffer = gaussian_blur(buffer, cam.camera_blur_px)
-        z = scratch = None
-        if noise_seeds is not None:
-            z, scratch = self._scratch(buffer.shape)
-            for b, s in enumerate(noise_seeds):
-                z[b].normal_(generator=torch.Generator(device=dev).manual_seed(int(s)))
-        return finish(buffer, z, cam.gain, cam, scratch)
+        groups = [(0, *exposure_terms(S_s, A_s, k, cam), emitted), (nf, *exposure_terms(S_d, A_d, k, cam), emitted)]
+        groups += [(2 * nf + e * bracket_frames, *exposure_terms(S_s, A_s, k * t, cam), sub)
+                   for e, t in enumerate(cam.bracket)]
+        generators = None if noise_seeds is None else [
+            torch.Generator(device=dev).manual_seed(int(s)) for s in noise_seeds]
+        # Exposure, noise and quantisation chunk by chunk: ~1 MB of frames at a
+        # time stays in cache through all the passes (on the CPU the memory
+        # traffic, not the arithmetic, is what this stage costs).
+        # The chunk depends on the image size only, never on the batch, so a
+        # sample's noise stream (drawn chunk by chunk) is the same in any batch.
+        chunk = max(1, (1 << 18) // (H * W)) if dev.type == "cpu" else buffer.shape[1]
+        z_buf, sd_buf = self._scratch((B, chunk, H, W))
+        for start, s_term, a_term, E in groups:
+            for a in range(0, E.shape[1], chunk):
+                n = min(chunk, E.shape[1] - a)
+                out = buffer[:, start + a:start + a + n]
+                expose_into(out, s_term, a_term, E[:, a:a + n])
+                if cam.camera_blur_px > 0:
+                    out.copy_(gaussian_blur(out, cam.camera_blur_px))
+                z = None
+                if generators is not None:
+                    z = z_buf[:, :n]
+                    for b, g in enumerate(generators):
+                        z[b].normal_(generator=g)
+                finish(out, z, cam.gain, cam, sd_buf[:, :n])
+        return buffer
 
     def split_frames(self, buffer: Tensor, bracket_full: bool = False) -> dict[str, Tensor]:
         """Name the parts of a :meth:`form_images` buffer (views, CONTRACTS keys)."""

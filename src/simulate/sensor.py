@@ -25,7 +25,7 @@ from torch import Tensor
 
 from .config import CameraConfig
 
-__all__ = ["emission", "expose_into", "finish", "gaussian_blur", "split_black"]
+__all__ = ["emission", "exposure_terms", "expose_into", "finish", "gaussian_blur", "split_black"]
 
 FULL_SCALE = 255.0
 
@@ -45,15 +45,14 @@ def split_black(shading: Tensor, ambient: Tensor, camera: CameraConfig) -> tuple
     return shading * (1.0 - b), ambient + shading * b
 
 
-def expose_into(out: Tensor, shading: Tensor, ambient: Tensor, emitted: Tensor, scale: float,
-                camera: CameraConfig) -> None:
-    """Write the noise-free signal of frames ``emitted (B, F, H, W)`` into ``out (B, F, H, W)``.
+def exposure_terms(shading: Tensor, ambient: Tensor, scale: float, camera: CameraConfig) -> tuple[Tensor, Tensor]:
+    """``(s, a)`` ``(B, 1, H, W)`` with ``I_f = s * E_f + a`` grey levels at ``scale`` levels per unit radiance."""
+    return (shading * scale).unsqueeze(1), (ambient * scale + camera.black_level).unsqueeze(1)
 
-    ``shading``, ``ambient``: ``(B, H, W)``; ``scale`` the grey levels per unit radiance.
-    """
-    s = (shading * scale).unsqueeze(1)
-    a = (ambient * scale + camera.black_level).unsqueeze(1)
-    torch.addcmul(a.expand_as(out), s.expand_as(out), emitted, out=out)
+
+def expose_into(out: Tensor, s: Tensor, a: Tensor, emitted: Tensor) -> None:
+    """Write the noise-free signal ``s * E + a`` of frames ``emitted (B, F, H, W)`` into ``out``."""
+    torch.addcmul(a, s, emitted, out=out)
 
 
 def gaussian_blur(frames: Tensor, sigma: float) -> Tensor:
@@ -87,7 +86,7 @@ def finish(signal: Tensor, noise: Tensor | None, gain: float, camera: CameraConf
         shot, read = gain * camera.shot_noise, gain * camera.read_noise
         if shot > 0:
             # sigma = sqrt(read^2 + shot * I) = sqrt(shot) * sqrt(I + read^2 / shot)
-            sigma = torch.add(signal, read * read / shot, out=scratch) if scratch is not None else signal + read * read / shot
+            sigma = signal + read * read / shot if scratch is None else torch.add(signal, read * read / shot, out=scratch)
             signal.addcmul_(sigma.sqrt_(), noise, value=math.sqrt(shot))
         else:
             signal.add_(noise, alpha=read)
