@@ -16,6 +16,7 @@ phase ``phi`` in ``[0, 2*pi)`` with the pattern ``offset`` removed, absolute pha
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -89,6 +90,25 @@ def to_intensity(t: Tensor) -> Tensor:
 
 
 def _step_weights(steps: int, offset: float, dtype: torch.dtype, device: torch.device) -> Tensor:
+    return _step_weights64(steps, float(offset)).to(dtype=dtype, device=device)
+
+
+@functools.lru_cache(maxsize=64)
+def _difference_rows(steps: int, offset: float) -> tuple[tuple[int, int], tuple[int, int]] | None:
+    """``((i, j), (k, l))`` when the cos row is exactly ``I_i - I_j`` and the sin row
+    ``I_k - I_l`` (N = 4 with offset 0, +-pi/2, pi): signs are then frame comparisons."""
+    pairs = []
+    for row in _step_weights64(steps, float(offset))[1:].tolist():
+        plus = [i for i, v in enumerate(row) if v == 1.0]
+        minus = [i for i, v in enumerate(row) if v == -1.0]
+        if len(plus) != 1 or len(minus) != 1 or sum(v != 0 for v in row) != 2:
+            return None
+        pairs.append((plus[0], minus[0]))
+    return pairs[0], pairs[1]
+
+
+@functools.lru_cache(maxsize=64)
+def _step_weights64(steps: int, offset: float) -> Tensor:
     """``(3, N)`` rows giving ``[sum I, (N/2) B cos(phi), (N/2) B sin(phi)]`` in one product.
 
     ``phi`` is the phase with the pattern ``offset`` removed: rotating the (cos, sin) rows by
@@ -100,8 +120,7 @@ def _step_weights(steps: int, offset: float, dtype: torch.dtype, device: torch.d
     cos_row, sin_row = torch.cos(d), -torch.sin(d)  # sum I*cos d = (N/2) B cos(psi), psi = phi + offset
     co, so = math.cos(offset), math.sin(offset)
     w = torch.stack([torch.ones_like(d), co * cos_row + so * sin_row, co * sin_row - so * cos_row])
-    w = torch.where((w - w.round()).abs() < 1e-12, w.round(), w)
-    return w.to(dtype=dtype, device=device)
+    return torch.where((w - w.round()).abs() < 1e-12, w.round(), w)
 
 
 class _Terms(NamedTuple):
@@ -124,6 +143,7 @@ def _raw_terms(frames: Tensor, offset: float = 0.0) -> _Terms:
     return _Terms(sums[..., 0, :, :], sums[..., 1, :, :], sums[..., 2, :, :])
 
 
+@functools.lru_cache(maxsize=8)
 def _below_two_pi(dtype: torch.dtype) -> float:
     two_pi = torch.tensor(TWO_PI, dtype=dtype)
     return float(torch.nextafter(two_pi, torch.zeros((), dtype=dtype)))
@@ -206,8 +226,13 @@ def saturation_mask(frames: Tensor, level: float = 254.0 / 255.0, out: Tensor | 
     peak = frames.amax(dim=-3)
     if not frames.is_floating_point():
         # integer images: I/full >= level  <=>  I >= ceil(level*full); the epsilon absorbs
-        # 254/255*255 evaluating to 254.00000000000003.
+        # 254/255*255 evaluating to 254.00000000000003. Comparing against a tensor takes
+        # the vectorised kernel (a scalar operand does not, on the CPU).
         level = math.ceil(level * raw_full_scale(frames) - 1e-6)
+        info = torch.iinfo(peak.dtype)
+        if level > info.max:  # nothing reaches it
+            return torch.ge(peak, info.max, out=out).logical_and_(torch.zeros((), dtype=torch.bool))
+        return torch.ge(peak, torch.full_like(peak, max(level, info.min)), out=out)
     return torch.ge(peak, level, out=out)
 
 
@@ -474,7 +499,27 @@ def _gray_to_binary(code: Tensor, nbits: int) -> Tensor:
     return code
 
 
-def _corrected_order(wrapped: Tensor, half_order: Tensor) -> Tensor:
+def _phase_regions(wrapped: Tensor, frames: Tensor, offset: float) -> tuple[Tensor, Tensor]:
+    """uint8 0/1 masks ``(phi < pi/2, phi > 3*pi/2)``.
+
+    For integer frames whose sums are plain differences (N = 4) these are the signs of
+    ``C = I_i - I_j`` and ``S = I_k - I_l``, i.e. integer frame comparisons, which are
+    exact and several times cheaper on the CPU than comparing float phases. At the
+    quadrant edges themselves (phi = pi/2, 3*pi/2) both orders agree, so the two forms
+    are interchangeable.
+    """
+    rows = None if frames.is_floating_point() else _difference_rows(frames.shape[-3], float(offset))
+    if rows is None:
+        low = (wrapped < (0.5 * math.pi)).view(torch.uint8)
+        return low, (wrapped > (1.5 * math.pi)).view(torch.uint8)
+    (ci, cj), (sk, sl) = rows
+    cos_positive = (frames[..., ci, :, :] > frames[..., cj, :, :]).view(torch.uint8)
+    sin_negative = (frames[..., sk, :, :] < frames[..., sl, :, :]).view(torch.uint8)
+    high = cos_positive & sin_negative
+    return cos_positive.bitwise_and_(sin_negative ^ 1), high
+
+
+def _corrected_order(wrapped: Tensor, half_order: Tensor, regions: tuple[Tensor, Tensor] | None = None) -> Tensor:
     """Fringe order from ``m``, the decoded ``(bits+1)``-bit code, as an integer tensor.
 
     Same rule as :func:`absolute_phase` with ``order2`` (``k = m >> 1``, ``k2 = (m + 1) >> 1``),
@@ -482,8 +527,11 @@ def _corrected_order(wrapped: Tensor, half_order: Tensor) -> Tensor:
     ``phi > 3*pi/2`` or, mid-period, where ``m`` is odd (there ``k = k2 - 1``).
     Returns int8 for codes of up to 7 bits (k in [-1, 64]), else ``half_order``'s dtype.
     """
-    low = (wrapped < (0.5 * math.pi)).view(torch.uint8)
-    high = (wrapped > (1.5 * math.pi)).view(torch.uint8)
+    if regions is None:
+        low = (wrapped < (0.5 * math.pi)).view(torch.uint8)
+        high = (wrapped > (1.5 * math.pi)).view(torch.uint8)
+    else:
+        low, high = regions
     if half_order.dtype == torch.uint8:
         correction = (half_order & 1).bitwise_and_(low.bitwise_xor_(1)).bitwise_or_(high)
         order = ((half_order + 1) >> 1).sub_(correction)
@@ -737,7 +785,8 @@ def _decode_block(
     if comp is not None:
         comp_bit = gray_bits(comp, _complementary_reference(mode, reference, gray, inverse))[..., 0, :, :]
         half_order = _gray_to_binary(_pack_gray([*bits.unbind(-3), comp_bit]), bits.shape[-3] + 1)
-        order = _corrected_order(wrapped, half_order)
+        regions = None if saturation_aware else _phase_regions(wrapped, ps, offset)
+        order = _corrected_order(wrapped, half_order, regions)
     else:
         order = _gray_to_binary(_pack_gray(bits), bits.shape[-3])
     phase = torch.add(wrapped, order.to(wrapped.dtype), alpha=TWO_PI, out=o("phase"))
