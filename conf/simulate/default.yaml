@@ -29,7 +29,7 @@ scene:
   mesh_fraction: 1.0             # share of mesh scenes when meshes are given
   mesh_size: [70.0, 140.0]       # user meshes are scaled to this extent (pose=random)
 material:                        # shiny twin (per object range, then spatial texture)
-  albedo: [0.01, 0.15]           # Lambertian part under the metal lobe
+  albedo: [0.01, 0.1]            # Lambertian part under the metal lobe
   roughness: [0.15, 0.6]         # GGX perceptual roughness (alpha = r^2)
   specular: [0.6, 1.5]           # strength of the lobe
   f0: [0.55, 0.97]               # metal Fresnel at normal incidence
@@ -37,14 +37,14 @@ material:                        # shiny twin (per object range, then spatial te
   scratches: [0, 24]
   marks_probability: 0.8         # machining marks on machined parts and gears
   marks_slope: [0.01, 0.06]
-  coating_albedo: [0.7, 0.85]    # matte coating of the diffuse twin
+  coating_albedo: [0.6, 0.75]    # matte coating of the diffuse twin (peaks ~225 grey levels)
   background_albedo: [0.15, 0.45]
   background_specular: 0.05
   background_roughness: 0.7
 camera:
   exposure: 1.0                  # relative exposure time (must be > 0)
   gain: 1.0
-  sensitivity: 230.0             # grey level of white Lambertian facing the projector, exposure 1
+  sensitivity: 300.0             # grey level of a white Lambertian facing the projector at the working distance
   gamma: 1.0                     # residual projector gamma after compensation
   projector_black: 0.004         # DLP leakage at pattern 0
   ambient: [0.005, 0.03]         # ambient light relative to the projector's white

@@ -86,7 +86,7 @@ class MaterialConfig:
     and across the surface (``variation``, scratches, machining marks).
     """
 
-    albedo: Range = (0.01, 0.15)
+    albedo: Range = (0.01, 0.10)
     roughness: Range = (0.15, 0.60)
     specular: Range = (0.6, 1.5)
     f0: Range = (0.55, 0.97)  # steel .56, aluminium .91, silver .97
@@ -94,7 +94,7 @@ class MaterialConfig:
     scratches: tuple[int, int] = (0, 24)  # scratches per object
     marks_probability: float = 0.8  # machining marks on machined parts and gears
     marks_slope: Range = (0.01, 0.06)  # slope amplitude of the marks' normal perturbation
-    coating_albedo: Range = (0.70, 0.85)  # matte coating of the diffuse twin
+    coating_albedo: Range = (0.60, 0.75)  # matte coating of the diffuse twin (no clipping at sensitivity 300)
     background_albedo: Range = (0.15, 0.45)
     background_specular: float = 0.05
     background_roughness: float = 0.7
@@ -113,7 +113,7 @@ class CameraConfig:
 
     exposure: float = 1.0
     gain: float = 1.0
-    sensitivity: float = 230.0
+    sensitivity: float = 300.0
     gamma: float = 1.0  # residual projector gamma after compensation
     projector_black: float = 0.004  # DLP leakage at pattern value 0
     ambient: Range = (0.005, 0.03)  # ambient irradiance relative to the projector's full white
