@@ -1,27 +1,29 @@
 """Benchmark: cost of every restoration model and ablation variant (params, GFLOPs, CPU latency, peak memory).
 
     python benchmarks/models.py [--threads 2] [--sizes 256 512] [--models mafusionnet_paper dcmcnet ...]
-                                [--budget 8] [--train-tiny] [--out outputs/benchmarks/models.json]
+                                [--rounds 4] [--out outputs/benchmarks/models.json]
 
 Each net is built from its ``conf/model/<name>.yaml`` (``net`` node, one
-frame per call, ``channels: 1``) in a fresh subprocess, so ``ru_maxrss`` gives
-that model's own peak memory. Per model and size, batch 1, eval mode, no grad:
+frame per call, ``channels: 1``); params, FLOPs and memory are measured in a
+fresh subprocess per model, so ``ru_maxrss`` is that model's own peak. Per
+model and size, batch 1, eval mode, no grad:
 
 - ``params``: trainable parameters (M);
 - ``GFLOPs``: ``torch.utils.flop_counter.FlopCounterMode`` total (1 multiply-add
   = 2 FLOPs) of one forward; the deformable conv runs as ``grid_sample`` +
   ``matmul`` on the CPU, whose matmul is counted (the bilinear sampling is not);
-- ``latency``: best-of wall-clock of one forward after a warm-up, repeated
-  while it fits ``--budget`` seconds per model and size (at least 3 runs);
-  the median is in the JSON (``--out``). Best-of because the CPU is shared:
-  the median measures the neighbours as much as the model. GPU: median;
+- ``latency``: best-of wall-clock of one forward over ``--rounds`` rounds
+  that run every model once in turn, after a warm-up (the median is in the
+  JSON, ``--out``). Best-of and round-robin because the CPU is shared: every
+  model sees the same neighbours, so the ratios hold when absolute times
+  drift. GPU: median over ``--budget`` seconds;
 - ``peak MB``: growth of the process's peak RSS over the model's forwards at
   that size and below (includes allocator caching; CPU only).
 
 With a GPU the table adds CUDA latency (fp32 and fp16 autocast) and peak
 ``max_memory_allocated`` at the camera's 1624x1240 (padded to 1632x1248 inside
-the nets). ``--train-tiny`` also times the tiny preset's forward+backward at
-batch 8 x 1 x 128 x 128 (the training helper's CPU job). Ratios are against
+the nets). It also times the tiny preset's forward+backward at batch 8 x 1 x
+128 x 128 (the training helper's CPU job), when ``mafusionnet_tiny`` is listed. Ratios are against
 ``dcmcnet`` (the paper goal: ``mafusionnet_paper`` <= 2x) and
 ``mafusionnet_paper`` (``mafusionnet_lite`` <= 0.5x latency).
 """
@@ -84,8 +86,8 @@ def time_forward(fn, budget: float, min_runs: int = 3, max_runs: int = 10) -> tu
     return min(times), statistics.median(times)
 
 
-def measure(name: str, sizes: list[int], budget: float, threads: int, train_tiny: bool) -> dict:
-    """Run inside the child process: one model, every size."""
+def measure(name: str, sizes: list[int], budget: float, threads: int) -> dict:
+    """Run inside the child process: params, FLOPs and peak memory of one model at every size (+ GPU timing)."""
     import torch
     from torch.utils.flop_counter import FlopCounterMode
 
@@ -100,19 +102,8 @@ def measure(name: str, sizes: list[int], budget: float, threads: int, train_tiny
             with FlopCounterMode(display=False) as counter:
                 net(x)
             row[f"gflops_{size}"] = counter.get_total_flops() / 1e9
-            best, median = time_forward(lambda: net(x), budget)
-            row[f"cpu_ms_{size}"], row[f"cpu_median_ms_{size}"] = 1e3 * best, 1e3 * median
+            net(x)
         row[f"peak_mb_{size}"] = peak_rss_mb() - base
-    if train_tiny and name == "mafusionnet_tiny":
-        train = net.train()
-        x = torch.rand(8, 1, 128, 128)
-
-        def step():
-            train.zero_grad(set_to_none=True)
-            train(x).square().mean().backward()
-
-        best, median = time_forward(step, budget)
-        row["train_tiny_ms"], row["train_tiny_median_ms"] = 1e3 * best, 1e3 * median
     if torch.cuda.is_available():
         gpu = net.cuda().eval()
         x = torch.rand(1, channels, *GPU_SIZE, device="cuda")
@@ -130,6 +121,44 @@ def measure(name: str, sizes: list[int], budget: float, threads: int, train_tiny
             row[f"gpu_peak_mb_{'fp16' if amp else 'fp32'}"] = torch.cuda.max_memory_allocated() / 2**20
         row["gpu"] = torch.cuda.get_device_name()
     return row
+
+
+def interleaved_latency(names: list[str], sizes: list[int], rounds: int, threads: int) -> dict[str, dict[str, float]]:
+    """CPU latency of every model, one forward per model per round, best and median over rounds.
+
+    Round-robin in one process: on a shared machine every model sees the same
+    neighbours, so the ratios between models hold even when the absolute times drift.
+    """
+    import torch
+
+    torch.set_num_threads(threads)
+    nets = {name: build_net(name) for name in names}
+    out: dict[str, dict[str, float]] = {name: {} for name in names}
+    with torch.no_grad():
+        for size in sizes:
+            inputs = {name: torch.rand(1, channels, size, size) for name, (_, channels) in nets.items()}
+            times: dict[str, list[float]] = {name: [] for name in names}
+            for name, (net, _) in nets.items():
+                net(inputs[name])  # warm-up
+            for _ in range(rounds):
+                for name, (net, _) in nets.items():
+                    t0 = time.perf_counter()
+                    net(inputs[name])
+                    times[name].append(time.perf_counter() - t0)
+            for name in names:
+                out[name][f"cpu_ms_{size}"] = 1e3 * min(times[name])
+                out[name][f"cpu_median_ms_{size}"] = 1e3 * statistics.median(times[name])
+    if "mafusionnet_tiny" in nets:
+        train = nets["mafusionnet_tiny"][0].train()
+        x = torch.rand(8, 1, 128, 128)
+
+        def step():
+            train.zero_grad(set_to_none=True)
+            train(x).square().mean().backward()
+
+        best, median = time_forward(step, 2.0, min_runs=5)
+        out["mafusionnet_tiny"]["train_tiny_ms"], out["mafusionnet_tiny"]["train_tiny_median_ms"] = 1e3 * best, 1e3 * median
+    return out
 
 
 def fmt(value, digits: int = 1) -> str:
@@ -166,30 +195,36 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--sizes", type=int, nargs="+", default=[256, 512])
     parser.add_argument("--models", nargs="+", default=DEFAULT_MODELS)
-    parser.add_argument("--budget", type=float, default=2.0, help="seconds of timed runs per model and size")
-    parser.add_argument("--train-tiny", action="store_true", help="also time the tiny preset's training step")
+    parser.add_argument("--budget", type=float, default=2.0, help="seconds of timed GPU runs per model")
+    parser.add_argument("--rounds", type=int, default=4, help="interleaved CPU rounds per size (best-of)")
     parser.add_argument("--out", type=Path, default=None, help="also write the rows as JSON (new file, never overwritten)")
     parser.add_argument("--child", help=argparse.SUPPRESS)
     args = parser.parse_args()
 
     if args.child:
-        print(json.dumps(measure(args.child, args.sizes, args.budget, args.threads, args.train_tiny)))
+        print(json.dumps(measure(args.child, args.sizes, args.budget, args.threads)))
         return
     if args.out is not None and args.out.exists():
         sys.exit(f"{args.out} exists: choose a new --out path (results are never overwritten)")
     started = time.perf_counter()
+    load_before = os.getloadavg()[0]
     rows = []
     for name in args.models:
         cmd = [sys.executable, __file__, "--child", name, "--threads", str(args.threads), "--budget", str(args.budget),
-               "--sizes", *map(str, args.sizes)] + (["--train-tiny"] if args.train_tiny else [])
+               "--sizes", *map(str, args.sizes)]
         env = dict(os.environ, OMP_NUM_THREADS=str(args.threads))
         done = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT)
         if done.returncode:
             sys.exit(f"benchmark of {name} failed:\n{done.stderr[-3000:]}")
         rows.append(json.loads(done.stdout.strip().splitlines()[-1]))
-        print(f"  {name}: done ({time.perf_counter() - started:.0f} s)", file=sys.stderr)
+        print(f"  {name}: FLOPs and memory done ({time.perf_counter() - started:.0f} s)", file=sys.stderr)
+    latency = interleaved_latency(args.models, args.sizes, args.rounds, args.threads)
+    for row in rows:
+        row.update(latency[row["model"]])
+    print(f"  latency done ({time.perf_counter() - started:.0f} s)", file=sys.stderr)
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs visible, torch threads {args.threads}, "
-          f"load average {os.getloadavg()[0]:.1f}; batch 1, one frame per forward, CPU ms = best of runs")
+          f"load average {load_before:.1f} -> {os.getloadavg()[0]:.1f}; batch 1, one frame per forward, "
+          f"CPU ms = best of {args.rounds} interleaved rounds")
     print(table(rows, args.sizes))
     tiny = next((r for r in rows if "train_tiny_ms" in r), None)
     if tiny:
