@@ -223,6 +223,8 @@ def test_evaluator_ranks_matte_over_capture():
     assert good["coverage_accurate"] > 0.99 and raw["coverage_raw"] < 0.9
     assert good["fringe_psnr"] == math.inf and good["fringe_ssim"] == pytest.approx(1.0)
     assert good["aae_truth"] < 0.02 and good["aae_ref12"] < 0.02
+    assert good["aae_truth_matte_gray"] < 0.02 and good["coverage_matte_gray_accurate"] > 0.99
+    assert RestorationEvaluator(period=16.0, gray_source="diffuse").matte_gray_source is None  # nothing to add
     assert raw["fringe_psnr_npr"] < raw["fringe_psnr"]
     evaluator.reset()
     assert evaluator.compute() == {}

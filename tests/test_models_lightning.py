@@ -91,7 +91,8 @@ def test_restoration_fit_validate_checkpoint(tmp_path, frames):
     run.fit(module, toy_loader(), toy_loader(seed=1))
     metrics = run.callback_metrics
     for key in ("val/loss", "val/fringe_psnr", "val/fringe_ssim", "val/aae_truth", "val/aae_ref12", "val/coverage_raw",
-                "val/coverage_accurate", "val/capture/coverage_raw", "val/capture/aae_truth"):
+                "val/coverage_accurate", "val/capture/coverage_raw", "val/capture/aae_truth", "val/aae_ref12_matte_gray",
+                "val/coverage_matte_gray_accurate"):
         assert key in metrics and math.isfinite(float(metrics[key])), key
     # The capture itself (3-step on the shiny part) misses the clipped points.
     assert float(metrics["val/capture/coverage_raw"]) < 0.95

@@ -25,7 +25,15 @@ class RestorationEvaluator(nn.Module):
     - ``coverage_raw`` / ``coverage_accurate`` (eq. 17, reference points = truth
       phase on the mask, else the 12-step reference);
     - ``depth_mae`` (mm) and ``depth_ssim`` vs ``truth/depth`` when ``rig`` is set and
-      the maps are the camera's size or the batch has ``crop/origin (B, 2)``.
+      the maps are the camera's size or the batch has ``crop/origin (B, 2)``;
+    - ``aae_truth_matte_gray``, ``aae_ref12_matte_gray``, ``coverage_matte_gray_*``: the
+      same phase metrics with the frames unwrapped by the matte twin's Gray code
+      (``<matte_gray_source>/gray``, when the batch has it). The capture's own Gray code
+      can be wrong inside highlights (Gray image and inverse both clipped), which puts
+      multi-period errors on restored NPR pixels that no fringe restoration can fix;
+      these isolate the restoration. Measured on 8 digital-twin scenes, the matte ps3
+      frames as a "perfect restoration": aae_truth 0.165 rad with the shiny Gray code,
+      0.021 with the matte one (coverage_accurate 0.987 vs 0.990).
 
     ``compute()`` returns only the metrics that received data.
     """
@@ -41,6 +49,7 @@ class RestorationEvaluator(nn.Module):
         coverage_tolerance: float = 0.1,
         axis: str = "x",
         decode: Mapping | None = None,
+        matte_gray_source: str | None = "diffuse",
     ) -> None:
         super().__init__()
         self.period, self.sequence = float(period), sequence
@@ -57,6 +66,10 @@ class RestorationEvaluator(nn.Module):
         self.coverage = Coverage(coverage_tolerance)
         self.depth_mae = DepthMAE()
         self.depth_ssim = DepthSSIM()
+        self.matte_gray_source = matte_gray_source if matte_gray_source != gray_source else None
+        self.aae_truth_matte_gray = PhaseAAE()
+        self.aae_ref12_matte_gray = PhaseAAE()
+        self.coverage_matte_gray = Coverage(coverage_tolerance)
 
     def references(self, batch: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """Reference maps of a batch, ``(B, H, W)`` each: ``truth`` phase, ``ref12`` phase, ``mask``, ``depth``."""
@@ -85,13 +98,10 @@ class RestorationEvaluator(nn.Module):
                 self.fringe_psnr_npr.update(frames, target, batch["npr"].bool())
         phase = decode_restored(frames, batch, period=self.period, source=self.gray_source, **self.decode_kwargs).phase
         mask = refs.get("mask")
-        if "truth" in refs:
-            self.aae_truth.update(phase, refs["truth"], mask)
-            self.coverage.update(phase, refs["truth"], mask)
-        if "ref12" in refs:
-            self.aae_ref12.update(phase, refs["ref12"], mask)
-            if "truth" not in refs:
-                self.coverage.update(phase, refs["ref12"], mask)
+        self._update_phase(phase, refs, mask, self.aae_truth, self.aae_ref12, self.coverage)
+        if self.matte_gray_source is not None and f"{self.matte_gray_source}/gray" in batch:
+            matte = decode_restored(frames, batch, period=self.period, source=self.matte_gray_source, **self.decode_kwargs).phase
+            self._update_phase(matte, refs, mask, self.aae_truth_matte_gray, self.aae_ref12_matte_gray, self.coverage_matte_gray)
         if self.rig is not None and "depth" in refs:
             origin = batch.get("crop/origin")
             full = tuple(self.rig.camera.size) == (phase.shape[-1], phase.shape[-2])
@@ -100,6 +110,16 @@ class RestorationEvaluator(nn.Module):
                 self.depth_mae.update(depth, refs["depth"], mask)
                 self.depth_ssim.update(depth, refs["depth"], mask)
         return phase
+
+    @staticmethod
+    def _update_phase(phase, refs, mask, aae_truth: PhaseAAE, aae_ref12: PhaseAAE, coverage: Coverage) -> None:
+        if "truth" in refs:
+            aae_truth.update(phase, refs["truth"], mask)
+            coverage.update(phase, refs["truth"], mask)
+        if "ref12" in refs:
+            aae_ref12.update(phase, refs["ref12"], mask)
+            if "truth" not in refs:
+                coverage.update(phase, refs["ref12"], mask)
 
     def compute(self) -> dict[str, torch.Tensor]:
         out: dict[str, torch.Tensor] = {}

@@ -195,6 +195,7 @@ class RestorationModule(L.LightningModule):
                     coverage_tolerance=self.hparams.coverage_tolerance,
                     axis=self.hparams.axis,
                     decode=self.hparams.decode,
+                    matte_gray_source=self.hparams.target_prefix,
                 )
                 evaluator.rig = self.rig
                 # Plain attribute, not a submodule: metric states stay out of the state dict and device moves.
