@@ -19,6 +19,7 @@ gray_source: null             # Gray code used to unwrap restored fringes; null 
 reference_sequence: ps12      # matte 12-step reference for aae_ref12
 coverage_tolerance: 0.1       # rad: accurate coverage counts points this close to the reference
 evaluate_capture: true        # also log val/capture/*: the unrestored capture (the "3-step" baseline)
+decode: {}                    # extra decode_sequence kwargs, e.g. {saturation_level: 2.0} = validity by modulation only (paper eq. 16)
 optimizer:
   _target_: torch.optim.Adam  # paper 4.2: Adam, lr 1e-4, step decay
   _partial_: true
