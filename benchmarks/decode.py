@@ -209,7 +209,7 @@ def timed(fn, repeat: int) -> tuple[float, float, float]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--threads", type=int, default=2, help="torch/OpenCV threads for (a) and (c)")
-    ap.add_argument("--repeat", type=int, default=15)
+    ap.add_argument("--repeat", type=int, default=30)
     ap.add_argument("--opencv-pixels", type=int, default=20000, help="pixels sampled for getProjPixel (0: skip)")
     args = ap.parse_args()
 
@@ -246,8 +246,8 @@ def main() -> None:
     rows.append((f"(a) project, float32 in [0,1], {args.threads} thread(s)", "1624x1240", *t))
     t = timed(lambda: decode_sequence(ps, gray, period=PERIOD, complementary=comp, saturation_aware=True), max(3, args.repeat // 3))
     rows.append((f"(a) project, saturation-aware LS, {args.threads} thread(s)", "1624x1240", *t))
-    numpy_t = timed(lambda: numpy_decode(scan["ps"], scan["gray"], scan["comp"]), max(3, args.repeat // 3))
-    rows.append(("(b) numpy reference (float64, 1 thread)", "1624x1240", *numpy_t))
+    numpy_t = timed(lambda: numpy_decode(scan["ps"], scan["gray"], scan["comp"]), max(5, args.repeat // 2))
+    rows.append(("(b) numpy reference (float64, grey levels)", "1624x1240", *numpy_t))
     ours_t = rows[0][2]
 
     notes = []
@@ -280,7 +280,11 @@ def main() -> None:
     for name, size, tmin, tmed, tcpu in rows:
         table.add_row(name, size, f"{tmin:.1f}", f"{tmed:.1f}", f"{tcpu:.1f}", f"{tmin / ours_t:.1f}")
     console.print(table)
-    console.print(f"(b) / (a): {numpy_t[0] / ours_t:.1f}x faster than the numpy reference (min vs min)")
+    one = next(r for r in rows if "1 thread" in r[0])
+    console.print(
+        f"(b) / (a) wall min: {numpy_t[0] / ours_t:.1f}x at {args.threads} threads, {numpy_t[0] / one[2]:.1f}x at 1 thread; "
+        f"CPU time (b) / (a, 1 thread): {numpy_t[2] / one[4]:.1f}x"
+    )
     for note in notes:
         console.print(note)
     console.print(

@@ -732,7 +732,7 @@ def decode_sequence(
     return result
 
 
-_BLOCK_PIXELS = 1 << 18  # ~1 MB per float32 map: the working set of a block stays in L2/L3
+_BLOCK_PIXELS = 1 << 19  # ~2 MB per float32 map: a block's working set stays in cache
 _MAP_FIELDS = ("phase", "wrapped", "order", "modulation", "background", "saturated", "valid")
 
 
