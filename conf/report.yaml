@@ -15,7 +15,7 @@ tracking_uri: ${oc.env:MLFLOW_TRACKING_URI,sqlite:///${paths.log_dir}/mlflow.db}
 mlflow_experiment: shinyscan   # where the training runs are
 main_run: null                 # run id for Tables 1-2; null = the newest finished run of `table_experiments`
 table_experiments: [full, main, paper]
-methods: [model, ps3, ps4, ps12, ps12_sat, me]
+methods: [model, model_npr, ps3, ps4, ps12, ps12_sat, me]
 ablations:                     # Table 3 rows, newest finished run of each
   - ablation_noMGAF
   - ablation_noDC

@@ -50,10 +50,11 @@ def evaluate_pipeline(cfg: DictConfig, datamodule, ckpt: str | None, loggers: li
     from src.utils.tables import markdown_table, print_summary, summary_rows
 
     names = list(cfg.methods)
-    restorer = _restorer(ckpt, cfg) if "model" in names else None
-    if restorer is None and "model" in names:
+    needs_net = any(METHODS[n].restore for n in names if n in METHODS)
+    restorer = _restorer(ckpt, cfg) if needs_net else None
+    if restorer is None and needs_net:
         log.warning("no checkpoint: evaluating the classic methods only")
-        names = [n for n in names if n != "model"]
+        names = [n for n in names if not METHODS[n].restore]
     scenes = list(datamodule.test_scenes())
     limit = 1 if fast else cfg.get("max_scenes")
     scenes = scenes[: int(limit)] if limit else scenes
@@ -154,7 +155,7 @@ def run(cfg: DictConfig) -> list[dict]:
     from src.train import build_loggers
 
     ckpt = resolve_checkpoint(cfg.get("ckpt_path"), cfg.paths.log_dir, "train")
-    if "model" in cfg.evaluate.methods and ckpt is None:
+    if any(str(m).startswith("model") for m in cfg.evaluate.methods) and ckpt is None:
         raise ConfigError("evaluate.methods has 'model' but ckpt_path is null: pass ckpt_path=<.ckpt>, or "
                           "evaluate.methods=[ps3,ps4,ps12,ps12_sat,me] for the classic baselines alone")
     if ckpt is not None:

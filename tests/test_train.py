@@ -56,7 +56,7 @@ def test_channel_mismatch_fails_before_training(tmp_path):
     from src.train import train
 
     cfg = compose_train([*TINY, "+model.net.channels=4"], tmp_path)
-    with pytest.raises(ConfigError, match=r"model\.net\.channels=4.*set model\.net\.channels=1"):
+    with pytest.raises(ConfigError, match=r"model\.net\.channels=4.*set model\.net\.channels=3"):
         train(cfg)
     assert not (Path(cfg.paths.output_dir) / "checkpoints").exists()
     cfg = compose_train([*TINY, "data.sequence=ps4"], tmp_path)
@@ -90,3 +90,14 @@ def test_params_are_flat_and_skip_hydra(tmp_path):
     params = flatten(cfg)
     assert params["model.net.use_dc"] == "True" and params["augment.name"] == "mgaf"
     assert not any(k.startswith("hydra.") for k in params)
+
+
+def test_store_and_experiment_exist_before_any_job(tmp_path):
+    from mlflow.tracking import MlflowClient
+
+    from src.utils.mlflow_store import PrepareMLflowStore
+
+    cfg = compose_train(TINY, tmp_path)
+    PrepareMLflowStore().on_multirun_start(cfg)  # what Hydra calls before launching the sweep's jobs
+    experiment = MlflowClient(f"sqlite:///{tmp_path}/mlflow.db").get_experiment_by_name("shinyscan")
+    assert experiment is not None and experiment.artifact_location == f"file://{tmp_path}/mlartifacts"

@@ -1,13 +1,7 @@
 # @package _global_
-# DcMcNet-style baseline (paper ref. [19]), no MGAF; widths at the tiny preset's scale on the CPU.
+# DcMcNet-style baseline (paper ref. [19]; dcmcnet_tiny, sized like mafusionnet_tiny), no MGAF.
+# Paper scale: python -m src.train +experiment=paper model=dcmcnet augment=none experiment_name=baseline_dcmcnet
 defaults:
-  - override /model: dcmcnet
+  - override /model: dcmcnet_tiny
   - override /augment: none
 experiment_name: baseline_dcmcnet
-model:
-  crop_size: ${data.crop_size}
-  optimizer:
-    lr: 2.0e-3
-  scheduler: null
-  net:
-    widths: [12, 24, 32, 48, 64]

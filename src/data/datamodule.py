@@ -100,11 +100,11 @@ class FringeDataModule(L.LightningDataModule):
         trainer = getattr(self, "trainer", None)
         return int(trainer.global_rank) if trainer is not None else 0
 
-    def _loader(self, dataset, batch_size: int, shuffle: bool, seed: int) -> DataLoader:
+    def _loader(self, dataset, batch_size: int, shuffle: bool, seed: int, drop_last: bool = False) -> DataLoader:
         return DataLoader(dataset, batch_size=batch_size, shuffle=shuffle, num_workers=self.num_workers,
                           pin_memory=self.pin_memory, worker_init_fn=seed_worker,
                           generator=torch.Generator().manual_seed(seed),
-                          persistent_workers=self.num_workers > 0, drop_last=False)
+                          persistent_workers=self.num_workers > 0, drop_last=drop_last)
 
     def train_view(self) -> TrainView:
         return TrainView(self.pools["train"], self.crop_size, self.flip, self.mgaf, self.keys)
@@ -114,7 +114,8 @@ class FringeDataModule(L.LightningDataModule):
         seed = self.seed + 1000 * self._rank()
         view = self.train_view()
         view.reseed(seed)
-        return self._loader(view, self.batch_size, True, seed)
+        # A last batch of one sample breaks batch norm at the coarsest (1x1) level: drop it.
+        return self._loader(view, self.batch_size, True, seed, drop_last=len(view) > self.batch_size)
 
     def val_dataloader(self) -> DataLoader:
         return self._loader(EvalView(self.pools["val"], self.crop_size, self.val_keys), self.eval_batch_size, False, self.seed)

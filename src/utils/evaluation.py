@@ -7,7 +7,10 @@ checkpoint, then decode with the shiny Gray code), ``ps3``/``ps4``/``ps12``
 (classic N-step on the shiny capture), ``ps12_sat`` (saturation-aware
 least squares on the unsaturated frames of the 12-step capture) and ``me``
 (multi-exposure: per pixel the brightest unsaturated exposure of the 4-step
-bracket). Metrics per scene from ``src.models.evaluation.RestorationEvaluator``:
+bracket), and ``model_npr``: the network's frames only on the capture's
+non-phase regions (saturated, low-modulation, underexposed pixels, found
+from the intensities as in MGAF step 1 over the whole image), the captured
+frames elsewhere, so no valid measurement is replaced by a prediction. Metrics per scene from ``src.models.evaluation.RestorationEvaluator``:
 ``aae_ref12`` (paper eq. 16 against the matte 12-step reference, rad),
 ``aae_truth``, ``coverage_raw`` / ``coverage_accurate`` (eq. 17; accurate =
 within 0.1 rad), ``depth_mae`` (mm), ``depth_ssim``, fringe PSNR/SSIM.
@@ -21,6 +24,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from src.data.mgaf import nonphase_regions
 from src.models.evaluation import RestorationEvaluator
 
 
@@ -34,10 +38,12 @@ class Method:
     restore: bool = False
     saturation_aware: bool = False
     multi_exposure: bool = False
+    npr_only: bool = False  # keep the capture where it is valid, restored frames on the NPRs only
 
 
 METHODS: dict[str, Method] = {
     "model": Method("model", "MA-FusionNet (3-step)", "ps3", restore=True),
+    "model_npr": Method("model_npr", "MA-FusionNet on NPRs", "ps3", restore=True, npr_only=True),
     "ps3": Method("ps3", "3-step", "ps3"),
     "ps4": Method("ps4", "4-step", "ps4"),
     "ps12": Method("ps12", "12-step", "ps12"),
@@ -62,7 +68,8 @@ def resolve_methods(names: Sequence[str], restore: Callable | None) -> list[Meth
         raise ValueError(f"eval.methods: unknown {unknown}; choose from {sorted(METHODS)}")
     methods = [METHODS[n] for n in names]
     if any(m.restore for m in methods) and restore is None:
-        raise ValueError("eval.methods has 'model' but no checkpoint was given: pass ckpt_path=<.ckpt> or drop 'model'")
+        raise ValueError("eval.methods has a network method (model, model_npr) but no checkpoint was given: "
+                         "pass ckpt_path=<.ckpt> or drop them")
     return methods
 
 
@@ -154,16 +161,22 @@ def evaluate_scenes(scenes: Sequence[Mapping[str, Tensor]], methods: Sequence[Me
         reference = refs.get("ref12", refs.get("truth"))
         out = SceneOutput({}, reference[0] if reference is not None else None)
         family_id = int(sample["family"]) if "family" in sample else -1
+        restored_cache: dict[str, Tensor] = {}  # one network pass per scene, shared by model and model_npr
         for m in methods:
             evaluator = evaluators[m.key]
             evaluator.reset()
             source = exposure_fused(sample, m.sequence) if m.multi_exposure else sample
             frames = source[f"shiny/{m.sequence}"].float()
             if m.restore:
-                out.inputs = frames
-                frames = restore(frames)
-                out.restored = frames
-                out.target = source.get(f"diffuse/{m.sequence}")
+                captured = frames
+                frames = restored_cache.get(m.sequence)
+                if frames is None:
+                    frames = restored_cache[m.sequence] = restore(captured)
+                if m.npr_only:
+                    npr = nonphase_regions(captured, torch.ones(captured.shape[-2:], dtype=torch.bool))
+                    frames = torch.where(npr, frames, captured)
+                else:
+                    out.inputs, out.restored, out.target = captured, frames, source.get(f"diffuse/{m.sequence}")
             batch_m = _batched(source)
             if not m.restore:
                 # Fringe PSNR/SSIM of an unrestored capture is not in the tables and

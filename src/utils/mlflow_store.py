@@ -68,11 +68,13 @@ def ensure_store(tracking_uri: str, experiment_name: str | None = None,
 
 
 def mlflow_settings(cfg: DictConfig) -> dict[str, Any] | None:
-    """The ``logger.mlflow`` node as a dict, or None when MLflow is not the logger."""
-    node = OmegaConf.select(cfg, "logger.mlflow", default=None)
-    if node is None:
+    """``tracking_uri``, ``experiment_name``, ``artifact_location`` of ``logger.mlflow``,
+    or None when MLflow is not the logger. Only these keys are resolved: the
+    others may point at Hydra's runtime, which callbacks run before."""
+    if OmegaConf.select(cfg, "logger.mlflow", default=None) is None:
         return None
-    return OmegaConf.to_container(node, resolve=True)  # type: ignore[return-value]
+    return {key: OmegaConf.select(cfg, f"logger.mlflow.{key}", default=None)
+            for key in ("tracking_uri", "experiment_name", "artifact_location")}
 
 
 class PrepareMLflowStore(Callback):
