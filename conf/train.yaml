@@ -20,7 +20,8 @@ experiment_name: main          # experiment configs set their own; MLflow run na
 seed: 42
 threads: null                  # torch.set_num_threads; null = torch's default (all cores)
 train: true
-test: true
+test: true                     # the whole-pipeline test of `evaluate` on full test images
+lightning_test: false          # also Lightning's test loop (the module's own test/* metrics; ~1 min more on the CPU)
 ckpt_path: null                # a .ckpt, a run folder, or "last" (newest run of this task): resume
 monitor:                       # what ModelCheckpoint keeps as "best"
   metric: val/aae_ref12

@@ -29,20 +29,32 @@ from src.utils.config import ConfigError, flatten
 log = logging.getLogger("src.eval")
 
 
-def _restorer(ckpt: str | None, cfg: DictConfig):
-    if ckpt is None:
-        return None
+def _restorer(ckpt: str | None, cfg: DictConfig, module=None):
+    """A ``FringeRestorer`` from the checkpoint (the deployment path), or from
+    the in-memory module when there is no checkpoint (fast_dev_run)."""
     import torch
 
     from src.models.restorer import FringeRestorer
 
     device = cfg.get("device") or ("cuda" if torch.cuda.is_available() else "cpu")
-    restorer = FringeRestorer.from_checkpoint(ckpt, device=device, tile=int(cfg.get("tile", 256)), overlap=int(cfg.get("overlap", 32)))
-    return restorer
+    tile, overlap = int(cfg.get("tile", 256)), int(cfg.get("overlap", 32))
+    if ckpt is not None:
+        from src.models.restorer import _load_checkpoint, build_net
+
+        checkpoint = _load_checkpoint(Path(ckpt))
+        hp = dict(checkpoint["hyper_parameters"])
+        if hp.get("model_kind") == "gan":  # the restorer takes restoration kinds only; a GAN's generator restores too
+            net = build_net(Path(ckpt), hp, checkpoint["state_dict"])
+            return FringeRestorer(net, hp, Path(ckpt), torch.device(device), tile=tile, overlap=overlap)
+        return FringeRestorer.from_checkpoint(ckpt, device=device, tile=tile, overlap=overlap)
+    if module is not None and getattr(module, "model_kind", None) in ("restoration", "gan"):
+        return FringeRestorer(module.net.eval(), dict(module.hparams), Path("<in-memory model>"), torch.device(device),
+                              tile=tile, overlap=overlap)
+    return None
 
 
 def evaluate_pipeline(cfg: DictConfig, datamodule, ckpt: str | None, loggers: list, output_dir: Path,
-                      fast: bool = False, title: str = "test split, full images") -> list[dict]:
+                      fast: bool = False, title: str = "test split, full images", module=None) -> list[dict]:
     """Evaluate ``cfg.methods`` on ``datamodule.test_scenes()``; print the
     table, write CSV/JSON/Markdown and figures under ``output_dir``, log it
     all to the loggers. Returns the per-scene records."""
@@ -51,7 +63,7 @@ def evaluate_pipeline(cfg: DictConfig, datamodule, ckpt: str | None, loggers: li
 
     names = list(cfg.methods)
     needs_net = any(METHODS[n].restore for n in names if n in METHODS)
-    restorer = _restorer(ckpt, cfg) if needs_net else None
+    restorer = _restorer(ckpt, cfg, module) if needs_net else None
     if restorer is None and needs_net:
         log.warning("no checkpoint: evaluating the classic methods only")
         names = [n for n in names if not METHODS[n].restore]

@@ -196,13 +196,14 @@ def train(cfg: DictConfig) -> dict[str, Any]:
         log_artifact(loggers, Path(best), "checkpoints")
 
     if cfg.get("test", True):
-        trainer.test(model, datamodule=datamodule, ckpt_path=best if best and not trainer.fast_dev_run else None)
-        metrics.update({k: float(v) for k, v in trainer.callback_metrics.items()})
+        if cfg.get("lightning_test", True) or trainer.fast_dev_run:
+            trainer.test(model, datamodule=datamodule, ckpt_path=best if best and not trainer.fast_dev_run else None)
+            metrics.update({k: float(v) for k, v in trainer.callback_metrics.items()})
         if trainer.is_global_zero and cfg.get("evaluate") and cfg.evaluate.get("enabled", True):
             from src.eval import evaluate_pipeline
 
-            records = evaluate_pipeline(cfg.evaluate, datamodule, best, loggers, output_dir,
-                                        fast=bool(trainer.fast_dev_run))
+            records = evaluate_pipeline(cfg.evaluate, datamodule, best if not trainer.fast_dev_run else None,
+                                        loggers, output_dir, fast=bool(trainer.fast_dev_run), module=model)
             result["records"] = records
     total = time.perf_counter() - started
     timing = {"time/data_s": data_seconds, "time/fit_s": fit_seconds, "time/total_s": total}
