@@ -11,18 +11,23 @@ truth and the NPR mask. Rows:
 - ``torch 2 workers``: a ``DataLoader`` with 2 worker processes of 1 thread
   each (how training consumes it: the 2-core figure);
 - ``torch 2 threads``: one process with 2 intra-op threads;
-- stage breakdown (1 thread): plan + height maps, ray casting, shading, image formation;
+- stage breakdown (1 thread, process CPU time, so other jobs on the machine
+  barely move it): plan + height maps, ray casting, shading, image
+  formation; their sum bounds the 2-core rate from above (``cpu_bound_2_cores``);
 - ``numpy reference``: the image-formation stage written in plain numpy
   (``src/simulate/reference.py``) on the same shading maps, against the
   torch stage, both 1 thread;
 - GPU (when CUDA is available): batches of 32 scenes;
-- training: forward + backward + Adam step of the default training config's
-  restoration net (``conf/train.yaml``: model ``mafusionnet_tiny``, ps3
-  one frame per call, batch 8 crops of 96x96 with the phase input); the
-  generation/training ratio compares scenes/s generated at the training
-  data size (``conf/data/synthetic.yaml``: 128x128) on 2 workers with scenes/s
-  trained on 2 threads. Without ``src.models`` a stand-in conv net is timed
-  and labelled as such.
+- training: the default training step (``conf/train.yaml``:
+  ``RestorationModule.training_step`` with its net, loss and phase decoding,
+  backward, optimiser step) on a real batch of ``data.batch_size`` crops of
+  ``data.crop_size`` from twin scenes of the training data size
+  (``conf/data/synthetic.yaml``), and the net's forward + backward alone;
+  the generation/training ratio is training CPU time per scene over
+  generation CPU time per scene, both on 1 thread (a conservative stand-in
+  for 2 cores: generation scales linearly over worker processes, training
+  over intra-op threads at best). Without ``src.models`` a stand-in conv net
+  is timed and labelled as such.
 
 CPU rates are medians of repeated timings on a machine that other jobs may
 share; the JSON keeps every figure.
@@ -122,7 +127,7 @@ def stages(size: int, scenes: int) -> dict:
             arrays = {k: getattr(sh, k).numpy() for k in ("shiny", "shiny_ambient", "diffuse", "diffuse_ambient",
                                                           "projector_x")}
             if i < 3 or i == scenes:  # the numpy stage is slow: a few scenes suffice
-                form_images_numpy(arrays, r.config, np.random.default_rng(i), r.bracket_index.numpy())
+                form_images_numpy(arrays, r.config, np.random.default_rng(i))
             t5 = time.process_time()
             if i == 0:
                 continue  # warm-up
@@ -149,45 +154,91 @@ def gpu_rate(size: int, batch: int = 32) -> dict | None:
     return {"gpu": torch.cuda.get_device_name(), "batch": batch, "scenes_per_s": _rate(run, batch)}
 
 
-def training_rate(threads: int = 2) -> dict:
-    """Scenes/s of the default training step (see module docstring)."""
+def _cpu_time(fn, repeats: int = 3) -> float:
+    """Median process CPU seconds of ``fn()`` after a warm-up (robust to other jobs on the machine)."""
+    fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.process_time()
+        fn()
+        times.append(time.process_time() - t0)
+    return statistics.median(times)
+
+
+def training_cost(train_size: int) -> dict:
+    """CPU seconds (1 thread) of one default training step, and of generating its scenes.
+
+    The step is ``RestorationModule.training_step`` of ``conf/train.yaml``
+    (its net, loss and phase decoding) + backward + optimiser step on a real
+    batch (``data.batch_size`` crops of ``data.crop_size`` from twin scenes of
+    ``train_size``); the net alone (forward + backward) is reported too.
+    Without ``src.models`` a stand-in conv net is timed and labelled so.
+    """
+    import warnings
+
     import yaml
 
+    from src.simulate.dataset import SyntheticFringeDataset
+
     data = yaml.safe_load((ROOT / "conf/data/synthetic.yaml").read_text())
-    batch, crop, sequence = int(data["batch_size"]), int(data["crop_size"]), data["sequence"]
-    steps = int(sequence[2:])
+    batch_size, crop = int(data["batch_size"]), int(data["crop_size"])
     old = torch.get_num_threads()
-    torch.set_num_threads(threads)
+    torch.set_num_threads(1)
     try:
+        ds = SyntheticFringeDataset("train", seed=0, size=(train_size, train_size), n=10_000)
+        scene_s = _cpu_time(lambda: [ds[i] for i in range(batch_size)]) / batch_size
+        keys = [k.replace("${data.sequence}", data["sequence"]) for k in data["keys"]]
+        ds_keys = SyntheticFringeDataset("train", seed=0, size=(train_size, train_size), n=10_000, keys=keys)
+        keys_s = _cpu_time(lambda: [ds_keys[i] for i in range(batch_size)]) / batch_size
+        sample = ds.render_batch(range(batch_size))
+        batch = {k: (v[..., :crop, :crop] if v.ndim >= 3 else v) for k, v in sample.items()}
+        out = {"batch": batch_size, "crop": crop, "train_size": train_size, "generation_s_per_scene": scene_s,
+               "keys": keys, "keys_generation_s_per_scene": keys_s}
         try:
             import hydra
             from hydra import compose, initialize_config_dir
 
             with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-                train_cfg = compose("train")
-            net = hydra.utils.instantiate(train_cfg.model.net, channels=1, _convert_="all")
-            label = f"{train_cfg.model.net._target_.rsplit('.', 1)[-1]} (conf/train.yaml default model)"
-            phase = torch.rand(batch * steps, 1, crop, crop) * 6.28
-        except Exception as err:  # src.models not there (yet): a clearly labelled stand-in
-            net = torch.nn.Sequential(torch.nn.Conv2d(1, 16, 3, padding=1), torch.nn.ReLU(),
-                                      torch.nn.Conv2d(16, 16, 3, padding=1), torch.nn.ReLU(),
-                                      torch.nn.Conv2d(16, 1, 3, padding=1), torch.nn.Sigmoid())
-            label = f"STAND-IN conv net (src.models unavailable: {type(err).__name__})"
-            phase = None
-        net.train()
-        opt = torch.optim.Adam(net.parameters(), lr=1e-4)
-        x = torch.rand(batch * steps, 1, crop, crop)
-        y = torch.rand(batch * steps, 1, crop, crop)
+                cfg = compose("train", overrides=["model.period=40"])
+            module = hydra.utils.instantiate(cfg.model, _recursive_=False).train()
+            optimizer = module.configure_optimizers()
+            optimizer = optimizer["optimizer"] if isinstance(optimizer, dict) else optimizer
+            optimizer = optimizer[0] if isinstance(optimizer, (list, tuple)) else optimizer
+            keys = list(cfg.data["keys"])
+            batch = {k: v for k, v in batch.items() if k in keys}
 
-        def step():
-            opt.zero_grad(set_to_none=True)
-            out = net(x, phase) if phase is not None else net(x)
-            torch.nn.functional.mse_loss(out, y).backward()
-            opt.step()
+            def step():
+                optimizer.zero_grad(set_to_none=True)
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")  # self.log() without a Trainer
+                    module.training_step(batch, 0).backward()
+                optimizer.step()
 
-        rate = _rate(step, batch)
-        return {"net": label, "batch": batch, "crop": crop, "sequence": sequence, "frames_per_step": batch * steps,
-                "scenes_per_s": rate, "threads": threads}
+            frames = module._batch_frames(batch, module.input_key)
+            phase = torch.rand(frames.shape[0], 1, crop, crop) * 6.28
+
+            def net_only():
+                module(frames, phase).mean().backward()
+
+            out["net"] = f"{cfg.model.net._target_.rsplit('.', 1)[-1]} (conf/train.yaml: {cfg.model.sequence}, " \
+                         f"frames={cfg.model.frames})"
+            out["step_s"] = _cpu_time(step)
+            out["net_forward_backward_s"] = _cpu_time(net_only)
+            out["other_presets"] = {}
+            for preset in ("mafusionnet_lite", "mafusionnet_paper"):  # the same batch through bigger nets
+                with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+                    other = compose("train", overrides=[f"model={preset}", "model.period=40"])
+                net = hydra.utils.instantiate(other.model, _recursive_=False).train()
+                out["other_presets"][preset] = _cpu_time(lambda n=net: n(frames, phase).mean().backward(), repeats=1)
+        except Exception as err:  # src.models missing or broken: a clearly labelled stand-in
+            net = torch.nn.Sequential(torch.nn.Conv2d(3, 16, 3, padding=1), torch.nn.ReLU(),
+                                      torch.nn.Conv2d(16, 3, 3, padding=1), torch.nn.Sigmoid())
+            x = batch["shiny/ps3"]
+            out["net"] = f"STAND-IN 2-layer conv net (src.models unavailable: {type(err).__name__}: {err})"
+            out["step_s"] = out["net_forward_backward_s"] = _cpu_time(lambda: net(x).mean().backward())
+        out["training_s_per_scene"] = out["step_s"] / batch_size
+        out["ratio"] = out["training_s_per_scene"] / scene_s
+        return out
     finally:
         torch.set_num_threads(old)
 
@@ -212,18 +263,28 @@ def main() -> None:
     res["torch_2_threads"] = render_rate_single(args.size, args.scenes, 2)
     print(f"torch 2 threads  {res['torch_2_threads']:6.1f} scenes/s at {args.size}^2")
     res["stages_ms"] = stages(args.size, max(8, args.scenes // 4))
-    print("stages (ms/scene, 1 thread): " + ", ".join(f"{k} {v:.1f}" for k, v in res["stages_ms"].items()))
+    res["cpu_ms_per_scene"] = sum(v for k, v in res["stages_ms"].items() if k != "numpy_images")
+    res["cpu_bound_2_cores"] = 2000.0 / res["cpu_ms_per_scene"]
+    print("stages (CPU ms/scene, 1 thread): " + ", ".join(f"{k} {v:.1f}" for k, v in res["stages_ms"].items()))
+    print(f"CPU time {res['cpu_ms_per_scene']:.1f} ms/scene -> {res['cpu_bound_2_cores']:.1f} scenes/s on 2 idle cores; "
+          f"numpy reference of the image stage {res['stages_ms']['numpy_images'] / res['stages_ms']['images']:.1f}x "
+          "the torch stage")
     res["gpu"] = gpu_rate(args.size)
     print("GPU: " + (f"{res['gpu']['scenes_per_s']:.1f} scenes/s ({res['gpu']['gpu']}, batch 32)"
                      if res["gpu"] else "no CUDA device here"))
-    res["train_size"] = train_size
-    res["generation_2_workers_train_size"] = render_rate_workers(train_size, args.scenes, 2)
-    res["training"] = training_rate(2)
-    res["generation_to_training"] = res["generation_2_workers_train_size"] / res["training"]["scenes_per_s"]
-    print(f"training ({res['training']['net']}, batch {res['training']['batch']} x {res['training']['sequence']} "
-          f"crops {res['training']['crop']}^2, 2 threads): {res['training']['scenes_per_s']:.1f} scenes/s; "
-          f"generation at {train_size}^2 on 2 workers {res['generation_2_workers_train_size']:.1f} scenes/s; "
-          f"ratio {res['generation_to_training']:.1f}")
+    res["training"] = training_cost(train_size)
+    t = res["training"]
+    res["generation_to_training"] = t["ratio"]
+    print(f"training step ({t['net']}, batch {t['batch']} crops {t['crop']}^2 of {train_size}^2 scenes, 1 thread): "
+          f"{1e3 * t['step_s']:.0f} ms CPU (net forward+backward alone {1e3 * t['net_forward_backward_s']:.0f} ms) = "
+          f"{1e3 * t['training_s_per_scene']:.1f} ms per scene; generating a {train_size}^2 scene: "
+          f"{1e3 * t['generation_s_per_scene']:.1f} ms CPU -> generation/training ratio {t['ratio']:.2f}")
+    for preset, sec in t.get("other_presets", {}).items():
+        print(f"  {preset}: forward+backward {1e3 * sec:.0f} ms CPU per batch -> ratio "
+              f"{sec / t['batch'] / t['generation_s_per_scene']:.1f} (net alone)")
+    if "keys_generation_s_per_scene" in t:
+        print(f"  rendering only the training keys: {1e3 * t['keys_generation_s_per_scene']:.1f} ms per scene -> "
+              f"ratio {t['training_s_per_scene'] / t['keys_generation_s_per_scene']:.2f}")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", dir=out.parent)

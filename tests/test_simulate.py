@@ -118,7 +118,8 @@ def test_blurred_gray_code_edges_sit_on_the_core_transitions():
         dist = stripe_edge_distance(x[0, 0, flips + 1], 40.0 * 2 ** (4 - b))
         assert flips.numel() > 0 and dist.max() <= 0.25 + 1e-6
     soft = pattern_stack(x, torch.full_like(x, 1.0), FrameLayout((3,), 5), 40.0)
-    gray = soft[0, 3:8, 0]
+    gray = soft["gray"][0, :, 0]
+    assert torch.allclose(soft["gray_inverse"], 1 - soft["gray"])
     r = torch.remainder(x[0, 0], 40.0)
     far = torch.minimum(r, 40.0 - r) > 4  # 4 sigma from every edge (all edges sit on multiples of the period)
     assert torch.allclose(gray[:, far], sharp[:, far], atol=1e-4)
@@ -169,11 +170,23 @@ def test_torch_images_match_the_numpy_reference():
     plans = [p for p, _ in planned]
     maps = [build_maps(p, d, r.config) for p, d in planned]
     sh = r.shade(plans, maps, r.geometry(plans, maps))
-    torch_frames = r.form_images(sh, None).numpy()
+    torch_frames = r.form_images(sh, None)
     arrays = {k: getattr(sh, k).numpy() for k in ("shiny", "shiny_ambient", "diffuse", "diffuse_ambient", "projector_x")}
-    numpy_frames = form_images_numpy(arrays, r.config, None, r.bracket_index.numpy())
-    diff = np.abs(torch_frames - numpy_frames) * 255
-    assert diff.max() <= 1.0 + 1e-4 and (diff > 0.5).mean() < 1e-3  # float32 vs float64 at .5 boundaries
+    numpy_frames = form_images_numpy(arrays, r.config, None)
+    assert set(numpy_frames) == set(torch_frames) - {"bracket/times"}
+    for key, reference in numpy_frames.items():
+        diff = np.abs(torch_frames[key].numpy() - reference) * 255
+        assert diff.max() <= 1.0 + 1e-4 and (diff > 0.5).mean() < 1e-3, key  # float32 vs float64 at .5 ties
+
+
+def test_rendering_a_subset_of_keys_gives_the_same_bytes():
+    ds = SyntheticFringeDataset("train", seed=5, size=SIZE, n=2)
+    full = ds.render_batch([0, 1])
+    keys = ["shiny/ps3", "diffuse/ps3", "bracket/gray", "npr"]
+    part = ds.renderer.render(ds.seed, [ds.index.scene("train", i) for i in (0, 1)], keys=keys)
+    for key in keys:
+        assert torch.equal(part[key], full[key]), key
+    assert "shiny/ps12" not in part and "diffuse/gray" not in part
 
 
 # ----------------------------------------------------------------------------- tracing

@@ -44,12 +44,15 @@ class SyntheticFringeDataset(Dataset):
         mesh_pose: ``"random"`` or ``"as_is"`` (see ``mesh.py``).
         splits: split fractions (multiples of 0.01), default 70/20/10.
         noise: sensor noise on (off gives noise-free 8-bit captures).
+        keys: render only these capture keys (truth always included); None: all.
+            The keys rendered are the same bytes as in a full render.
     """
 
     def __init__(self, split: str = "train", seed: int = 0, size: Sequence[int] = (256, 256), n: int = 1000,
                  config: SimConfig | Mapping[str, Any] | None = None, device: str | torch.device = "cpu",
                  meshes: Sequence[str] | None = None, mesh_pose: str = "random",
-                 splits: Mapping[str, float] | None = None, noise: bool = True) -> None:
+                 splits: Mapping[str, float] | None = None, noise: bool = True,
+                 keys: Sequence[str] | None = None) -> None:
         self.config = config if isinstance(config, SimConfig) else SimConfig.from_dict(config)
         self.index = SceneIndex(splits)
         self.index.check(split)
@@ -58,6 +61,7 @@ class SyntheticFringeDataset(Dataset):
         if len(size) != 2 or any(int(s) < 8 for s in size):
             raise ValueError(f"size: expected (H, W) with both >= 8 pixels, got {tuple(size)}")
         self.split, self.seed, self.n, self.noise = split, int(seed), n, noise
+        self.keys = None if keys is None else list(keys)
         self.size = (int(size[0]), int(size[1]))
         library = None
         if meshes:
@@ -113,13 +117,13 @@ class SyntheticFringeDataset(Dataset):
         return self.index.scene(self.split, i)
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
-        batch = self.renderer.render(self.seed, [self._scene(i)], noise=self.noise)
+        batch = self.renderer.render(self.seed, [self._scene(i)], noise=self.noise, keys=self.keys)
         return {k: v[0] for k, v in batch.items()}
 
     def render_batch(self, indices: Sequence[int], bracket_full: bool = False) -> dict[str, torch.Tensor]:
         """Samples ``indices`` as one batch (leading dimension ``B``)."""
         return self.renderer.render(self.seed, [self._scene(i) for i in indices], noise=self.noise,
-                                    bracket_full=bracket_full)
+                                    bracket_full=bracket_full, keys=None if bracket_full else self.keys)
 
     def subset(self, indices: Sequence[int]) -> "DatasetView":
         """A lazy view of some samples (renders on access, keeps the metadata)."""

@@ -109,19 +109,35 @@ def phase_shift_stack(x: Tensor, contrast: Tensor, steps: tuple[int, ...], perio
     return torch.addcmul(torch.addcmul(torch.full_like(cos_d, 0.5), c.unsqueeze(-3), cos_d), s.unsqueeze(-3), -sin_d)
 
 
-def pattern_stack(x: Tensor, sigma: Tensor, layout: FrameLayout, period: float, offset: float = 0.0) -> Tensor:
-    """Projected values of every frame at projector coordinates ``x (B, H, W)`` -> ``(B, F, H, W)`` in [0, 1].
+def pattern_stack(x: Tensor, sigma: Tensor, layout: FrameLayout, period: float, offset: float = 0.0,
+                  names: set[str] | None = None) -> dict[str, Tensor]:
+    """Projected values at projector coordinates ``x (B, H, W)``: ``{name: (B, n, H, W)}`` in [0, 1].
 
-    ``x`` must be finite (put any value where the projector does not reach;
-    the shading is zero there). ``sigma``: blur in projector pixels ``(B, H, W)``.
+    ``names``: the captures wanted (None: every entry of ``layout``). ``x``
+    must be finite (put any value where the projector does not reach; the
+    shading is zero there). ``sigma``: blur in projector pixels ``(B, H, W)``.
     """
-    contrast = torch.exp(-2 * math.pi**2 * (sigma / period) ** 2)
-    ps = phase_shift_stack(x, contrast, layout.steps, period, offset)
-    gray = gray_code_intensity(x, layout.bits, period)
-    # Bit b (most significant first) of the Gray code flips at odd multiples of period * 2**(bits-1-b).
-    dist = torch.stack([stripe_edge_distance(x, period * 2 ** (layout.bits - 1 - b)) for b in range(layout.bits)], -3)
-    soft = _soften(gray, dist, sigma.unsqueeze(-3))
-    comp = complementary_intensity(x, layout.bits, period).unsqueeze(-3)
-    comp = _soften(comp, stripe_edge_distance(x, period / 2).unsqueeze(-3), sigma.unsqueeze(-3))
-    ones = torch.ones_like(comp)
-    return torch.cat([ps, soft, 1 - soft, comp, ones, torch.zeros_like(comp)], dim=-3)
+    names = {name for name, _ in layout.entries} if names is None else set(names)
+    out: dict[str, Tensor] = {}
+    steps = tuple(n for n in layout.steps if f"ps{n}" in names)
+    if steps:
+        contrast = torch.exp(-2 * math.pi**2 * (sigma / period) ** 2)
+        ps = phase_shift_stack(x, contrast, steps, period, offset)
+        start = 0
+        for n in steps:
+            out[f"ps{n}"] = ps[:, start:start + n]
+            start += n
+    if names & {"gray", "gray_inverse"}:
+        gray = gray_code_intensity(x, layout.bits, period)
+        # Bit b (most significant first) flips at odd multiples of period * 2**(bits-1-b).
+        dist = torch.stack([stripe_edge_distance(x, period * 2 ** (layout.bits - 1 - b)) for b in range(layout.bits)], -3)
+        soft = _soften(gray, dist, sigma.unsqueeze(-3))
+        out["gray"], out["gray_inverse"] = soft, 1 - soft
+    if "complementary" in names:
+        comp = complementary_intensity(x, layout.bits, period).unsqueeze(-3)
+        out["complementary"] = _soften(comp, stripe_edge_distance(x, period / 2).unsqueeze(-3), sigma.unsqueeze(-3))
+    if "white" in names:
+        out["white"] = torch.ones_like(x).unsqueeze(-3)
+    if "black" in names:
+        out["black"] = torch.zeros_like(x).unsqueeze(-3)
+    return out

@@ -66,19 +66,22 @@ def _patterns(x: np.ndarray, sigma: np.ndarray, layout: FrameLayout, period: flo
     return frames + gray + [1 - g for g in gray] + [comp, np.ones_like(x), np.zeros_like(x)]
 
 
-def form_images_numpy(shading: dict[str, np.ndarray], config: SimConfig, rng: np.random.Generator | None = None,
-                      bracket_index: np.ndarray | None = None) -> np.ndarray:
-    """Frames ``(B, F, H, W)`` float32 in [0, 1] from numpy shading maps ``(B, H, W)``.
+def form_images_numpy(shading: dict[str, np.ndarray], config: SimConfig,
+                      rng: np.random.Generator | None = None) -> dict[str, np.ndarray]:
+    """The captures as ``{key: float32 array}`` from numpy shading maps ``(B, H, W)``.
+
+    Keys as the torch stage: ``shiny/<seq>``, ``diffuse/<seq>`` ``(B, n, H, W)``,
+    ``bracket/<seq>`` ``(B, E, n, H, W)``.
 
     Args:
         shading: ``shiny``, ``shiny_ambient``, ``diffuse``, ``diffuse_ambient``, ``projector_x`` (NaN unlit).
         config: simulator settings.
         rng: numpy generator for the sensor noise (None: noise-free).
-        bracket_index: frame indices of one twin repeated at each bracket exposure.
     """
     cam, seq = config.camera, config.sequence
     layout = FrameLayout(tuple(seq.steps), seq.bits)
-    out = []
+    slices = layout.slices()
+    out: dict[str, list] = {}
     for b in range(shading["shiny"].shape[0]):
         xn = shading["projector_x"][b].astype(np.float64)
         sigma = np.sqrt(cam.defocus_px**2 + (cam.pixel_footprint * _grad(xn)) ** 2)
@@ -88,13 +91,19 @@ def form_images_numpy(shading: dict[str, np.ndarray], config: SimConfig, rng: np
             patterns = np.clip(patterns, 0.0, None) ** cam.gamma
         emitted = cam.projector_black + (1 - cam.projector_black) * patterns
         k = cam.sensitivity * cam.gain * cam.exposure
-        groups = [(shading["shiny"][b], shading["shiny_ambient"][b], emitted, k),
-                  (shading["diffuse"][b], shading["diffuse_ambient"][b], emitted, k)]
-        sub = emitted if bracket_index is None else emitted[bracket_index]
-        groups += [(shading["shiny"][b], shading["shiny_ambient"][b], sub, k * t) for t in cam.bracket]
-        frames = np.concatenate([kk * (s[None] * e + a[None]) + cam.black_level for s, a, e, kk in groups])
-        if rng is not None:
-            sd = np.sqrt((cam.gain * cam.read_noise) ** 2 + cam.gain * cam.shot_noise * frames)
-            frames = frames + sd * rng.standard_normal(frames.shape)
-        out.append(np.clip(np.round(frames), 0, 255) / 255.0)
-    return np.stack(out).astype(np.float32)
+
+        def capture(twin: str, scale: float, frames: slice) -> np.ndarray:
+            signal = scale * (shading[twin][b][None] * emitted[frames] + shading[f"{twin}_ambient"][b][None])
+            signal = signal + cam.black_level
+            if rng is not None:
+                sd = np.sqrt((cam.gain * cam.read_noise) ** 2 + cam.gain * cam.shot_noise * signal)
+                signal = signal + sd * rng.standard_normal(signal.shape)
+            return (np.clip(np.round(signal), 0, 255) / 255.0).astype(np.float32)
+
+        for twin in ("shiny", "diffuse"):
+            for name, sl in slices.items():
+                out.setdefault(f"{twin}/{name}", []).append(capture(twin, k, sl))
+        for name in seq.bracket_sequences:
+            out.setdefault(f"bracket/{name}", []).append(
+                np.stack([capture("shiny", k * t, slices[name]) for t in cam.bracket]))
+    return {key: np.stack(v) for key, v in out.items()}

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import math
 
-import torch
 from torch import Tensor
 
 __all__ = ["fresnel_schlick", "ggx_distribution", "lobe_terms", "shading", "smith_g1"]

@@ -19,9 +19,10 @@ docs/CONTRACTS.md (``shiny/<seq>``, ``diffuse/<seq>``, ``bracket/*``,
 
 from __future__ import annotations
 
+import hashlib
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Collection, NamedTuple, Sequence
 
 import torch
 from torch import Tensor
@@ -70,6 +71,22 @@ def _normalize(v: Tensor) -> Tensor:
     return v / torch.sqrt(v[..., 0] ** 2 + v[..., 1] ** 2 + v[..., 2] ** 2).clamp(min=1e-12)[..., None]
 
 
+class FrameGroup(NamedTuple):
+    """One capture to render: sample key, sequence name, bracket exposure index (None: main), frame count."""
+
+    key: str
+    sequence: str
+    exposure: int | None
+    frames: int
+
+
+def _group_seed(seed: int, group: FrameGroup) -> int:
+    """Noise seed of one capture group of a sample (stable, independent of the other groups)."""
+    label = group.key if group.exposure is None else f"{group.key}@{group.exposure}"
+    digest = hashlib.blake2b(f"{seed}:{label}".encode(), digest_size=8).digest()
+    return int.from_bytes(digest, "little") & ((1 << 63) - 1)
+
+
 @dataclass
 class Shading:
     """Radiance terms of a batch, ``(B, H, W)`` each (grey levels = sensitivity x gain x exposure x these).
@@ -114,15 +131,6 @@ class TwinRenderer:
         self.families = tuple(f for f in config.scene.families if f != "mesh")
         self.meshes = meshes
         self.centre = projector_centre(self.rig)
-        seq = config.sequence
-        slices = self.layout.slices()
-        self.bracket_index = torch.cat([torch.arange(slices[s].start, slices[s].stop) for s in seq.bracket_sequences])
-        self.bracket_slices = {}
-        start = 0
-        for s in seq.bracket_sequences:
-            n = slices[s].stop - slices[s].start
-            self.bracket_slices[s] = slice(start, start + n)
-            start += n
 
     # ----------------------------------------------------------------------------- planning
     def plan(self, seed: int, scene: int) -> tuple[ScenePlan, Draw]:
@@ -171,18 +179,22 @@ class TwinRenderer:
         return geo
 
     # ----------------------------------------------------------------------------- shading + frames
-    def render(self, seed: int, scenes: Sequence[int], noise: bool = True, bracket_full: bool = False) -> dict:
+    def render(self, seed: int, scenes: Sequence[int], noise: bool = True, bracket_full: bool = False,
+               keys: Collection[str] | None = None) -> dict:
         """Batched sample dict (docs/CONTRACTS.md) of global scene indices ``scenes`` under ``seed``.
 
         ``bracket_full``: also return every sequence at every bracket exposure
         (``bracket_full/<seq>`` ``(B, E, n, H, W)``), which scan export needs.
+        ``keys``: render only these captures (truth always comes along);
+        a training loop that needs ``shiny/ps3`` and ``diffuse/ps3`` skips
+        the other ~75 % of the frames. The keys rendered are the same bytes.
         """
         planned = [self.plan(seed, s) for s in scenes]
         plans = [p for p, _ in planned]
         maps = [build_maps(p, d, self.config, self.device, mesh_objects=p.objects[0].family == "mesh")
                 for p, d in planned]
         geo = self.geometry(plans, maps)
-        return self._capture(seed, scenes, plans, maps, geo, noise, bracket_full)
+        return self._capture(seed, scenes, plans, maps, geo, noise, bracket_full, keys)
 
     def _materials(self, plans, maps, geo: Geometry) -> dict[str, Tensor]:
         dev = self.device
@@ -238,41 +250,74 @@ class TwinRenderer:
             projector_x=img(torch.where(lit, u, torch.full_like(u, float("nan")))),
         )
 
-    def form_images(self, shading: Shading, noise_seeds: Sequence[int] | None,
-                    bracket_full: bool = False) -> Tensor:
-        """Every frame of both twins and the bracket, ``(B, F, H, W)`` in [0, 1] (8-bit levels).
+    def frame_groups(self, keys: Collection[str] | None = None, bracket_full: bool = False) -> list[FrameGroup]:
+        """The capture groups to render, in buffer order (all of them when ``keys`` is None).
 
-        ``noise_seeds``: one noise seed per scene (None: noise-free). Returns
-        the frame buffer; :meth:`split_frames` names its parts.
+        ``keys``: sample keys wanted (``shiny/ps3``, ``bracket/ps4``, ``npr``,
+        ...); ``npr`` pulls in the shiny ``npr_sequence``.
+        """
+        cam, seq = self.config.camera, self.config.sequence
+        slices = self.layout.slices()
+        wanted = None if keys is None else set(keys)
+        if wanted is not None and "npr" in wanted:
+            wanted.add(f"shiny/{seq.npr_sequence}")
+        groups = []
+        for twin in ("shiny", "diffuse"):
+            for name, sl in slices.items():
+                if wanted is None or f"{twin}/{name}" in wanted:
+                    groups.append(FrameGroup(f"{twin}/{name}", name, None, sl.stop - sl.start))
+        bracket = list(slices) if bracket_full else list(seq.bracket_sequences)
+        for name in bracket:  # name-major, exposure-minor: bracket/<name> is one (E, n) block
+            key = f"bracket_full/{name}" if bracket_full else f"bracket/{name}"
+            if wanted is None or key in wanted or f"bracket/{name}" in wanted:
+                for e in range(len(cam.bracket)):
+                    groups.append(FrameGroup(key, name, e, slices[name].stop - slices[name].start))
+        return groups
+
+    def form_images(self, shading: Shading, noise_seeds: Sequence[int] | None, bracket_full: bool = False,
+                    keys: Collection[str] | None = None) -> dict[str, Tensor]:
+        """The captures of both twins and the bracket, in [0, 1] (8-bit levels), as CONTRACTS keys.
+
+        Args:
+            shading: the batch's radiance terms.
+            noise_seeds: one noise seed per scene (None: noise-free).
+            bracket_full: every sequence at every bracket exposure (``bracket_full/<seq>``).
+            keys: render only these keys (None: all); what is rendered is the
+                same bytes either way, since each group's noise has its own stream.
+
+        Returns ``{key: (B, n, H, W)}`` (bracket keys ``(B, E, n, H, W)``), views
+        into one frame buffer.
         """
         cam, seq = self.config.camera, self.config.sequence
         dev = self.device
         B, H, W = shading.shiny.shape
+        groups = self.frame_groups(keys, bracket_full)
         sigma = blur_sigma(shading.projector_x, cam.defocus_px, cam.pixel_footprint)
         x = torch.nan_to_num(shading.projector_x, nan=0.0)
-        emitted = emission(pattern_stack(x, sigma, self.layout, seq.period, seq.offset), cam)
-        nf = self.layout.frames
-        bracket_frames = nf if bracket_full else len(self.bracket_index)
-        buffer = torch.empty(B, 2 * nf + len(cam.bracket) * bracket_frames, H, W, device=dev)
+        patterns = pattern_stack(x, sigma, self.layout, seq.period, seq.offset, {g.sequence for g in groups})
+        emitted = {name: emission(p, cam) for name, p in patterns.items()}
+        buffer = torch.empty(B, sum(g.frames for g in groups), H, W, device=dev)
         k = cam.sensitivity * cam.gain * cam.exposure
-        S_s, A_s = split_black(shading.shiny, shading.shiny_ambient, cam)
-        S_d, A_d = split_black(shading.diffuse, shading.diffuse_ambient, cam)
-        sub = emitted if bracket_full else emitted[:, self.bracket_index.to(dev)]
-        groups = [(0, *exposure_terms(S_s, A_s, k, cam), emitted), (nf, *exposure_terms(S_d, A_d, k, cam), emitted)]
-        groups += [(2 * nf + e * bracket_frames, *exposure_terms(S_s, A_s, k * t, cam), sub)
-                   for e, t in enumerate(cam.bracket)]
-        generators = None if noise_seeds is None else [
-            torch.Generator(device=dev).manual_seed(int(s)) for s in noise_seeds]
+        terms = {"shiny": exposure_terms(*split_black(shading.shiny, shading.shiny_ambient, cam), k, cam),
+                 "diffuse": exposure_terms(*split_black(shading.diffuse, shading.diffuse_ambient, cam), k, cam)}
+        for e, t in enumerate(cam.bracket):
+            terms[e] = exposure_terms(*split_black(shading.shiny, shading.shiny_ambient, cam), k * t, cam)
         # Exposure, noise and quantisation chunk by chunk: ~1 MB of frames at a
         # time stays in cache through all the passes (on the CPU the memory
-        # traffic, not the arithmetic, is what this stage costs).
-        # The chunk depends on the image size only, never on the batch, so a
-        # sample's noise stream (drawn chunk by chunk) is the same in any batch.
+        # traffic, not the arithmetic, is what this stage costs). The chunk
+        # depends on the image size only, never on the batch, and every group
+        # has its own noise stream: a sample's bytes do not depend on the
+        # batch or on which other keys are rendered.
         chunk = max(1, (1 << 18) // (H * W)) if dev.type == "cpu" else buffer.shape[1]
         z_buf, sd_buf = self._scratch((B, chunk, H, W))
-        for start, s_term, a_term, E in groups:
-            for a in range(0, E.shape[1], chunk):
-                n = min(chunk, E.shape[1] - a)
+        start = 0
+        for group in groups:
+            s_term, a_term = terms[group.key.split("/")[0] if group.exposure is None else group.exposure]
+            E = emitted[group.sequence]
+            generators = None if noise_seeds is None else [
+                torch.Generator(device=dev).manual_seed(_group_seed(s, group)) for s in noise_seeds]
+            for a in range(0, group.frames, chunk):
+                n = min(chunk, group.frames - a)
                 out = buffer[:, start + a:start + a + n]
                 expose_into(out, s_term, a_term, E[:, a:a + n])
                 if cam.camera_blur_px > 0:
@@ -283,44 +328,43 @@ class TwinRenderer:
                     for b, g in enumerate(generators):
                         z[b].normal_(generator=g)
                 finish(out, z, cam.gain, cam, sd_buf[:, :n])
-        return buffer
+            start += group.frames
+        return self._name_frames(buffer, groups, bracket_full)
 
-    def split_frames(self, buffer: Tensor, bracket_full: bool = False) -> dict[str, Tensor]:
-        """Name the parts of a :meth:`form_images` buffer (views, CONTRACTS keys)."""
-        cam, seq = self.config.camera, self.config.sequence
+    def _name_frames(self, buffer: Tensor, groups: list[FrameGroup], bracket_full: bool) -> dict[str, Tensor]:
         B, _, H, W = buffer.shape
-        nf = self.layout.frames
+        E = len(self.config.camera.bracket)
         out: dict[str, Tensor] = {}
-        for name, sl in self.layout.slices().items():
-            out[f"shiny/{name}"] = buffer[:, sl]
-            out[f"diffuse/{name}"] = buffer[:, nf + sl.start:nf + sl.stop]
-        E = len(cam.bracket)
-        br = buffer[:, 2 * nf:].reshape(B, E, -1, H, W)
-        if bracket_full:
-            for name, sl in self.layout.slices().items():
-                out[f"bracket_full/{name}"] = br[:, :, sl]
-            for name in seq.bracket_sequences:
-                out[f"bracket/{name}"] = br[:, :, self.layout.slices()[name]]
-        else:
-            for name, sl in self.bracket_slices.items():
-                out[f"bracket/{name}"] = br[:, :, sl]
-        out["bracket/times"] = torch.tensor(cam.bracket, dtype=torch.float32, device=buffer.device).expand(B, E).clone()
+        start = 0
+        for group in groups:
+            if group.exposure is None:
+                out[group.key] = buffer[:, start:start + group.frames]
+            elif group.exposure == 0:
+                block = buffer[:, start:start + E * group.frames].view(B, E, group.frames, H, W)
+                out[group.key] = block
+                if bracket_full and group.sequence in self.config.sequence.bracket_sequences:
+                    out[f"bracket/{group.sequence}"] = block
+            start += group.frames
+        out["bracket/times"] = torch.tensor(self.config.camera.bracket, dtype=torch.float32,
+                                            device=buffer.device).expand(B, E).clone()
         return out
 
-    def _capture(self, seed, scenes, plans, maps, geo: Geometry, noise: bool, bracket_full: bool) -> dict:
+    def _capture(self, seed, scenes, plans, maps, geo: Geometry, noise: bool, bracket_full: bool,
+                 keys: Collection[str] | None = None) -> dict:
         seq = self.config.sequence
         B = len(plans)
         H, W = self.size
         shading = self.shade(plans, maps, geo)
-        seeds = [sample_seed(seed, s) ^ 0x5DEECE66D for s in scenes] if noise else None
-        out = self.split_frames(self.form_images(shading, seeds, bracket_full), bracket_full)
+        seeds = [sample_seed(seed, s) for s in scenes] if noise else None
+        out = self.form_images(shading, seeds, bracket_full, keys)
         mask = (geo.ids > 0).reshape(B, H, W)
         out["truth/phase"] = shading.projector_x * (2 * math.pi / seq.period)
         out["truth/depth"] = geo.points[..., 2].reshape(B, H, W)
         out["truth/mask"] = mask
         out["truth/ids"] = geo.ids.reshape(B, H, W)
         out["truth/normals"] = geo.normals.reshape(B, H, W, 3).permute(0, 3, 1, 2).contiguous()
-        out["npr"] = self.npr(out[f"shiny/{seq.npr_sequence}"], mask)
+        if keys is None or "npr" in keys:
+            out["npr"] = self.npr(out[f"shiny/{seq.npr_sequence}"], mask)
         out["family"] = torch.tensor([p.family for p in plans], device=self.device)
         out["index"] = torch.tensor(list(scenes), device=self.device)
         return out
