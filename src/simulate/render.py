@@ -55,6 +55,8 @@ class Geometry:
     ids: Tensor  # 0 background plane, k object k
     plane_xy: Tensor  # (B, N, 2) plane coordinates of the hit (material lookup)
     shadowed: Tensor  # bool: the projector cannot see the point (cast shadow)
+    maps: Tensor | None = None  # (B, C, G, G) the scenes' texel maps (material lookup)
+    frame: object = None  # heightfield.GridFrame of those maps
 
 
 def _mat_vec(M: Tensor, v: Tensor) -> Tensor:
@@ -65,6 +67,11 @@ def _mat_vec(M: Tensor, v: Tensor) -> Tensor:
     """
     return torch.stack(
         [v[..., 0] * M[:, None, i, 0] + v[..., 1] * M[:, None, i, 1] + v[..., 2] * M[:, None, i, 2] for i in range(3)], -1)
+
+
+def _stack(tensors: list[Tensor]) -> Tensor:
+    """``torch.stack`` without the copy for a batch of one (the CPU dataset's case)."""
+    return tensors[0].unsqueeze(0) if len(tensors) == 1 else torch.stack(tensors)
 
 
 def _normalize(v: Tensor) -> Tensor:
@@ -152,12 +159,12 @@ class TwinRenderer:
         cam_plane = -_mat_vec(basis_t, origin[:, None, :])[:, 0]  # camera centre in plane coordinates (B, 3)
         light = self.centre.to(dev, torch.float32)
         light_plane = _mat_vec(basis_t, (light[None, :] - origin)[:, None, :])[:, 0]
-        stack = torch.stack([m.maps for m in maps])
+        stack = _stack([m.maps for m in maps])
         frame = heightfield.GridFrame(
             torch.tensor([p.grid_origin for p in plans], device=dev, dtype=torch.float32),
             torch.tensor([p.texel for p in plans], device=dev, dtype=torch.float32), self.grid_size)
         hmax = torch.tensor([m.hmax + 0.5 for m in maps], device=dev, dtype=torch.float32)
-        ids_grid = torch.stack([m.ids for m in maps])[:, None]
+        ids_grid = _stack([m.ids for m in maps])[:, None]
         dirs = _mat_vec(basis_t, self.rays[None].expand(B, -1, -1))  # (B, N, 3) plane coordinates
         height = stack[:, :1]
         # On the CPU only the rays that can meet an object are marched (see heightfield).
@@ -172,7 +179,7 @@ class TwinRenderer:
         shadowed = heightfield.shadow(height, frame, hit, light_plane, hmax, sc.shadow_steps, boxes)
         points = origin[:, None, :] + _mat_vec(basis, hit)
         normals = _mat_vec(basis, n_plane)
-        geo = Geometry(points, normals, ids.round().long(), hit[..., :2], shadowed)
+        geo = Geometry(points, normals, ids.round().long(), hit[..., :2], shadowed, stack, frame)
         mesh_rows = [b for b, p in enumerate(plans) if p.objects and p.objects[0].family == "mesh"]
         if mesh_rows:
             self.meshes.trace(self, plans, geo, mesh_rows)
@@ -198,11 +205,7 @@ class TwinRenderer:
 
     def _materials(self, plans, maps, geo: Geometry) -> dict[str, Tensor]:
         dev = self.device
-        stack = torch.stack([m.maps for m in maps])
-        frame = heightfield.GridFrame(
-            torch.tensor([p.grid_origin for p in plans], device=dev, dtype=torch.float32),
-            torch.tensor([p.texel for p in plans], device=dev, dtype=torch.float32), self.grid_size)
-        mats = heightfield.sample_maps(stack[:, 3:], frame, geo.plane_xy)
+        mats = heightfield.sample_maps(geo.maps[:, 3:], geo.frame, geo.plane_xy)
         get = {name: mats[:, _CH[name] - 3] for name in CHANNELS[3:]}
         obj = geo.ids > 0
         bg_spec = torch.tensor([p.background["specular"] for p in plans], device=dev)[:, None]
