@@ -11,8 +11,8 @@ defaults:
   - callbacks: default
   - paths: default
   - hydra: default
-  - hparams_search: null
-  - _self_                     # last: the settings below win over the groups' (experiments still win)
+  - _self_                     # after the groups: the settings below win over theirs
+  - hparams_search: null       # after _self_: a search sets optimized_metric and evaluate
   # experiment/ is deliberately not listed: select one with +experiment=NAME
 
 task_name: train
@@ -23,9 +23,9 @@ train: true
 test: true                     # the whole-pipeline test of `evaluate` on full test images
 lightning_test: false          # also Lightning's test loop (the module's own test/* metrics; ~1 min more on the CPU)
 ckpt_path: null                # a .ckpt, a run folder, or "last" (newest run of this task): resume
-monitor:                       # what ModelCheckpoint keeps as "best"
-  metric: val/aae_ref12
-  mode: min
+monitor:                       # what ModelCheckpoint keeps as "best" (and the pipeline test evaluates)
+  metric: val/loss             # the training objective; val/aae_ref12 would keep the untrained net when
+  mode: min                    # training adds points (its AAE counts each method's own points)
 optimized_metric: null         # set by hparams_search (the value Optuna optimises)
 
 model:

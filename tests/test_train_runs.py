@@ -81,3 +81,17 @@ def test_killed_run_resumes_into_the_same_mlflow_run(tmp_path):
     folders = sorted(tmp_path.glob("train/runs/*"))
     assert len(folders) == 2 and last.is_file()  # the killed run's folder is kept as it was
     assert torch.load(next(folders[1].glob("checkpoints/last.ckpt")), weights_only=True)["epoch"] == 3
+
+
+def test_optuna_search_optimises_the_validation_phase_error(tmp_path):
+    pytest.importorskip("hydra_plugins.hydra_optuna_sweeper")
+    args = ["hparams_search=optuna", "hydra.sweeper.n_trials=2", "hydra.sweeper.sampler.n_startup_trials=2",
+            *TINY, "trainer.max_epochs=1", "logger=none", f"paths.log_dir={tmp_path}"]
+    done = run_module("src.train", args)
+    assert done.returncode == 0, done.stderr[-3000:]
+    import yaml
+
+    results = yaml.safe_load(next(tmp_path.glob("train/multiruns/*/optimization_results.yaml")).read_text())
+    assert set(results["best_params"]) == {"model.optimizer.lr", "model.loss.mse", "model.loss.ssim",
+                                           "model.loss.grad", "model.loss.npr_weight"}
+    assert results["best_value"] > 0  # val/aae_ref12 of the best trial
