@@ -10,6 +10,10 @@ Layout (each twin is a scan folder of ../shared/SCAN_FORMAT.md)::
 
 ``scene`` groups folders that show one object (other poses or exposures) so
 the split keeps them together; without it each folder is its own scene.
+
+The simulator's export layout (``python -m src.generate``, ``src.simulate.export``)
+works too: ``root/<name>_shiny/`` next to ``root/<name>_diffuse/``, with the
+family the last ``_`` field of ``<name>`` (``test_0003_blade``).
 Samples use the keys of docs/CONTRACTS.md (``shiny/ps4``, ``diffuse/gray``,
 ``truth/phase``, ...).
 """
@@ -50,22 +54,40 @@ class ScanFolderScenes:
         self.root = Path(root)
         if not self.root.is_dir():
             raise FileNotFoundError(f"data.scenes.root={root}: no such folder of scene folders")
-        self.folders = sorted(p for p in self.root.iterdir() if (p / shiny / "scan.yaml").is_file())
-        if not self.folders:
-            raise FileNotFoundError(f"data.scenes.root={root}: no <scene>/{shiny}/scan.yaml found")
-        for folder in self.folders:
-            if not (folder / diffuse / "scan.yaml").is_file():
-                raise FileNotFoundError(f"{folder / diffuse / 'scan.yaml'}: the diffuse twin of {folder.name} is missing")
+        self.pairs, meta = self._find_pairs(shiny, diffuse)
         self.shiny, self.diffuse, self.sequence = shiny, diffuse, sequence
-        meta = [self._scene_meta(f) for f in self.folders]
-        self.scene_ids = [m.get("scene", f.name) for m, f in zip(meta, self.folders)]
-        names = [str(m.get("family", "scan")) for m in meta]
+        self.scene_ids = [m["scene"] for m in meta]
+        names = [str(m["family"]) for m in meta]
         self.families = sorted(set(names))
         self._family_index = [self.families.index(n) for n in names]
-        first = read_scan(self.folders[0] / shiny)
+        first = read_scan(self.pairs[0][0])
         self.rig = first.calibration
         self.period = float(first.sequences[sequence].period) if sequence in first.sequences else None
         self.bits = first.bits
+
+    def _find_pairs(self, shiny: str, diffuse: str) -> tuple[list[tuple[Path, Path]], list[dict]]:
+        """``(shiny dir, diffuse dir)`` pairs and their ``{scene, family}``, nested or suffix layout."""
+        nested = sorted(p for p in self.root.iterdir() if (p / shiny / "scan.yaml").is_file())
+        if nested:
+            pairs = []
+            for folder in nested:
+                if not (folder / diffuse / "scan.yaml").is_file():
+                    raise FileNotFoundError(f"{folder / diffuse / 'scan.yaml'}: the diffuse twin of {folder.name} is missing")
+                pairs.append((folder / shiny, folder / diffuse))
+            meta = [self._scene_meta(f) for f in nested]
+            return pairs, [{"scene": m.get("scene", f.name), "family": m.get("family", "scan")} for m, f in zip(meta, nested)]
+        suffixed = sorted(p for p in self.root.glob(f"*_{shiny}") if (p / "scan.yaml").is_file())
+        if not suffixed:
+            raise FileNotFoundError(f"data.scenes.root={self.root}: no <scene>/{shiny}/scan.yaml nor <name>_{shiny}/scan.yaml found")
+        pairs, meta = [], []
+        for folder in suffixed:
+            name = folder.name[: -len(shiny) - 1]
+            twin = folder.with_name(f"{name}_{diffuse}")
+            if not (twin / "scan.yaml").is_file():
+                raise FileNotFoundError(f"{twin / 'scan.yaml'}: the diffuse twin of {folder.name} is missing")
+            pairs.append((folder, twin))
+            meta.append({"scene": name, "family": name.rsplit("_", 1)[-1] if "_" in name else "scan"})
+        return pairs, meta
 
     @staticmethod
     def _scene_meta(folder: Path) -> dict:
@@ -78,13 +100,13 @@ class ScanFolderScenes:
         return meta
 
     def __len__(self) -> int:
-        return len(self.folders)
+        return len(self.pairs)
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
-        shiny = self._read_scan(self.folders[index] / self.shiny)
-        diffuse = self._read_scan(self.folders[index] / self.diffuse)
+        shiny = self._read_scan(self.pairs[index][0])
+        diffuse = self._read_scan(self.pairs[index][1])
         if shiny.image_size != diffuse.image_size:
-            raise ValueError(f"{self.folders[index]}: shiny {shiny.image_size} and diffuse {diffuse.image_size} image sizes differ")
+            raise ValueError(f"{self.pairs[index][0]}: shiny {shiny.image_size} and diffuse {diffuse.image_size} image sizes differ")
         sample = capture_to_sample(shiny, "shiny") | capture_to_sample(diffuse, "diffuse")
         if shiny.exposures:
             for name in shiny.phase_shift:
