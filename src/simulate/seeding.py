@@ -6,9 +6,12 @@ train, ``[70, 90)`` val, ``[90, 100)`` test. Sample ``i`` of a split is the
 ``i``-th scene index of that split, so the splits never share a scene and
 the ``i``-th test scene is the same whatever ``n`` is.
 
-All randomness of a sample comes from one ``torch.Generator`` seeded from a
-stable hash of ``(seed, split, i)`` (blake2b, not Python's salted ``hash``),
-so the same sample renders to the same bytes in every process.
+All randomness of a sample comes from generators seeded from a stable hash
+of ``(seed, scene)`` (blake2b, not Python's salted ``hash``), where the global
+scene index encodes ``(split, i)``: the scene plan from ``sample_generator``,
+each capture's sensor noise from a further hash of that seed and the
+capture's name (``render.py``). The same sample renders to the same bytes in
+every process.
 """
 
 from __future__ import annotations
