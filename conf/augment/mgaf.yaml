@@ -12,7 +12,7 @@ transform:
     min_modulation: 1.5           # B in 8-bit grey levels (paper: 1.5)
     underexposure: 0.03           # brightest frame below ~8/255
     full_scale: 255.0
-    dilate: 1                     # grow R_t by this many pixels (partly clipped rims)
+    dilate: 0                     # grow R_t by this many pixels (1 merges the clipped crests of bright parts)
   margin: 0.1                     # reference crop 10 % larger than R_t (step 2)
   jitter: false                   # let the centre crop slide inside the margin (step 3)
   top_k: 4                        # draw the donor among the 4 best-overlapping other scenes

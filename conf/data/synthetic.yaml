@@ -2,7 +2,7 @@
 _target_: src.data.datamodule.FringeDataModule
 scenes:
   _target_: src.data.synthetic.SyntheticScenes
-  n: 120                       # scenes, all splits together (84 / 24 / 12)
+  n: 300                       # scenes, all splits together (210 / 60 / 30)
   size: [128, 128]             # rendered image size [H, W]
   seed: 0
   cache: memory                # memory | disk (shards in cache_dir, reused by later runs) | none (render per access)
