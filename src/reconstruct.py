@@ -30,13 +30,7 @@ from PIL import Image
 
 from src.structured_light.decode import (
     DecodeResult,
-    absolute_phase,
-    background,
-    complementary_order,
     decode_sequence,
-    fringe_order,
-    gray_bits,
-    gray_threshold,
     saturation_mask,
 )
 from src.structured_light.exposure import fuse_exposures
@@ -197,31 +191,17 @@ def decode_capture(capture: Capture, scan: Scan, sequence: str, frames: torch.Te
                    min_modulation: float, saturation_aware: bool, level: float) -> DecodeResult:
     """Decode ``frames (N, H, W)`` of ``sequence`` with the capture's Gray code -> ``(1, H, W)`` maps."""
     spec = scan.sequences[sequence]
+    first = next(iter(scan.phase_shift))
     batch = lambda t: None if t is None else t.unsqueeze(0)  # noqa: E731
-    result = decode_sequence(
+    return decode_sequence(
         batch(frames), batch(capture.gray), period=spec.period, offset=spec.offset,
         inverse=batch(capture.gray_inverse), complementary=batch(capture.complementary),
         white=batch(capture.white), black=batch(capture.black), threshold=_threshold_mode(capture),
         min_modulation=min_modulation, full_scale=EIGHT_BIT, saturation_aware=saturation_aware,
         saturation_level=level, coded_width=scan.projector.coded_width,
+        # SCAN_FORMAT thresholds Gray bits against the *first* sequence's background
+        background_frames=None if sequence == first else batch(capture.phase_shift[first]),
     )
-    first = next(iter(scan.phase_shift))
-    if _threshold_mode(capture) == "background" and sequence != first:
-        _reorder_against_first_background(result, capture, capture.phase_shift[first])
-    return result
-
-
-def _reorder_against_first_background(result: DecodeResult, capture: Capture, first_frames: torch.Tensor) -> None:
-    # SCAN_FORMAT thresholds Gray bits against the background of the *first* sequence;
-    # decode_sequence uses the decoded sequence's own, so redo the orders here.
-    reference = gray_threshold("background", background=background(first_frames.unsqueeze(0)))
-    bits = gray_bits(capture.gray.unsqueeze(0), reference)
-    order2 = None
-    if capture.complementary is not None:
-        comp = gray_bits(capture.complementary[None, None], reference)[:, 0]
-        order2 = complementary_order(bits, comp)
-    phase = absolute_phase(result.wrapped, fringe_order(bits), order2)
-    result.phase = phase.masked_fill(~result.valid, float("nan"))
 
 
 def _load_restorer(ckpt: str, device: str | None):
