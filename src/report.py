@@ -51,21 +51,22 @@ def _cell(value: float | None, scale: float = 1.0, fmt: str = "{:.4f}") -> str:
     return "-" if value is None or math.isnan(value) else fmt.format(value * scale)
 
 
-def table1(metrics: Mapping[str, float], methods: Sequence[str]) -> tuple[list[str], list[list[str]], dict]:
-    """Coverage (%) per family and mean; also returns ``{family: {method: value}}`` for the plot."""
+def table1(metrics: Mapping[str, float], methods: Sequence[str], key: str = "coverage_raw") -> tuple[list[str], list[list[str]], dict]:
+    """Coverage (%) per family and mean (``key``: ``coverage_raw`` = eq. 17, or
+    ``coverage_accurate``); also returns ``{family: {method: value}}`` for the plot."""
     families = sorted({f for m in methods for f in families_of(metrics, m)})
     header = ["method"] + families + ["mean"]
     rows, plot = [], {f: {} for f in families + ["mean"]}
     for m in methods:
-        if f"{PREFIX}/{m}/coverage_raw" not in metrics:
+        if f"{PREFIX}/{m}/{key}" not in metrics:
             continue
         row = [m]
         for f in families:
-            value = metrics.get(f"{PREFIX}/{m}/{f}/coverage_raw")
+            value = metrics.get(f"{PREFIX}/{m}/{f}/{key}")
             row.append(_cell(value, 100, "{:.1f}"))
             if value is not None:
                 plot[f][m] = 100 * value
-        mean = metrics[f"{PREFIX}/{m}/coverage_raw"]
+        mean = metrics[f"{PREFIX}/{m}/{key}"]
         row.append(_cell(mean, 100, "{:.1f}"))
         plot["mean"][m] = 100 * mean
         rows.append(row)
@@ -144,18 +145,24 @@ def build_report(cfg: DictConfig) -> dict[str, Path]:
     files: dict[str, Path] = {}
     methods = list(cfg.methods)
     h1, r1, p1 = table1(main.data.metrics, methods)
+    h1a, r1a, p1a = table1(main.data.metrics, methods, "coverage_accurate")
     h2, r2, p2 = table2(main.data.metrics, methods)
     ablations = {name: newest_run(client, experiment.experiment_id, name) for name in cfg.ablations}
     h3, r3, p3 = table3(ablations)
     source = f"run {main.info.run_id} (experiment {main.data.tags.get('experiment')})"
     md = (f"# Results\n\nTables 1-2 from {source}.\n\n## Table 1: coverage (%) per scene family\n\n" + markdown_table(h1, r1)
+          + "\n## Table 1b: accurate coverage (%, points within 0.1 rad of the reference)\n\n" + markdown_table(h1a, r1a)
           + "\n## Table 2: depth MAE (mm) and SSIM per scene family\n\n" + markdown_table(h2, r2)
           + "\n## Table 3: ablations (model metrics of each experiment's newest run)\n\n" + markdown_table(h3, r3))
     files["report.md"] = atomic_write_text(out / "report.md", md)
-    for name, (h, r) in {"table1_coverage": (h1, r1), "table2_depth": (h2, r2), "table3_ablations": (h3, r3)}.items():
+    tables = {"table1_coverage": (h1, r1), "table1b_accurate_coverage": (h1a, r1a), "table2_depth": (h2, r2),
+              "table3_ablations": (h3, r3)}
+    for name, (h, r) in tables.items():
         files[f"{name}.csv"] = atomic_write_text(out / f"{name}.csv", _csv(h, r))
     if r1:
         files["coverage.png"] = bar_plot(p1, out / "coverage.png", "coverage (%)")
+    if r1a:
+        files["accurate_coverage.png"] = bar_plot(p1a, out / "accurate_coverage.png", "accurate coverage (%)")
     if r2:
         files["depth_mae.png"] = bar_plot(p2, out / "depth_mae.png", "depth MAE (mm)")
     if any(p3.values()):

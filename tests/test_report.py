@@ -40,3 +40,11 @@ def test_table3_reads_switches_from_params():
     assert rows[0][:4] == ["ablation_x", "×", "✓", "×"] and rows[0][4] == "0.1000"
     assert rows[1][4] == "no finished run"
     assert plot["depth MAE (mm)"] == {"ablation_x": 0.1}
+
+
+def test_table1_accurate_coverage_key():
+    m = _metrics()
+    m["test_pipeline/ps3/coverage_accurate"] = 0.5
+    m["test_pipeline/ps3/blade/coverage_accurate"] = 0.4
+    header, rows, _ = table1(m, ["model", "ps3"], "coverage_accurate")
+    assert rows == [["ps3", "40.0", "-", "50.0"]]
