@@ -1,12 +1,21 @@
-model_checkpoint:
+model_checkpoint:         # the best epoch on monitor.metric (what the pipeline test evaluates)
   _target_: lightning.pytorch.callbacks.ModelCheckpoint
   dirpath: ${paths.output_dir}/checkpoints
   filename: epoch_{epoch:03d}
   monitor: ${monitor.metric}
   mode: ${monitor.mode}
   save_top_k: 1
-  save_last: true         # ckpt_path=last resumes from it
+  save_last: false
   auto_insert_metric_name: false
+last_checkpoint:          # checkpoints/last.ckpt after every epoch: ckpt_path=last resumes from it
+  # (Lightning's save_last only refreshes last.ckpt when a new best is saved)
+  _target_: lightning.pytorch.callbacks.ModelCheckpoint
+  dirpath: ${paths.output_dir}/checkpoints
+  filename: last
+  monitor: null
+  save_top_k: 1
+  every_n_epochs: 1
+  enable_version_counter: false
 rich_progress_bar:
   _target_: lightning.pytorch.callbacks.RichProgressBar
 lr_monitor:
