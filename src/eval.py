@@ -18,7 +18,6 @@ import logging
 import math
 import time
 from pathlib import Path
-from typing import Any
 
 import hydra
 from omegaconf import DictConfig, OmegaConf
@@ -58,8 +57,8 @@ def evaluate_pipeline(cfg: DictConfig, datamodule, ckpt: str | None, loggers: li
     """Evaluate ``cfg.methods`` on ``datamodule.test_scenes()``; print the
     table, write CSV/JSON/Markdown and figures under ``output_dir``, log it
     all to the loggers. Returns the per-scene records."""
-    from src.utils.evaluation import METHODS, evaluate_scenes, records_csv, resolve_methods, summarize
-    from src.utils.tables import markdown_table, print_summary, summary_rows
+    from src.utils.evaluation import METHODS, evaluate_scenes, resolve_methods, summarize
+    from src.utils.tables import print_summary
 
     names = list(cfg.methods)
     needs_net = any(METHODS[n].restore for n in names if n in METHODS)
@@ -91,7 +90,7 @@ def evaluate_pipeline(cfg: DictConfig, datamodule, ckpt: str | None, loggers: li
     summary = summarize(records)
     by_family = summarize(records, by="family")
     print_summary(summary, f"{title}: {len(scenes)} scenes ({seconds:.0f} s)")
-    written = write_results(output_dir, records, summary, by_family, kept, methods, source, markdown_table, summary_rows, records_csv)
+    written = write_results(output_dir, records, summary, by_family, kept, methods, source)
     from src.train import log_artifact, log_metrics
 
     metrics = {}
@@ -110,11 +109,12 @@ def evaluate_pipeline(cfg: DictConfig, datamodule, ckpt: str | None, loggers: li
     return records
 
 
-def write_results(output_dir: Path, records, summary, by_family, kept, methods, source,
-                  markdown_table, summary_rows, records_csv) -> list[Path]:
-    """results.csv (per scene), summary.json, results.md and the figures."""
-    from src.utils.atomic import atomic_write, atomic_write_text
-    from src.utils.figures import aae_heatmap, phase_error_figure, point_cloud_figure, restoration_figure
+def write_results(output_dir: Path, records, summary, by_family, kept, methods, source) -> list[Path]:
+    """results.csv (per scene), summary.json, results.md and the figures, under ``output_dir/test``."""
+    from src.utils.atomic import atomic_write_text
+    from src.utils.evaluation import records_csv
+    from src.utils.figures import aae_heatmap, phase_error_figure
+    from src.utils.tables import markdown_table, summary_rows
 
     out = output_dir / "test"
     out.mkdir(parents=True, exist_ok=True)
