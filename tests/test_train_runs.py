@@ -95,3 +95,14 @@ def test_optuna_search_optimises_the_validation_phase_error(tmp_path):
     assert set(results["best_params"]) == {"model.optimizer.lr", "model.loss.mse", "model.loss.ssim",
                                            "model.loss.grad", "model.loss.npr_weight"}
     assert results["best_value"] > 0  # val/aae_ref12 of the best trial
+
+
+def test_ddp_two_cpu_ranks_share_one_run_folder(tmp_path):
+    # trainer=ddp on the CPU (gloo): Lightning launches rank 1 itself and hands it the run folder.
+    args = [*TINY, "trainer=ddp", "trainer.accelerator=cpu", "trainer.devices=2", "trainer.sync_batchnorm=false",
+            "trainer.max_epochs=1", "logger=csv", "evaluate.methods=[model,ps3]", f"paths.log_dir={tmp_path}"]
+    done = run_module("src.train", args)
+    assert done.returncode == 0, done.stderr[-3000:]
+    folders = list(tmp_path.glob("train/runs/*"))
+    assert len(folders) == 1 and (folders[0] / "checkpoints" / "last.ckpt").is_file()
+    assert "MA-FusionNet" in done.stdout  # rank 0 ran the pipeline test alone

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import torch
 from torch import Tensor
+from torchmetrics import Metric
 
 from src.data.mgaf import nonphase_regions
 from src.models.evaluation import RestorationEvaluator
@@ -155,6 +156,11 @@ def evaluate_scenes(scenes: Sequence[Mapping[str, Tensor]], methods: Sequence[Me
             kwargs["saturation_level"] = NEVER_SATURATED
         evaluators[m.key] = RestorationEvaluator(period, sequence=m.sequence, decode=kwargs)
         evaluators[m.key].rig = rig
+        for metric in evaluators[m.key].modules():
+            if isinstance(metric, Metric):
+                # Per-scene values of this process's scenes: under DDP only rank 0
+                # evaluates, so a cross-rank sync would wait for ranks that never come.
+                metric.sync_on_compute = metric._to_sync = False
     for position, sample in enumerate(scenes):
         batch = _batched(sample)
         refs = evaluators[methods[0].key].references(batch)
