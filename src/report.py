@@ -100,18 +100,19 @@ def _flag(params: Mapping[str, str], key: str, on: str = "True") -> str:
 
 def table3(runs: Mapping[str, object]) -> tuple[list[str], list[list[str]], dict]:
     """Ablation rows: switches from params, the model's pipeline metrics."""
-    header = ["experiment", "MGAF", "DC", "RAMA", "depth MAE (mm)", "depth SSIM", "AAE (rad)", "coverage (%)", "run"]
+    header = ["experiment", "MGAF", "DC", "RAMA", "depth MAE (mm)", "depth SSIM", "AAE (rad)", "coverage (%)",
+              "accurate cov. (%)", "run"]
     rows, plot = [], {"depth MAE (mm)": {}, "AAE (rad)": {}}
     for name, run in runs.items():
         if run is None:
-            rows.append([name, "", "", "", "no finished run", "", "", "", ""])
+            rows.append([name, "", "", "", "no finished run", "", "", "", "", ""])
             continue
         p, m = run.data.params, run.data.metrics
         mgaf = "✓" if p.get("augment.name") == "mgaf" else "×"
         rows.append([name, mgaf, _flag(p, "model.net.use_dc"), _flag(p, "model.net.use_rama"),
                      _cell(m.get(f"{PREFIX}/model/depth_mae")), _cell(m.get(f"{PREFIX}/model/depth_ssim")),
                      _cell(m.get(f"{PREFIX}/model/aae_ref12")), _cell(m.get(f"{PREFIX}/model/coverage_raw"), 100, "{:.1f}"),
-                     run.info.run_id[:8]])
+                     _cell(m.get(f"{PREFIX}/model/coverage_accurate"), 100, "{:.1f}"), run.info.run_id[:8]])
         for key, metric in (("depth MAE (mm)", "depth_mae"), ("AAE (rad)", "aae_ref12")):
             if f"{PREFIX}/model/{metric}" in m:
                 plot[key][name] = m[f"{PREFIX}/model/{metric}"]
