@@ -13,12 +13,7 @@ from tests.test_restorer import fringes, make_checkpoint
 TOL = 1e-4
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 @pytest.mark.parametrize("fmt,use_dc", [("onnx", True), ("onnx", False), ("torchscript", True)],

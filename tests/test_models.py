@@ -20,13 +20,7 @@ TINY = dict(stem_width=4, phase_width=4, widths=(8, 8, 16, 16, 16), depths=(1, 1
 
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """One intra-op thread: on a shared 2-core box, 2 spinning OpenMP threads per process run ~10x slower."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 def count(net: nn.Module, kind: type) -> int:
     return sum(isinstance(m, kind) for m in net.modules())

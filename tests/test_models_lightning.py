@@ -30,13 +30,7 @@ CONTRACT_KEYS = {"model_kind", "net", "sequence", "steps", "frames", "bit_depth"
 
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """One intra-op thread: on a shared 2-core box, 2 spinning OpenMP threads per process run ~10x slower."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 def toy_loader(n: int = 4, size: int = 32, seed: int = 0, batch_size: int = 2) -> DataLoader:
     batch = toy_batch(n, size, seed=seed)

@@ -72,12 +72,7 @@ def scans(tmp_path_factory):
     return [write_scan(root / f"toy_{i}", toy_scan(i)) for i in range(2)]
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 def test_checkpoint_raises_coverage_over_classic_decoding(trained_ckpt, scans, tmp_path):

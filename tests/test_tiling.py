@@ -10,13 +10,7 @@ from src.models.tiling import pad_to_multiple, ramp, tile_starts, tiled_apply
 CAMERA = (1240, 1624)  # (H, W) of the paper's camera
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    # small convolutions on a shared 2-core machine: threads only add contention
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 def fringe_image(h, w, period=23.0, seed=0):
