@@ -22,5 +22,7 @@ evaluate:
   tile: 256
   overlap: 32
   validity: modulation         # modulation (paper eq. 16-17: B >= 1.5 makes a point) | modulation_unsaturated (also drop clipped pixels)
-  decode:
+  decode:                      # one decode for every method, network and classic alike
     min_modulation: 1.5
+    min_gray_contrast: 2.0     # grey levels: a Gray bit whose pattern and inverse differ less is unreliable
+    order_repair: true         # unreliable pixels take their fringe order from reliable neighbours

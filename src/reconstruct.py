@@ -99,7 +99,10 @@ def _check_options(cfg: DictConfig) -> None:
     level = cfg.saturation_level
     if level is not None and (isinstance(level, bool) or not isinstance(level, (int, float)) or not 0 < level <= 1):
         raise ReconstructError(f"saturation_level: expected a fraction of full scale in (0, 1], got {level!r}")
-    for key in ("saturation_aware", "overwrite"):
+    contrast = cfg.min_gray_contrast
+    if isinstance(contrast, bool) or not isinstance(contrast, (int, float)) or not math.isfinite(contrast) or contrast < 0:
+        raise ReconstructError(f"min_gray_contrast: expected a grey level >= 0 (0 = off), got {contrast!r}")
+    for key in ("saturation_aware", "overwrite", "order_repair"):
         if not isinstance(cfg[key], bool):
             raise ReconstructError(f"{key}: expected true or false, got {cfg[key]!r}")
     if cfg.fuse_exposures not in (None, True, False):
@@ -188,7 +191,8 @@ def _threshold_mode(capture: Capture) -> str:
 
 
 def decode_capture(capture: Capture, scan: Scan, sequence: str, frames: torch.Tensor, *,
-                   min_modulation: float, saturation_aware: bool, level: float) -> DecodeResult:
+                   min_modulation: float, saturation_aware: bool, level: float,
+                   min_gray_contrast: float = 0.0, order_repair: bool = False) -> DecodeResult:
     """Decode ``frames (N, H, W)`` of ``sequence`` with the capture's Gray code -> ``(1, H, W)`` maps."""
     spec = scan.sequences[sequence]
     first = next(iter(scan.phase_shift))
@@ -201,6 +205,7 @@ def decode_capture(capture: Capture, scan: Scan, sequence: str, frames: torch.Te
         saturation_level=level, coded_width=scan.projector.coded_width,
         # SCAN_FORMAT thresholds Gray bits against the *first* sequence's background
         background_frames=None if sequence == first else batch(capture.phase_shift[first]),
+        min_gray_contrast=min_gray_contrast, order_repair=order_repair,
     )
 
 
@@ -296,7 +301,7 @@ def reconstruct(cfg: DictConfig, stages: _Stages | None = None) -> Reconstructio
     with stages.stage("decode"):
         frames = capture.phase_shift[sequence]
         options = {"min_modulation": float(cfg.min_modulation), "saturation_aware": cfg.saturation_aware,
-                   "level": level}
+                   "level": level, "min_gray_contrast": float(cfg.min_gray_contrast), "order_repair": bool(cfg.order_repair)}
         restored = confidence = classic = None
         if restorer is not None:
             classic = decode_capture(capture, scan, sequence, frames, **options)
@@ -366,6 +371,8 @@ def _summary(scan: Scan, cfg: DictConfig, sequence: str, level: float, capture: 
             "min_modulation": float(cfg.min_modulation),
             "saturation_aware": bool(cfg.saturation_aware),
             "saturation_level": level,
+            "min_gray_contrast": float(cfg.min_gray_contrast),
+            "order_repair": bool(cfg.order_repair),
             "ckpt": None if cfg.ckpt is None else str(cfg.ckpt),
         },
         "exposures": exposure_info,

@@ -17,7 +17,7 @@ CONF = ROOT / "conf"
 TINY = [
     "data=toy", "data.scenes.n=10", "data.scenes.size=48", "data.crop_size=32", "data.batch_size=2",
     "data.eval_batch_size=2", "threads=1", "evaluate.methods=[model,model_npr,ps3,ps4,ps12]", "evaluate.figure_scenes=1",
-    "callbacks.rich_progress_bar=null", "augment.figure_samples=1",
+    "callbacks.rich_progress_bar=null", "augment.figure_samples=1", "trainer.check_val_every_n_epoch=1",
 ]
 
 

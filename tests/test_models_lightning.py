@@ -66,7 +66,9 @@ def test_model_configs_instantiate(name):
     assert isinstance(module, L.LightningModule)
     assert module.hparams.net["_target_"] == cfg.model.net._target_
     if name.startswith("mafusionnet"):
-        assert module.hparams.phase_input == "train_only" and isinstance(module.net, MAFusionNet)
+        # The tiny CPU preset drops E_phi (its fringe head starts from the capture's phase).
+        assert module.hparams.phase_input == ("never" if name == "mafusionnet_tiny" else "train_only")
+        assert isinstance(module.net, MAFusionNet)
         assert module.net.use_dc == ("no_dc" not in name) and module.net.use_rama == ("no_rama" not in name and "dc_rama" not in name)
 
 
@@ -199,6 +201,37 @@ def recalibrated_eval(net: torch.nn.Module, x: torch.Tensor) -> torch.Tensor:
     return out
 
 
+def test_overfit_fringe_head_restores_the_phase_of_clipped_pixels():
+    """The tiny preset as configured (fringe head, normalised target): a short CPU overfit
+    puts the phase of clipped pixels far closer to the matte twin's than the capture's."""
+    from src.models.components.fringe_space import ideal_fringes, usable
+    from src.structured_light.decode import wrapped_phase
+
+    torch.manual_seed(0)
+    batch = toy_batch(2, 48, sequences=(3,), seed=3)
+    x, y = batch["shiny/ps3"].float(), batch["diffuse/ps3"].float()
+    clipped = (x >= 254 / 255).any(1)
+    assert clipped.float().mean() > 0.05
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        cfg = compose(overrides=["+model=mafusionnet_tiny"])
+    assert cfg.model.net.output == "fringe" and cfg.model.target == "normalised"
+    net = hydra.utils.instantiate(cfg.model.net, channels=3, phase_input="never")
+    target = ideal_fringes(y, usable(y, underexposure=0.0))
+    optimizer = torch.optim.Adam(net.parameters(), lr=3e-3)
+    loss_fn = FringeLoss()
+    for _ in range(60):
+        optimizer.zero_grad()
+        loss_fn(net(x), target).backward()
+        optimizer.step()
+
+    def phase_error(frames):
+        d = wrapped_phase(frames) - wrapped_phase(y)
+        return float((torch.remainder(d + math.pi, 2 * math.pi) - math.pi).abs()[clipped].mean())
+
+    restored = phase_error(recalibrated_eval(net, x))
+    assert restored < 0.5 * phase_error(x), (restored, phase_error(x))
+
+
 def test_overfit_restores_saturated_pixels_better_than_identity():
     """A short CPU overfit of the tiny preset on toy saturated fringes: loss falls, clipped pixels beat the capture."""
     torch.manual_seed(0)
@@ -208,9 +241,10 @@ def test_overfit_restores_saturated_pixels_better_than_identity():
     assert saturated.float().mean() > 0.03
     with initialize_config_dir(config_dir=CONF, version_base="1.3"):
         cfg = compose(overrides=["+model=mafusionnet_tiny"])
-    net = hydra.utils.instantiate(cfg.model.net, channels=1, phase_input="never")  # the tiny preset's net
+    # the tiny preset's net body, with the paper's residual head (one frame per call)
+    net = hydra.utils.instantiate(cfg.model.net, channels=1, phase_input="never", output="residual", confidence_floor=0.0)
     loss_fn = FringeLoss()
-    optimizer = torch.optim.Adam(net.parameters(), lr=3e-3)
+    optimizer = torch.optim.Adam(net.parameters(), lr=1e-3)
 
     def saturated_mse() -> float:
         return float(((recalibrated_eval(net, x) - y) ** 2)[saturated].mean())

@@ -47,7 +47,7 @@ def test_multirun_jobs_share_one_store_and_get_their_own_folders(multirun_store)
 def test_eval_and_report_read_the_store(multirun_store, tmp_path):
     log_dir, _ = multirun_store
     ckpt = next(Path(log_dir).glob("train/multiruns/*/0/checkpoints/last.ckpt"))
-    overrides = [o for o in TINY if not o.startswith(("callbacks.", "augment.", "threads"))]
+    overrides = [o for o in TINY if not o.startswith(("callbacks.", "augment.", "threads", "trainer."))]
     done = run_module("src.eval", [*overrides, f"ckpt_path={ckpt}", f"paths.log_dir={log_dir}"])
     assert done.returncode == 0, done.stderr[-3000:]
     assert "MA-FusionNet" in done.stdout and "12-step" in done.stdout

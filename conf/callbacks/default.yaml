@@ -24,3 +24,8 @@ lr_monitor:
 mlflow_run:
   # Stores the MLflow run id in every checkpoint, so a resume continues that run.
   _target_: src.utils.callbacks.RunIdInCheckpoint
+budget_lr:
+  # Cosine decay of the learning rate over max_time (or the step budget) for models without a
+  # scheduler of their own (the CPU presets); a configured scheduler (the paper's StepLR) wins.
+  _target_: src.utils.callbacks.BudgetCosineLR
+  floor: 0.02

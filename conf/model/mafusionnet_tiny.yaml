@@ -1,17 +1,25 @@
 # MA-FusionNet, `tiny` preset: same structure as `paper`, widths cut so it trains on 2 CPU cores.
+# It restores ideal fringes (output: fringe, target: normalised; src/models/components/fringe_space.py):
+# the capacity of a 5-minute CPU fit goes to the phase, none to re-painting the matte albedo.
 defaults:
   - mafusionnet_paper
   - _self_
 
 crop_size: ${oc.select:data.crop_size,128}
+target: normalised
+frames: N                       # the fringe head restores whole N-step stacks
 optimizer:
-  lr: 2.0e-3
+  lr: 2.0e-3                    # decayed over the time budget by callbacks.budget_lr (cosine)
 scheduler: null
+phase_input: never              # E_phi (paper: training only) costs 15 % of a CPU step; the fringe head
+                                # already starts from the capture's phase
 net:
-  stem_width: 4                 # full-resolution layers dominate the CPU time: keep them thin
+  stem_width: 16                # the phase is fixed at full resolution: the full-res path needs the width
   phase_width: 4
   widths: [12, 16, 24, 32, 48]
   depths: [1, 1, 1, 1]
   heads: [1, 1, 2, 2]
   mlp_ratio: 2.0
   decoder_depth: 1
+  output: fringe
+  confidence_floor: 0.3         # eval: restored pixels below 30 % of the ideal amplitude make no point

@@ -2,7 +2,8 @@ defaults:
   - default
 accelerator: cpu
 devices: 1
-max_epochs: 200
-# The main job's budget: fitting stops after 5 minutes (10 minutes all in on 2 cores);
+max_epochs: 300
+# The main job's budget: fitting stops after 7 minutes (under 9 minutes all in on 2 cores);
 # trainer.max_time=null for an epoch-bounded run.
-max_time: "00:00:05:00"
+max_time: "00:00:07:00"
+check_val_every_n_epoch: 10    # an epoch is ~26 steps here: validating each one costs 30 % of the fit

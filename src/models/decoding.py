@@ -41,13 +41,16 @@ def decode_restored(
     full_scale: float = 255.0,
     saturation_level: float = 254.0 / 255.0,
     saturation_aware: bool = False,
+    min_gray_contrast: float = 0.0,
+    order_repair: bool = False,
 ) -> DecodeResult:
     """Absolute phase of phase-shift ``frames (B, N, H, W)`` unwrapped with ``batch``'s ``<source>/`` Gray code.
 
     Invalid pixels (modulation below ``min_modulation`` grey levels of
     ``full_scale``, or a frame at/above ``saturation_level``) are NaN in
     ``.phase``. A restored frame at full scale is treated like a clipped one:
-    it carries no more information.
+    it carries no more information. ``min_gray_contrast`` (grey levels) and
+    ``order_repair``: Gray-code reliability, see ``decode_sequence``.
     """
     if frames.ndim != 4 or frames.shape[1] < 3:
         raise ValueError(f"decode_restored: frames must be (B, N >= 3, H, W), got {tuple(frames.shape)}")
@@ -65,6 +68,8 @@ def decode_restored(
         full_scale=full_scale,
         saturation_aware=saturation_aware,
         saturation_level=saturation_level,
+        min_gray_contrast=min_gray_contrast,
+        order_repair=order_repair,
     )
 
 

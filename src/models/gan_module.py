@@ -62,7 +62,7 @@ class GANModule(RestorationModule):
         opt_g, opt_d = self.optimizers()
         per_call = self.hparams.frames
         condition = frames_to_net(self._batch_frames(batch, self.input_key), per_call)
-        target = frames_to_net(self._batch_frames(batch, self.target_key), per_call)
+        target = frames_to_net(self._target(batch), per_call)
         fake = self.net(condition)
 
         self.toggle_optimizer(opt_d)

@@ -8,6 +8,7 @@ from typing import Any
 import lightning as L
 import torch
 
+from src.models.components.fringe_space import ideal_fringes, usable
 from src.models.common import (
     build_loss,
     build_net,
@@ -26,6 +27,7 @@ from src.models.evaluation import RestorationEvaluator
 from src.models.losses import FringeLoss
 
 PHASE_SOURCES = ("capture", "truth")
+TARGETS = ("matte", "normalised")
 
 
 class RestorationModule(L.LightningModule):
@@ -53,6 +55,9 @@ class RestorationModule(L.LightningModule):
             ``trainer.datamodule(.scenes).period``.
         evaluate_capture: also report the metrics of the unrestored capture
             (``val/capture/...``), the no-network baseline.
+        target: ``matte`` (the paper: the matte twin's frames) or ``normalised``
+            (ideal fringes with the matte twin's phase, ``components.fringe_space``;
+            flat where the matte capture has no phase), for the ``fringe`` output head.
         model_kind, steps: checkpoint bookkeeping (checked, not choices).
     """
 
@@ -79,6 +84,7 @@ class RestorationModule(L.LightningModule):
         phase_source: str = "capture",
         decode: Mapping | None = None,
         axis: str = "x",
+        target: str = "matte",
         model_kind: str | None = None,
         steps: int | None = None,
     ) -> None:
@@ -87,6 +93,8 @@ class RestorationModule(L.LightningModule):
         n_steps = sequence_steps(sequence)
         if steps is not None and int(steps) != n_steps:
             raise ValueError(f"{type(self).__name__}: steps={steps} contradicts sequence={sequence!r} ({n_steps} steps)")
+        if target not in TARGETS:
+            raise ValueError(f"{type(self).__name__}: target must be one of {TARGETS}, got {target!r}")
         if phase_source not in PHASE_SOURCES:
             raise ValueError(f"{type(self).__name__}: phase_source must be one of {PHASE_SOURCES}, got {phase_source!r}")
         per_call = resolve_frames(frames, n_steps)
@@ -112,6 +120,7 @@ class RestorationModule(L.LightningModule):
             phase_source=phase_source,
             decode=plain(decode, "decode") or {},
             axis=axis,
+            target=target,
             **self._extra_hparams(),
         )
         self.save_hyperparameters(hparams)
@@ -146,6 +155,16 @@ class RestorationModule(L.LightningModule):
         if key not in batch:
             raise KeyError(f"{type(self).__name__}: batch has no {key!r} (keys: {sorted(batch)})")
         return batch[key].float()
+
+    def _target(self, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        """What the net is trained towards, ``(B, N, H, W)``: the matte frames or their ideal (normalised) fringes."""
+        frames = self._batch_frames(batch, self.target_key)
+        if self.hparams.get("target", "matte") == "matte":
+            return frames
+        decode = self.hparams.decode
+        keep = usable(frames, min_modulation=float(decode.get("min_modulation", 1.5)),
+                      saturation_level=float(decode.get("saturation_level", 254.0 / 255.0)), underexposure=0.0)
+        return ideal_fringes(frames, keep)
 
     def _phase(self, batch: Mapping[str, torch.Tensor], frames: torch.Tensor) -> torch.Tensor | None:
         """Phase input ``(B, 1, H, W)`` when the net will use it, else None (saves the decode)."""
@@ -214,12 +233,14 @@ class RestorationModule(L.LightningModule):
     def training_step(self, batch: Mapping[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
         frames = self._batch_frames(batch, self.input_key)
         pred = self(frames, self._phase(batch, frames))
-        return self._loss(pred, self._batch_frames(batch, self.target_key), batch, "train")
+        return self._loss(pred, self._target(batch), batch, "train")
 
     def _eval_step(self, batch: Mapping[str, torch.Tensor], stage: str) -> torch.Tensor:
         frames = self._batch_frames(batch, self.input_key)
         pred = self(frames, self._phase(batch, frames))
-        loss = self._loss(pred, self._batch_frames(batch, self.target_key), batch, stage)
+        target = self._target(batch)
+        loss = self._loss(pred, target, batch, stage)
+        batch = {**batch, self.target_key: target}  # fringe PSNR / SSIM against what the net was trained towards
         if not self.evaluators:
             self.setup(stage)
         restored = self.evaluators["restored"].to(self.device)

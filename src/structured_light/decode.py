@@ -661,6 +661,8 @@ def decode_sequence(
     saturation_level: float = 254.0 / 255.0,
     coded_width: int | None = None,
     background_frames: Tensor | None = None,
+    min_gray_contrast: float = 0.0,
+    order_repair: bool = False,
 ) -> DecodeResult:
     """Decode one phase-shift sequence with its Gray code into absolute phase.
 
@@ -682,6 +684,14 @@ def decode_sequence(
         background_frames: phase-shift frames ``(B, N', H, W)`` whose background thresholds
             the Gray code in ``"background"`` mode; SCAN_FORMAT says the *first* sequence's,
             so pass it when decoding another one. Default: ``ps_frames``.
+        min_gray_contrast: Gray-code reliability limit in grey levels of ``full_scale``: a pixel
+            whose weakest bit (complementary included) differs from its reference by less
+            is unreliable (both clipped in a highlight, or lost in the dark); 0 = off.
+            With inverse images the contrast is ``|pattern - inverse|``, else
+            ``|pattern - threshold|`` (half the swing). See ``order_repair``.
+        order_repair: with ``min_gray_contrast``, give unreliable pixels the fringe order
+            of their reliable neighbours (``order_repair.repair_order``) instead of
+            dropping them; pixels no reliable pixel reaches are invalid.
     """
     _check_frames(ps_frames, "ps_frames")
     _check_tensor(gray, "gray", 3, "Gray-code images (B, bits, H, W)")
@@ -711,6 +721,17 @@ def decode_sequence(
     options = dict(
         offset=offset, mode=mode, min_modulation=min_modulation, full_scale=full_scale, level=saturation_level
     )
+    if min_gray_contrast < 0:
+        raise ValueError(f"min_gray_contrast: expected >= 0 grey levels, got {min_gray_contrast}")
+    result = _decode_maps(inputs, options, period, saturation_aware)
+    if min_gray_contrast > 0:
+        result = _gray_reliability(result, inputs, mode, min_gray_contrast / full_scale, order_repair)
+    return result
+
+
+def _decode_maps(inputs: dict, options: dict, period: float, saturation_aware: bool) -> DecodeResult:
+    ps_frames = inputs["ps"]
+    lead, (h, w) = ps_frames.shape[:-3], ps_frames.shape[-2:]
     if saturation_aware:
         return _decode_block(**inputs, **options, period=period, saturation_aware=True)
     grad = any(t is not None and t.requires_grad for t in inputs.values()) and torch.is_grad_enabled()
@@ -729,6 +750,37 @@ def decode_sequence(
         block = {k: None if t is None else t[..., r : r + rows, :] for k, t in inputs.items()}
         out = DecodeResult(**{f: getattr(result, f)[..., r : r + rows, :] for f in _MAP_FIELDS}, period=float(period))
         _decode_block(**block, **options, period=period, out=out)
+    return result
+
+
+def _gray_reliability(result: DecodeResult, inputs: dict, mode: str, limit: float, repair: bool) -> DecodeResult:
+    """Mark pixels with a weak Gray bit unreliable; drop them or repair their order (``order_repair``)."""
+    from .order_repair import gray_contrast, repair_order
+
+    gray, inverse, comp = inputs["gray"], inputs["inverse"], inputs["comp"]
+    planes = to_intensity(gray)
+    if mode == "inverse":
+        reference = to_intensity(inverse)
+    elif mode == "white_black":
+        reference = gray_threshold(mode, white=to_intensity(inputs["white"]), black=to_intensity(inputs["black"]))
+    else:
+        frames = inputs["bg_frames"] if inputs["bg_frames"] is not None else inputs["ps"]
+        reference = to_intensity(frames).mean(dim=-3, keepdim=True)
+    contrast = gray_contrast(planes, reference.expand_as(planes) if reference.shape[-3] == 1 else reference)
+    if comp is not None:
+        comp_reference = _complementary_reference(mode, reference, planes, reference if mode == "inverse" else None)
+        contrast = torch.minimum(contrast, gray_contrast(to_intensity(comp), comp_reference))
+    reliable = contrast >= limit
+    if repair:
+        phase = repair_order(result.phase, result.wrapped, reliable & result.valid)
+        valid = torch.isfinite(phase)
+        if result.phase.is_floating_point():
+            order = torch.round((phase.nan_to_num(0.0) - result.wrapped) / TWO_PI).long()
+            result.order = torch.where(valid & ~reliable, order, result.order)
+    else:
+        valid = result.valid & reliable
+        phase = result.phase.masked_fill(~valid, float("nan"))
+    result.phase, result.valid = phase, valid
     return result
 
 

@@ -22,3 +22,63 @@ class RunIdInCheckpoint(L.Callback):
         logger = mlflow_logger(trainer)
         if logger is not None and logger.run_id is not None:
             checkpoint["mlflow"] = {"run_id": str(logger.run_id), "experiment_id": str(logger.experiment_id)}
+
+
+class BudgetCosineLR(L.Callback):
+    """Cosine learning-rate decay over the run's budget: its ``max_time`` when set, else its steps.
+
+    A time-boxed run (the CPU main job stops on ``trainer.max_time``) has no
+    known step count for an epoch-based scheduler, and a constant rate leaves
+    the weights at whatever noisy point the clock stops them. This sets every
+    parameter group's rate before each step to
+    ``base * (floor + (1 - floor) * (1 + cos(pi * progress)) / 2)``, progress
+    being the share of the budget spent (training time from Lightning's
+    ``Timer``, so a resumed run continues the curve). The base rates are saved
+    with the checkpoint. A module that configures its own scheduler keeps it:
+    the callback then does nothing.
+
+    Args:
+        floor: the final rate as a share of the base rate.
+    """
+
+    def __init__(self, floor: float = 0.02) -> None:
+        if not 0.0 <= floor <= 1.0:
+            raise ValueError(f"BudgetCosineLR: floor must be in [0, 1], got {floor}")
+        self.floor = float(floor)
+        self.base_lrs: list[list[float]] | None = None
+        self.active = True
+
+    def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        self.active = not trainer.lr_scheduler_configs
+        if self.active and self.base_lrs is None:
+            self.base_lrs = [[float(g["lr"]) for g in opt.param_groups] for opt in trainer.optimizers]
+
+    def progress(self, trainer: L.Trainer) -> float:
+        from lightning.pytorch.callbacks import Timer
+
+        timer = next((c for c in trainer.callbacks if isinstance(c, Timer)), None)
+        if timer is not None and timer._duration:
+            return min(1.0, timer.time_elapsed("train") / timer._duration)
+        total = trainer.estimated_stepping_batches
+        if not total or total == float("inf"):
+            return 0.0
+        return min(1.0, trainer.global_step / float(total))
+
+    def factor(self, progress: float) -> float:
+        import math
+
+        return self.floor + (1.0 - self.floor) * 0.5 * (1.0 + math.cos(math.pi * progress))
+
+    def on_train_batch_start(self, trainer: L.Trainer, pl_module: L.LightningModule, batch: Any, batch_idx: int) -> None:
+        if not self.active or self.base_lrs is None:
+            return
+        scale = self.factor(self.progress(trainer))
+        for opt, bases in zip(trainer.optimizers, self.base_lrs):
+            for group, base in zip(opt.param_groups, bases):
+                group["lr"] = base * scale
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"base_lrs": self.base_lrs, "floor": self.floor}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        self.base_lrs = state_dict.get("base_lrs")

@@ -6,6 +6,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from src.models.components.fringe_space import gate_by_amplitude, ideal_fringes, project_to_fringes, usable
+
 
 class ConvBNAct(nn.Sequential):
     """``Conv(k) -> BatchNorm -> ReLU``; ``(B, Cin, H, W) -> (B, Cout, H / stride, W / stride)``.
@@ -65,15 +67,22 @@ class RestorationOutput(nn.Module):
     Shapes: features ``(B, F, H, W)``, fringe ``(B, C, H, W)`` -> ``(B, C, H, W)``.
     """
 
-    MODES = ("residual", "sigmoid")
+    MODES = ("residual", "sigmoid", "fringe")
 
-    def __init__(self, in_channels: int, channels: int, mode: str = "residual", saturation_level: float = 254.0 / 255.0, fill: float = 0.5) -> None:
+    def __init__(self, in_channels: int, channels: int, mode: str = "residual", saturation_level: float = 254.0 / 255.0, fill: float = 0.5,
+                 confidence_floor: float = 0.0) -> None:
         super().__init__()
         if mode not in self.MODES:
             raise ValueError(f"RestorationOutput: mode must be one of {self.MODES}, got {mode!r}")
+        if not 0.0 <= confidence_floor < 1.0:
+            raise ValueError(f"RestorationOutput: confidence_floor must be in [0, 1), got {confidence_floor}")
         self.mode, self.saturation_level, self.fill = mode, saturation_level, fill
+        self.confidence_floor = float(confidence_floor)
+        if mode == "fringe" and channels < 3:
+            raise ValueError(f"RestorationOutput: mode 'fringe' needs a whole N-step stack per call (channels >= 3), got {channels}; "
+                             "set the model's frames to N")
         self.head = nn.Conv2d(in_channels, channels, 3, padding=1)
-        if mode == "residual":
+        if mode in ("residual", "fringe"):
             nn.init.zeros_(self.head.weight)
             nn.init.zeros_(self.head.bias)
 
@@ -81,6 +90,12 @@ class RestorationOutput(nn.Module):
         delta = self.head(features)
         if self.mode == "sigmoid":
             return torch.sigmoid(delta)
+        if self.mode == "fringe":
+            base = ideal_fringes(fringe, usable(fringe, saturation_level=self.saturation_level))
+            restored = project_to_fringes(base + delta)
+            if self.confidence_floor > 0 and not self.training:
+                restored = gate_by_amplitude(restored, self.confidence_floor)
+            return clamp_unit(restored)
         base = torch.where(fringe >= self.saturation_level, torch.full_like(fringe, self.fill), fringe)
         return clamp_unit(base + delta)
 

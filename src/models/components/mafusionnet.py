@@ -90,7 +90,10 @@ class MAFusionNet(nn.Module):
         reflection_aware: reflection-gated skips (false: plain concatenated skips).
         phase_input: ``train_only | always | never`` (see module docstring); phase_dropout: drop probability
             of the phase branch per sample in training (train_only); phase_scale: divisor of Phi.
-        output: ``residual`` (input + correction, see ``RestorationOutput``) or ``sigmoid``.
+        output: ``residual`` (input + correction, see ``RestorationOutput``), ``sigmoid`` or
+            ``fringe`` (ideal fringes, a whole N-step stack per call; ``components.fringe_space``).
+        confidence_floor: ``fringe`` output only: in eval mode, restored pixels whose
+            amplitude is below this share of the ideal one make no point.
         saturation_level, dark_level: input levels counted as saturated / underexposed.
         dc_impl: deformable-conv kernel, ``auto | torchvision | grid`` (see ``deform.py``).
     """
@@ -118,6 +121,7 @@ class MAFusionNet(nn.Module):
         saturation_level: float = 254.0 / 255.0,
         dark_level: float = 4.0 / 255.0,
         dc_impl: str = "auto",
+        confidence_floor: float = 0.0,
     ) -> None:
         super().__init__()
         widths, depths, heads, sr_ratios = list(widths), list(depths), list(heads), list(sr_ratios)
@@ -166,7 +170,7 @@ class MAFusionNet(nn.Module):
         for level in reversed(range(5)):
             self.decoder.append(DecoderLevel(current, skip_widths[level], out_widths[level], decoder_depth, reflection_aware))
             current = out_widths[level]
-        self.output = RestorationOutput(stem_width, channels, output, saturation_level)
+        self.output = RestorationOutput(stem_width, channels, output, saturation_level, confidence_floor=confidence_floor)
 
     def _phase_features(self, phase: torch.Tensor | None, like: torch.Tensor) -> torch.Tensor | None:
         """Phase branch features ``(B, pw, H, W)`` (padded like ``like``), zeros when unused; None for ``never``."""

@@ -1,0 +1,76 @@
+"""Ideal N-step fringes: the output space of the ``fringe`` restoration head.
+
+Decoding only reads a pixel's phase (and, for validity, its modulation) from
+its N frames; background and albedo carry no information. The ``fringe`` head
+therefore restores *ideal* fringes ``0.5 + b * cos(phi + 2*pi*n/N)``: the net's
+raw output is projected onto the first temporal harmonic with the background
+pinned at 0.5, so every restored pixel is an exact N-step sinusoid (no
+harmonics for the decoder to misread) whose amplitude ``b`` says how sure the
+net is: a pixel it cannot restore gets ``b`` below the decoder's modulation
+threshold and makes no point. ``ideal_fringes`` also builds the matching
+training target from the matte twin's frames (``normalised`` target).
+
+Shapes: frames ``(B, N, H, W)``, N >= 3; maps ``(B, H, W)``.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+FRINGE_AMPLITUDE = 0.4  # b of the ideal fringes: 102 grey levels, far above any validity threshold
+
+
+def _shifts(steps: int, like: Tensor) -> tuple[Tensor, Tensor]:
+    delta = torch.arange(steps, device=like.device, dtype=like.dtype) * (2 * math.pi / steps)
+    return torch.cos(delta).view(1, steps, 1, 1), torch.sin(delta).view(1, steps, 1, 1)
+
+
+def _check(frames: Tensor, name: str) -> None:
+    if frames.ndim != 4 or frames.shape[1] < 3 or not frames.is_floating_point():
+        raise ValueError(f"{name}: expected float N-step frames (B, N >= 3, H, W), got {tuple(frames.shape)} {frames.dtype}")
+
+
+def harmonic(frames: Tensor) -> tuple[Tensor, Tensor]:
+    """First-harmonic terms ``(b cos phi, b sin phi)`` of ``I_n = a + b cos(phi + d_n)``, each ``(B, 1, H, W)``."""
+    _check(frames, "harmonic")
+    cos_d, sin_d = _shifts(frames.shape[1], frames)
+    scale = 2.0 / frames.shape[1]
+    return scale * (frames * cos_d).sum(1, keepdim=True), -scale * (frames * sin_d).sum(1, keepdim=True)
+
+
+def from_harmonic(b_cos: Tensor, b_sin: Tensor, steps: int) -> Tensor:
+    """``0.5 + b cos(phi + d_n)`` ``(B, N, H, W)`` from ``(B, 1, H, W)`` terms."""
+    cos_d, sin_d = _shifts(steps, b_cos)
+    return 0.5 + b_cos * cos_d - b_sin * sin_d
+
+
+def project_to_fringes(frames: Tensor) -> Tensor:
+    """The nearest ideal N-step fringe (least squares, background 0.5) of ``(B, N, H, W)``."""
+    return from_harmonic(*harmonic(frames), frames.shape[1])
+
+
+def gate_by_amplitude(frames: Tensor, floor: float, amplitude: float = FRINGE_AMPLITUDE) -> Tensor:
+    """Ideal fringes ``(B, N, H, W)`` flattened to 0.5 where their amplitude is below ``floor * amplitude``."""
+    b_cos, b_sin = harmonic(frames)
+    keep = (torch.sqrt(b_cos * b_cos + b_sin * b_sin) >= floor * amplitude).to(frames.dtype)
+    return from_harmonic(b_cos * keep, b_sin * keep, frames.shape[1])
+
+
+def ideal_fringes(frames: Tensor, keep: Tensor, amplitude: float = FRINGE_AMPLITUDE) -> Tensor:
+    """Ideal fringes with the phase of ``frames`` and amplitude ``amplitude`` where ``keep (B, H, W)``, flat 0.5 elsewhere."""
+    b_cos, b_sin = harmonic(frames)
+    norm = torch.sqrt(b_cos * b_cos + b_sin * b_sin).clamp_min(1e-12)
+    gain = keep.unsqueeze(1).to(frames.dtype) * (amplitude / norm)
+    return from_harmonic(b_cos * gain, b_sin * gain, frames.shape[1])
+
+
+def usable(frames: Tensor, min_modulation: float = 1.5, saturation_level: float = 254.0 / 255.0,
+           underexposure: float = 0.03, full_scale: float = 255.0) -> Tensor:
+    """``(B, H, W)`` pixels whose phase can be read (MGAF's complement of an NPR): modulation
+    >= ``min_modulation`` grey levels, no clipped frame, brightest frame >= ``underexposure``."""
+    b_cos, b_sin = harmonic(frames)
+    modulation = torch.sqrt(b_cos * b_cos + b_sin * b_sin)[:, 0]
+    bright_enough = frames.amax(1) >= underexposure
+    return (modulation * full_scale >= min_modulation) & (frames < saturation_level).all(1) & bright_enough

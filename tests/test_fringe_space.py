@@ -1,0 +1,97 @@
+"""The ``fringe`` restoration head's output space, its normalised target, and the budget LR schedule."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from src.models.components.blocks import RestorationOutput
+from src.models.components.fringe_space import FRINGE_AMPLITUDE, gate_by_amplitude, harmonic, ideal_fringes, project_to_fringes, usable
+from src.models.components.mafusionnet import MAFusionNet
+from src.structured_light.decode import modulation, wrapped_phase
+from src.utils.callbacks import BudgetCosineLR
+
+
+def fringes(steps: int = 3, h: int = 12, w: int = 16, a: float = 0.3, b: float = 0.2, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    gen = torch.Generator().manual_seed(seed)
+    phase = torch.rand(1, h, w, generator=gen, dtype=torch.float64) * 2 * math.pi
+    delta = torch.arange(steps, dtype=torch.float64).view(1, steps, 1, 1) * 2 * math.pi / steps
+    return a + b * torch.cos(phase[:, None] + delta), phase
+
+
+@pytest.mark.parametrize("steps", [3, 4, 12])
+def test_ideal_fringes_keep_the_phase_and_set_the_amplitude(steps):
+    frames, phase = fringes(steps)
+    keep = torch.ones_like(phase, dtype=torch.bool)
+    keep[0, 0, :4] = False
+    ideal = ideal_fringes(frames, keep)
+    assert torch.allclose(wrapped_phase(ideal)[keep], phase[keep], atol=1e-9)
+    assert torch.allclose(modulation(ideal)[keep], torch.full_like(phase[keep], FRINGE_AMPLITUDE))
+    assert torch.allclose(ideal[0, :, 0, :4], torch.full_like(ideal[0, :, 0, :4], 0.5))
+    # Ideal fringes are their own projection; the projection removes the background and harmonics.
+    assert torch.allclose(project_to_fringes(ideal), ideal)
+    distorted = frames + 0.05 * torch.cos(2 * (phase[:, None] + torch.arange(steps).view(1, -1, 1, 1) * 2 * math.pi / steps))
+    if steps > 4:  # the 2nd harmonic is orthogonal to the 1st for N > 4 (N = 3, 4 alias it)
+        assert torch.allclose(wrapped_phase(project_to_fringes(distorted)), phase, atol=1e-9)
+
+
+def test_usable_excludes_clipped_dark_and_flat_pixels():
+    frames, _ = fringes()
+    frames[0, 0, 0, 0] = 1.0                 # clipped frame
+    frames[0, :, 0, 1] = 0.01                # dark and flat
+    frames[0, :, 0, 2] = 0.5                 # bright but flat
+    keep = usable(frames)
+    assert not keep[0, 0, :3].any() and keep[0, 1:].all()
+
+
+def test_fringe_head_starts_at_the_capture_phase_and_flattens_npr_pixels():
+    frames, phase = fringes(3)
+    frames = frames.float()
+    frames[0, :, 2, 3] = 1.0                 # a fully clipped pixel: no phase to copy
+    head = RestorationOutput(4, 3, "fringe")
+    out = head(torch.randn(1, 4, 12, 16), frames)
+    ok = torch.ones(12, 16, dtype=torch.bool)
+    ok[2, 3] = False
+    err = torch.remainder(wrapped_phase(out)[0] - phase[0].float() + math.pi, 2 * math.pi) - math.pi
+    assert err[ok].abs().max() < 1e-4
+    assert torch.allclose(out[0, :, 2, 3], torch.full((3,), 0.5))
+
+
+def test_confidence_floor_gates_only_in_eval_mode():
+    ideal = ideal_fringes(*[fringes(3)[0], torch.ones(1, 12, 16, dtype=torch.bool)])
+    weak = 0.5 + 0.3 * (ideal - 0.5)          # amplitude 0.3 x the ideal one
+    assert torch.allclose(gate_by_amplitude(weak, 0.5), torch.full_like(weak, 0.5))
+    assert torch.allclose(gate_by_amplitude(weak, 0.2), weak)
+    net = MAFusionNet(channels=3, stem_width=4, widths=[8, 8, 8, 8, 8], depths=[1, 1, 1, 1], heads=[1, 1, 1, 1],
+                      phase_input="never", output="fringe", confidence_floor=0.5)
+    torch.nn.init.normal_(net.output.head.weight, std=0.05)  # a "trained" head: amplitudes of every size
+    x = torch.rand(2, 3, 32, 32)
+
+    def amplitudes():
+        b_cos, b_sin = harmonic(net(x))
+        return torch.sqrt(b_cos**2 + b_sin**2)
+
+    net.train()
+    a_train = amplitudes()
+    between = (a_train > 1e-3) & (a_train < 0.5 * FRINGE_AMPLITUDE)
+    assert between.any()
+    net.eval()
+    a_eval = amplitudes()
+    # (batch norm changes the features between modes, so compare distributions, not pixels)
+    assert ((a_eval < 1e-6) | (a_eval >= 0.5 * FRINGE_AMPLITUDE - 1e-6)).all()
+
+
+def test_fringe_head_needs_a_whole_stack():
+    with pytest.raises(ValueError, match="whole N-step stack"):
+        RestorationOutput(4, 1, "fringe")
+
+
+def test_budget_cosine_factor_runs_from_one_to_the_floor():
+    cb = BudgetCosineLR(floor=0.1)
+    assert cb.factor(0.0) == pytest.approx(1.0)
+    assert cb.factor(0.5) == pytest.approx(0.55)
+    assert cb.factor(1.0) == pytest.approx(0.1)
+    with pytest.raises(ValueError, match="floor"):
+        BudgetCosineLR(floor=1.5)
