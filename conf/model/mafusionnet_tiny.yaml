@@ -9,7 +9,7 @@ crop_size: ${oc.select:data.crop_size,128}
 target: normalised
 frames: N                       # the fringe head restores whole N-step stacks
 optimizer:
-  lr: 2.0e-3                    # decayed over the time budget by callbacks.budget_lr (cosine)
+  lr: 4.0e-3                    # decayed over the time budget by callbacks.budget_lr (cosine)
 scheduler: null
 phase_input: never              # E_phi (paper: training only) costs 15 % of a CPU step; the fringe head
                                 # already starts from the capture's phase
@@ -20,6 +20,6 @@ net:
   depths: [1, 1, 1, 1]
   heads: [1, 1, 2, 2]
   mlp_ratio: 2.0
-  decoder_depth: 1
+  decoder_depth: 2              # 3-min main-job fits: 2 -> 79.4 % accurate coverage, 1 -> 77.6 %
   output: fringe
   confidence_floor: 0.3         # eval: restored pixels below 30 % of the ideal amplitude make no point

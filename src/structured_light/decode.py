@@ -46,6 +46,9 @@ __all__ = [
 ]
 
 TWO_PI = 2.0 * math.pi
+# DecodeResult.order: int32 holds any Gray code the format allows (<= 30 bits) at half the
+# memory traffic of int64, and the decoder is memory-bound.
+ORDER_DTYPE = torch.int32
 THRESHOLD_MODES = ("auto", "inverse", "white_black", "background")
 _INT_FULL_SCALE = {torch.uint8: 255.0, torch.int16: 65535.0, torch.int32: 65535.0, torch.bool: 1.0}
 if hasattr(torch, "uint16"):
@@ -610,7 +613,7 @@ class DecodeResult:
     """Everything a scan decodes to; every field is ``(B, H, W)``.
 
     ``phase``: absolute phase, NaN where not ``valid``. ``wrapped``: wrapped phase in
-    ``[0, 2*pi)``. ``order``: fringe order used (after the complementary correction), int64.
+    ``[0, 2*pi)``. ``order``: fringe order used (after the complementary correction), int32.
     ``modulation``/``background``: image units (0..1). ``saturated``: any phase-shift frame
     at or above the saturation level. ``valid``: modulation above threshold, finite, and
     (plain N-step) not saturated / (saturation-aware) >= 3 usable frames.
@@ -743,7 +746,7 @@ def _decode_maps(inputs: dict, options: dict, period: float, saturation_aware: b
     dtype = _work_dtype(ps_frames)
     empty = lambda dt: torch.empty((*lead, h, w), dtype=dt)  # noqa: E731
     result = DecodeResult(
-        phase=empty(dtype), wrapped=empty(dtype), order=empty(torch.int64), modulation=empty(dtype),
+        phase=empty(dtype), wrapped=empty(dtype), order=empty(ORDER_DTYPE), modulation=empty(dtype),
         background=empty(dtype), saturated=empty(torch.bool), valid=empty(torch.bool), period=float(period),
     )
     for r in range(0, h, rows):
@@ -775,7 +778,7 @@ def _gray_reliability(result: DecodeResult, inputs: dict, mode: str, limit: floa
         phase = repair_order(result.phase, result.wrapped, reliable & result.valid)
         valid = torch.isfinite(phase)
         if result.phase.is_floating_point():
-            order = torch.round((phase.nan_to_num(0.0) - result.wrapped) / TWO_PI).long()
+            order = torch.round((phase.nan_to_num(0.0) - result.wrapped) / TWO_PI).to(result.order.dtype)
             result.order = torch.where(valid & ~reliable, order, result.order)
     else:
         valid = result.valid & reliable
@@ -842,7 +845,7 @@ def _decode_block(
     else:
         order = _gray_to_binary(_pack_gray(bits), bits.shape[-3])
     phase = torch.add(wrapped, order.to(wrapped.dtype), alpha=TWO_PI, out=o("phase"))
-    order = order.long() if out is None else out.order.copy_(order)
+    order = order.to(ORDER_DTYPE) if out is None else out.order.copy_(order)
 
     # Threshold in the frames' own units: for integer frames B = 1.5 grey levels is then an
     # exact tie (sqrt(9) / 2), not a rounding accident.
