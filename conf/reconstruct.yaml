@@ -7,8 +7,9 @@ out: ???                 # output folder: created; a non-empty one is refused un
 sequence: null           # phase-shift sequence to decode; null: the model's sequence with ckpt, else ps4 if present, else the first listed
 min_modulation: 1.5      # validity threshold on the modulation B, in 8-bit grey levels (paper: B = 1.5)
 saturation_aware: false  # phase from the unsaturated frames only (least squares, needs >= 3 of them)
-min_gray_contrast: 0.0   # grey levels; > 0: Gray bits whose pattern and inverse differ less are unreliable (clipped highlights, dark)
-order_repair: false      # with min_gray_contrast: unreliable pixels take their fringe order from reliable neighbours (else dropped)
+min_gray_contrast: null  # grey levels; > 0: Gray bits whose pattern and inverse differ less are unreliable (clipped highlights, dark);
+                         # null: the checkpoint's training decode with ckpt, else 0 (off)
+order_repair: null       # with min_gray_contrast: unreliable pixels take their fringe order from reliable neighbours (else dropped); null as above
 saturation_level: null   # fraction of full scale counted as saturated; null: (full - 1) / full, i.e. 254/255 for 8 bit
 fuse_exposures: null     # per-pixel multi-exposure fusion (ME baseline); null: on when the scan has exposures and no ckpt
 reference_min_modulation: 10.0  # scans without truth: ps12 pixels with B >= this (grey levels) are the coverage reference

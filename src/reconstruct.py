@@ -100,9 +100,11 @@ def _check_options(cfg: DictConfig) -> None:
     if level is not None and (isinstance(level, bool) or not isinstance(level, (int, float)) or not 0 < level <= 1):
         raise ReconstructError(f"saturation_level: expected a fraction of full scale in (0, 1], got {level!r}")
     contrast = cfg.min_gray_contrast
-    if isinstance(contrast, bool) or not isinstance(contrast, (int, float)) or not math.isfinite(contrast) or contrast < 0:
-        raise ReconstructError(f"min_gray_contrast: expected a grey level >= 0 (0 = off), got {contrast!r}")
-    for key in ("saturation_aware", "overwrite", "order_repair"):
+    if contrast is not None and (isinstance(contrast, bool) or not isinstance(contrast, (int, float)) or not math.isfinite(contrast) or contrast < 0):
+        raise ReconstructError(f"min_gray_contrast: expected a grey level >= 0 (0 = off) or null, got {contrast!r}")
+    if cfg.order_repair not in (None, True, False):
+        raise ReconstructError(f"order_repair: expected true, false or null, got {cfg.order_repair!r}")
+    for key in ("saturation_aware", "overwrite"):
         if not isinstance(cfg[key], bool):
             raise ReconstructError(f"{key}: expected true or false, got {cfg[key]!r}")
     if cfg.fuse_exposures not in (None, True, False):
@@ -209,6 +211,15 @@ def decode_capture(capture: Capture, scan: Scan, sequence: str, frames: torch.Te
     )
 
 
+def _gray_rule(cfg: DictConfig, restorer) -> dict:
+    """``min_gray_contrast`` / ``order_repair``: as given; null = the checkpoint's decode settings
+    (what its metrics were measured with) with a model, off without one (SCAN_FORMAT's plain rule)."""
+    trained = dict((restorer.hparams.get("decode") or {}) if restorer is not None else {})
+    contrast = cfg.min_gray_contrast if cfg.min_gray_contrast is not None else trained.get("min_gray_contrast", 0.0)
+    repair = cfg.order_repair if cfg.order_repair is not None else trained.get("order_repair", False)
+    return {"min_gray_contrast": float(contrast), "order_repair": bool(repair)}
+
+
 def _load_restorer(ckpt: str, device: str | None):
     """The checkpoint's ``FringeRestorer``; its errors name the file."""
     try:
@@ -301,7 +312,7 @@ def reconstruct(cfg: DictConfig, stages: _Stages | None = None) -> Reconstructio
     with stages.stage("decode"):
         frames = capture.phase_shift[sequence]
         options = {"min_modulation": float(cfg.min_modulation), "saturation_aware": cfg.saturation_aware,
-                   "level": level, "min_gray_contrast": float(cfg.min_gray_contrast), "order_repair": bool(cfg.order_repair)}
+                   "level": level, **_gray_rule(cfg, restorer)}
         restored = confidence = classic = None
         if restorer is not None:
             classic = decode_capture(capture, scan, sequence, frames, **options)
@@ -325,13 +336,22 @@ def reconstruct(cfg: DictConfig, stages: _Stages | None = None) -> Reconstructio
 
     made_np = made.numpy()
     phase_np = phase.float().masked_fill(~made, float("nan")).numpy()
-    summary = _summary(scan, cfg, sequence, level, capture, result, made_np, exposure_info)
+    summary = _summary(scan, cfg, sequence, level, capture, result, made_np, exposure_info, _gray_rule(cfg, restorer))
     reference = _reference(scan, sequence, capture, cfg, level)
     if reference is not None:
         summary["evaluation"] = {"reference": reference[2], **evaluate(phase_np, made_np, reference[0], reference[1])}
         if classic is not None:
             summary["classic_evaluation"], summary["gain_over_classic"] = _compare_with_classic(
                 classic, summary["evaluation"], reference)
+            # ... and against classic decoding of the scan's other sequences (the 4-step the 3-step
+            # model should beat), same validity and Gray rule, so a user sees the whole trade.
+            others = {}
+            for name, other_frames in capture.phase_shift.items():
+                if name != sequence:
+                    other = decode_capture(capture, scan, name, other_frames, **options)
+                    others[name] = dict(zip(("evaluation", "gain"), _compare_with_classic(other, summary["evaluation"], reference)))
+            if others:
+                summary["classic_other_sequences"] = others
         if "depth" in scan.truth and depth is not None:
             ref_depth = reference[0] & made_np & np.isfinite(scan.truth["depth"])
             err = np.abs(depth[ref_depth].astype(np.float64) - scan.truth["depth"][ref_depth])
@@ -352,7 +372,7 @@ def reconstruct(cfg: DictConfig, stages: _Stages | None = None) -> Reconstructio
 
 
 def _summary(scan: Scan, cfg: DictConfig, sequence: str, level: float, capture: Capture,
-             result: DecodeResult, made: np.ndarray, exposure_info: dict) -> dict:
+             result: DecodeResult, made: np.ndarray, exposure_info: dict, gray_rule: dict | None = None) -> dict:
     spec = scan.sequences[sequence]
     h, w = made.shape
     return {
@@ -371,8 +391,7 @@ def _summary(scan: Scan, cfg: DictConfig, sequence: str, level: float, capture: 
             "min_modulation": float(cfg.min_modulation),
             "saturation_aware": bool(cfg.saturation_aware),
             "saturation_level": level,
-            "min_gray_contrast": float(cfg.min_gray_contrast),
-            "order_repair": bool(cfg.order_repair),
+            **(gray_rule or {}),
             "ckpt": None if cfg.ckpt is None else str(cfg.ckpt),
         },
         "exposures": exposure_info,

@@ -133,3 +133,26 @@ def test_bad_inputs_give_clear_errors(trained_ckpt, scans, tmp_path):
     with pytest.raises(ReconstructError, match="not found"):
         run(load_config(scan=str(scans[0]), out=str(tmp_path / "e"), ckpt=str(tmp_path / "none.ckpt")))
     assert not any((tmp_path / n).exists() for n in "abcde")
+
+
+def test_summary_compares_with_the_scans_other_sequences(trained_ckpt, tmp_path):
+    """A ps4 model on a scan that also has ps3: summary.json carries the classic ps3
+    decode of the same folder, with the same validity and Gray rule, and the gains."""
+    from src.models.toy_fringes import toy_batch
+
+    d = {k: v[0] for k, v in toy_batch(1, 96, (3, 4), PERIOD, 5, seed=1234).items()}
+    scan = Scan(phase_shift={"ps4": d["shiny/ps4"], "ps3": d["shiny/ps3"]}, gray=d["shiny/gray"],
+                gray_inverse=d["shiny/gray_inverse"], complementary=d["shiny/complementary"][0],
+                projector=Projector(width=192, height=192, axis="x"),
+                sequences={"ps4": PhaseShiftSpec(period=PERIOD), "ps3": PhaseShiftSpec(period=PERIOD)}, bit_depth=8,
+                truth={"phase": d["truth/phase"].numpy(), "mask": d["truth/mask"].numpy()})
+    folder = write_scan(tmp_path / "two_sequences", scan)
+    summary = run(load_config(scan=str(folder), out=str(tmp_path / "out"), ckpt=str(trained_ckpt), progress=False))
+    assert summary["sequence"] == "ps4"
+    other = summary["classic_other_sequences"]["ps3"]
+    assert set(other) == {"evaluation", "gain"}
+    assert other["gain"]["accurate_coverage"] == pytest.approx(
+        summary["evaluation"]["accurate_coverage"] - other["evaluation"]["accurate_coverage"])
+    # the checkpoint's own decode settings apply when the options are left null
+    trained = torch.load(trained_ckpt, map_location="cpu", weights_only=False)["hyper_parameters"]["decode"]
+    assert summary["options"]["min_gray_contrast"] == float(trained.get("min_gray_contrast", 0.0))
