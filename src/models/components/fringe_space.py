@@ -19,6 +19,8 @@ import math
 import torch
 from torch import Tensor
 
+from src.structured_light.decode import phase_terms, saturation_mask
+
 FRINGE_AMPLITUDE = 0.4  # b of the ideal fringes: 102 grey levels, far above any validity threshold
 
 
@@ -33,11 +35,11 @@ def _check(frames: Tensor, name: str) -> None:
 
 
 def harmonic(frames: Tensor) -> tuple[Tensor, Tensor]:
-    """First-harmonic terms ``(b cos phi, b sin phi)`` of ``I_n = a + b cos(phi + d_n)``, each ``(B, 1, H, W)``."""
+    """First-harmonic terms ``(b cos phi, b sin phi)`` of ``I_n = a + b cos(phi + d_n)``, each ``(B, 1, H, W)``
+    (the core's ``phase_terms``, kept as channels)."""
     _check(frames, "harmonic")
-    cos_d, sin_d = _shifts(frames.shape[1], frames)
-    scale = 2.0 / frames.shape[1]
-    return scale * (frames * cos_d).sum(1, keepdim=True), -scale * (frames * sin_d).sum(1, keepdim=True)
+    _, b_cos, b_sin = phase_terms(frames)
+    return b_cos.unsqueeze(1), b_sin.unsqueeze(1)
 
 
 def from_harmonic(b_cos: Tensor, b_sin: Tensor, steps: int) -> Tensor:
@@ -73,4 +75,4 @@ def usable(frames: Tensor, min_modulation: float = 1.5, saturation_level: float 
     b_cos, b_sin = harmonic(frames)
     modulation = torch.sqrt(b_cos * b_cos + b_sin * b_sin)[:, 0]
     bright_enough = frames.amax(1) >= underexposure
-    return (modulation * full_scale >= min_modulation) & (frames < saturation_level).all(1) & bright_enough
+    return (modulation * full_scale >= min_modulation) & ~saturation_mask(frames, saturation_level) & bright_enough
