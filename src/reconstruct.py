@@ -309,10 +309,11 @@ def reconstruct(cfg: DictConfig, stages: _Stages | None = None) -> Reconstructio
             raise ReconstructError("fuse_exposures=true and ckpt=...: choose one (the model replaces exposure fusion)")
         capture, exposure_time, exposure_info = _select_capture(scan, sequence, fuse, level)
 
+    gray_rule = _gray_rule(cfg, restorer)
     with stages.stage("decode"):
         frames = capture.phase_shift[sequence]
         options = {"min_modulation": float(cfg.min_modulation), "saturation_aware": cfg.saturation_aware,
-                   "level": level, **_gray_rule(cfg, restorer)}
+                   "level": level, **gray_rule}
         restored = confidence = classic = None
         if restorer is not None:
             classic = decode_capture(capture, scan, sequence, frames, **options)
@@ -336,7 +337,7 @@ def reconstruct(cfg: DictConfig, stages: _Stages | None = None) -> Reconstructio
 
     made_np = made.numpy()
     phase_np = phase.float().masked_fill(~made, float("nan")).numpy()
-    summary = _summary(scan, cfg, sequence, level, capture, result, made_np, exposure_info, _gray_rule(cfg, restorer))
+    summary = _summary(scan, cfg, sequence, level, capture, result, made_np, exposure_info, gray_rule)
     reference = _reference(scan, sequence, capture, cfg, level)
     if reference is not None:
         summary["evaluation"] = {"reference": reference[2], **evaluate(phase_np, made_np, reference[0], reference[1])}

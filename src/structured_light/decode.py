@@ -769,7 +769,7 @@ def _gray_reliability(result: DecodeResult, inputs: dict, mode: str, limit: floa
     else:
         frames = inputs["bg_frames"] if inputs["bg_frames"] is not None else inputs["ps"]
         reference = to_intensity(frames).mean(dim=-3, keepdim=True)
-    contrast = gray_contrast(planes, reference.expand_as(planes) if reference.shape[-3] == 1 else reference)
+    contrast = gray_contrast(planes, reference)  # a (B, 1, H, W) threshold broadcasts over the bits
     if comp is not None:
         comp_reference = _complementary_reference(mode, reference, planes, reference if mode == "inverse" else None)
         contrast = torch.minimum(contrast, gray_contrast(to_intensity(comp), comp_reference))
@@ -777,9 +777,8 @@ def _gray_reliability(result: DecodeResult, inputs: dict, mode: str, limit: floa
     if repair:
         phase = repair_order(result.phase, result.wrapped, reliable & result.valid)
         valid = torch.isfinite(phase)
-        if result.phase.is_floating_point():
-            order = torch.round((phase.nan_to_num(0.0) - result.wrapped) / TWO_PI).to(result.order.dtype)
-            result.order = torch.where(valid & ~reliable, order, result.order)
+        order = torch.round((phase.nan_to_num(0.0) - result.wrapped) / TWO_PI).to(result.order.dtype)
+        result.order = torch.where(valid & ~reliable, order, result.order)
     else:
         valid = result.valid & reliable
         phase = result.phase.masked_fill(~valid, float("nan"))

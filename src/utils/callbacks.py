@@ -1,6 +1,7 @@
 """Lightning callbacks of the training job."""
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import lightning as L
@@ -65,8 +66,6 @@ class BudgetCosineLR(L.Callback):
         return min(1.0, trainer.global_step / float(total))
 
     def factor(self, progress: float) -> float:
-        import math
-
         return self.floor + (1.0 - self.floor) * 0.5 * (1.0 + math.cos(math.pi * progress))
 
     def on_train_batch_start(self, trainer: L.Trainer, pl_module: L.LightningModule, batch: Any, batch_idx: int) -> None:
