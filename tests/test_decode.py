@@ -163,6 +163,22 @@ def test_four_step_matches_paper_formula():
     torch.testing.assert_close(wrapped_phase(frames), paper)
 
 
+@pytest.mark.parametrize("offset", [0.0, -math.pi, math.pi / 2])
+def test_four_step_difference_sums_equal_the_matmul(offset):
+    """N = 4 sums are computed as frame differences; they must equal the weight product."""
+    from src.structured_light import decode as decode_module
+
+    frames = torch.randint(0, 256, (2, 4, 6, 7), generator=torch.Generator().manual_seed(3), dtype=torch.uint8)
+    frames[0, :, 0, 0] = torch.tensor([200, 90, 10, 90], dtype=torch.uint8)  # I1 == I3, I0 > I2: phi + offset = 0
+    fast = decode_module._raw_terms(frames, offset)
+    weights = decode_module._step_weights(4, offset, torch.float32, frames.device)
+    slow = torch.einsum("kn,bnhw->bkhw", weights, frames.float())
+    torch.testing.assert_close(torch.stack(fast, 1), slow * torch.tensor([1.0, -1.0, -1.0]).view(1, 3, 1, 1), rtol=0, atol=0)
+    phi = wrapped_phase(frames, offset)
+    expected = torch.tensor((0.0 - offset) % TWO_PI, dtype=torch.float32)
+    assert torch.isclose(phi[0, 0, 0], expected, atol=1e-6) and phi[0, 0, 0] < TWO_PI
+
+
 def test_wrapped_phase_never_returns_two_pi():
     # A phase a hair below 0 rounds to 2*pi under remainder; it must come back as 0.
     x = torch.tensor([[[-1e-17, 0.0, 1e-17]]], dtype=torch.float64)

@@ -136,6 +136,9 @@ def _raw_terms(frames: Tensor, offset: float = 0.0) -> _Terms:
     """One pass over the frames: the three sums every N-step quantity derives from."""
     steps, h, w = frames.shape[-3:]
     dtype = _work_dtype(frames)
+    rows = _difference_rows(steps, float(offset))
+    if rows is not None and not _tracks_grad(frames):
+        return _difference_terms(frames, rows, dtype)
     flat = frames.reshape(-1, steps, h * w).to(dtype)
     sums = torch.matmul(_step_weights(steps, offset, dtype, frames.device), flat)  # (b, 3, h*w)
     # Negate in place so that atan2(-s, -c) + pi lands in [0, 2*pi] without a remainder
@@ -144,6 +147,19 @@ def _raw_terms(frames: Tensor, offset: float = 0.0) -> _Terms:
     sums[:, 1:].neg_()
     sums = sums.reshape(*frames.shape[:-3], 3, h, w)
     return _Terms(sums[..., 0, :, :], sums[..., 1, :, :], sums[..., 2, :, :])
+
+
+def _difference_terms(frames: Tensor, rows: tuple[tuple[int, int], tuple[int, int]], dtype: torch.dtype) -> _Terms:
+    """The sums as plain frame differences (N = 4, offset 0 or a multiple of pi/2): a skinny
+    (3, 4) matmul is several times slower on the CPU than these five adds. Same rounding
+    as the matmul's exact 0/+-1 weights: integer frames give exact sums."""
+    (ci, cj), (sk, sl) = rows
+    planes = frames.to(dtype).unbind(-3)
+    total = torch.add(planes[0], planes[1])
+    for plane in planes[2:]:
+        total.add_(plane)
+    # Negated, not subtracted the other way round, so that an exact 0 becomes -0 (see _raw_terms).
+    return _Terms(total, torch.sub(planes[ci], planes[cj]).neg_(), torch.sub(planes[sk], planes[sl]).neg_())
 
 
 @functools.lru_cache(maxsize=8)
