@@ -14,6 +14,8 @@ saturation_level: null   # fraction of full scale counted as saturated; null: (f
 fuse_exposures: null     # per-pixel multi-exposure fusion (ME baseline); null: on when the scan has exposures and no ckpt
 reference_min_modulation: 10.0  # scans without truth: ps12 pixels with B >= this (grey levels) are the coverage reference
 ckpt: null               # restoration checkpoint: restore the sequence's frames before decoding
+confidence_floor: null   # fringe-head nets: restored pixels below this share of the ideal amplitude make no point
+                         # (higher: fewer, surer points); null: the checkpoint's own (main job: 0.3)
 device: null             # torch device for ckpt inference; null: the restorer's choice
 overwrite: false         # replace a non-empty out (the old result stays until the new one is complete)
 progress: auto           # rich progress on stderr: auto (when stderr is a terminal), true, false

@@ -220,14 +220,17 @@ def _gray_rule(cfg: DictConfig, restorer) -> dict:
     return {"min_gray_contrast": float(contrast), "order_repair": bool(repair)}
 
 
-def _load_restorer(ckpt: str, device: str | None):
-    """The checkpoint's ``FringeRestorer``; its errors name the file."""
+def _load_restorer(ckpt: str, device: str | None, confidence_floor: float | None = None):
+    """The checkpoint's ``FringeRestorer`` (with ``confidence_floor`` overriding its gate); errors name the file."""
     try:
         from src.models.restorer import CheckpointError, FringeRestorer
     except ImportError as err:
         raise ReconstructError(f"ckpt={ckpt}: the restorer (src.models.restorer) is not available: {err}") from None
     try:
-        return FringeRestorer.from_checkpoint(ckpt, device=device)
+        restorer = FringeRestorer.from_checkpoint(ckpt, device=device)
+        if confidence_floor is not None:
+            restorer.confidence_floor = float(confidence_floor)
+        return restorer
     except CheckpointError as err:
         raise ReconstructError(f"ckpt: {err}") from None
 
@@ -293,7 +296,7 @@ def reconstruct(cfg: DictConfig, stages: _Stages | None = None) -> Reconstructio
     stages = stages or _Stages(False)
     with stages.stage("read"):
         scan = read_scan(Path(str(_option(cfg, "scan"))))
-        restorer = None if cfg.ckpt is None else _load_restorer(str(cfg.ckpt), cfg.device)
+        restorer = None if cfg.ckpt is None else _load_restorer(str(cfg.ckpt), cfg.device, cfg.get("confidence_floor"))
         # with a model, default to the sequence it was trained to restore when the scan has it
         wanted = cfg.sequence
         if wanted is None and restorer is not None and restorer.sequence in scan.phase_shift:
@@ -338,6 +341,8 @@ def reconstruct(cfg: DictConfig, stages: _Stages | None = None) -> Reconstructio
     made_np = made.numpy()
     phase_np = phase.float().masked_fill(~made, float("nan")).numpy()
     summary = _summary(scan, cfg, sequence, level, capture, result, made_np, exposure_info, gray_rule)
+    if restorer is not None:
+        summary["options"]["confidence_floor"] = restorer.confidence_floor
     reference = _reference(scan, sequence, capture, cfg, level)
     if reference is not None:
         summary["evaluation"] = {"reference": reference[2], **evaluate(phase_np, made_np, reference[0], reference[1])}

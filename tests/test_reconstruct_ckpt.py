@@ -156,3 +156,23 @@ def test_summary_compares_with_the_scans_other_sequences(trained_ckpt, tmp_path)
     # the checkpoint's own decode settings apply when the options are left null
     trained = torch.load(trained_ckpt, map_location="cpu", weights_only=False)["hyper_parameters"]["decode"]
     assert summary["options"]["min_gray_contrast"] == float(trained.get("min_gray_contrast", 0.0))
+
+
+def test_confidence_floor_overrides_the_checkpoints_gate(scans, tmp_path):
+    """``confidence_floor=`` replaces a fringe-head checkpoint's eval gate (recorded in summary.json);
+    with any other head it is refused, naming the option, and nothing is written."""
+    from src.models.restorer import FringeRestorer
+
+    fringe = make_checkpoint(tmp_path / "fringe.ckpt", frames="N", period=PERIOD, output="fringe", confidence_floor=0.3)
+    assert FringeRestorer.from_checkpoint(fringe).confidence_floor == pytest.approx(0.3)
+    summary = run(load_config(scan=str(scans[0]), out=str(tmp_path / "a"), ckpt=str(fringe), confidence_floor=0.6,
+                              progress=False))
+    assert summary["options"]["confidence_floor"] == pytest.approx(0.6)
+    default = run(load_config(scan=str(scans[0]), out=str(tmp_path / "b"), ckpt=str(fringe), progress=False))
+    assert default["options"]["confidence_floor"] == pytest.approx(0.3)
+    residual = make_checkpoint(tmp_path / "residual.ckpt", frames="N", period=PERIOD)
+    with pytest.raises(ReconstructError, match="confidence_floor applies to nets with the fringe output head"):
+        run(load_config(scan=str(scans[0]), out=str(tmp_path / "c"), ckpt=str(residual), confidence_floor=0.5))
+    with pytest.raises(ReconstructError, match=r"confidence_floor must be in \[0, 1\)"):
+        run(load_config(scan=str(scans[0]), out=str(tmp_path / "d"), ckpt=str(fringe), confidence_floor=1.5))
+    assert not (tmp_path / "c").exists() and not (tmp_path / "d").exists()

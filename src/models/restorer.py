@@ -127,6 +127,23 @@ class FringeRestorer:
         self.amp = bool(amp) and device.type == "cuda"
         self.noise_floor = float(noise_floor)
 
+    @property
+    def confidence_floor(self) -> float | None:
+        """Eval-mode amplitude gate of a ``fringe``-output net (share of the ideal amplitude
+        below which a restored pixel makes no point), or None for other nets."""
+        head = getattr(self.net, "output", None)
+        return head.confidence_floor if getattr(head, "mode", None) == "fringe" else None
+
+    @confidence_floor.setter
+    def confidence_floor(self, value: float) -> None:
+        head = getattr(self.net, "output", None)
+        if getattr(head, "mode", None) != "fringe":
+            raise CheckpointError(f"{self.path}: confidence_floor applies to nets with the fringe output head "
+                                  f"(net.output: fringe); this net has none")
+        if not 0.0 <= float(value) < 1.0:
+            raise CheckpointError(f"{self.path}: confidence_floor must be in [0, 1), got {value}")
+        head.confidence_floor = float(value)
+
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike, device: str | torch.device | None = None,
                         tile: int = 256, overlap: int = 32, amp: bool = True) -> "FringeRestorer":
