@@ -6,7 +6,9 @@ Builds one synthetic 8-bit scan with the project's own pattern and geometry code
 plane + sphere, albedo texture, a specular blob that saturates, projector shadow, sensor
 noise), then times, per scan:
 
-(a) ``src.structured_light.decode_sequence`` on the uint8 frames (torch, float32);
+(a) ``src.structured_light.decode_sequence`` on the uint8 frames (torch, float32), also with
+    the Gray-code reliability rule and spatial order repair that training and eval use
+    (``min_gray_contrast=2, order_repair=True``; not part of the floor, which is plain SCAN_FORMAT decoding);
 (b) a plain numpy implementation of the same SCAN_FORMAT decoding (written below);
 (c) OpenCV-contrib ``cv2.structured_light`` where it has an equivalent:
     - ``SinusoidalPattern`` PSP (3-step only) ``computePhaseMap``: wrapped phase + shadow mask,
@@ -246,6 +248,9 @@ def main() -> None:
     rows.append((f"(a) project, float32 in [0,1], {args.threads} thread(s)", "1624x1240", *t))
     t = timed(lambda: decode_sequence(ps, gray, period=PERIOD, complementary=comp, saturation_aware=True), max(3, args.repeat // 3))
     rows.append((f"(a) project, saturation-aware LS, {args.threads} thread(s)", "1624x1240", *t))
+    repair = dict(min_gray_contrast=2.0, order_repair=True)
+    t = timed(lambda: decode_sequence(ps, gray, period=PERIOD, complementary=comp, **repair), max(3, args.repeat // 3))
+    rows.append((f"(a) project + Gray reliability + order repair, {args.threads} thread(s)", "1624x1240", *t))
     numpy_t = timed(lambda: numpy_decode(scan["ps"], scan["gray"], scan["comp"]), max(5, args.repeat // 2))
     rows.append(("(b) numpy reference (float64, grey levels)", "1624x1240", *numpy_t))
     ours_t = rows[0][2]

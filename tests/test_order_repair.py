@@ -113,3 +113,51 @@ def test_gray_contrast_is_the_weakest_bit():
 def test_bad_input_names_the_problem(call, match):
     with pytest.raises(ValueError, match=match):
         call()
+
+
+def _full_map_repair(phase, wrapped, reliable):
+    """The repair rule written plainly: every ring recomputed over the whole map (the reference
+    for repair_order's shrinking box)."""
+    h, w = phase.shape[-2:]
+    known = reliable & torch.isfinite(phase)
+    todo = torch.isfinite(phase) & ~known
+    work = phase.masked_fill(~known, 0.0)
+    pad = lambda t: torch.nn.functional.pad(t.double(), (1, 1, 1, 1))  # noqa: E731
+    while todo.any():
+        total, count = torch.zeros_like(work), torch.zeros_like(work)
+        kp, wp, pp = pad(known), pad(work), pad(wrapped)
+        for dy in (-1, 0, 1):
+            for dx in (-1, 0, 1):
+                if dy or dx:
+                    view = lambda t: t[:, 1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w]  # noqa: E731
+                    step = torch.remainder(wrapped - view(pp) + math.pi, TWO_PI) - math.pi
+                    total += torch.where(view(kp) > 0, view(wp) + step, torch.zeros_like(work))
+                    count += view(kp)
+        front = todo & (count > 0)
+        if not front.any():
+            break
+        estimate = total / count.clamp_min(1.0)
+        work = torch.where(front, wrapped + TWO_PI * torch.round((estimate - wrapped) / TWO_PI), work)
+        known, todo = known | front, todo & ~front
+    return torch.where(known, work, torch.full_like(work, float("nan")))
+
+
+def test_shrinking_box_repairs_like_full_map_rings():
+    """Blobs of very different sizes, scattered pixels, a blob on the border and one out of reach."""
+    gen = torch.Generator().manual_seed(5)
+    x = tilted_plane(60, 70)
+    true = TWO_PI * x / PERIOD
+    wrapped = torch.remainder(true, TWO_PI)
+    phase = true.clone()
+    phase[0, 50:, 60:] = float("nan")  # no point at all
+    reliable = torch.rand(1, 60, 70, generator=gen) > 0.05
+    reliable[0, 10:40, 5:30] = False  # a big blob needing many rings
+    reliable[0, 0:6, 40:70] = False  # on the border
+    reliable[0, 52:58, 62:68] = False  # inside the no-point corner: unreachable ...
+    phase[0, 51:59, 61:69] = true[0, 51:59, 61:69]  # ... a pocket of points ringed by no points
+    reliable[0, 51:59, 61:69] = False
+    got = repair_order(phase, wrapped, reliable)
+    want = _full_map_repair(phase, wrapped, reliable)
+    assert torch.equal(torch.isnan(got), torch.isnan(want))
+    torch.testing.assert_close(got.nan_to_num(0.0), want.nan_to_num(0.0), rtol=0, atol=1e-9)
+    assert torch.isnan(got[0, 52:58, 62:68]).all() and torch.isfinite(got[0, 10:40, 5:30]).all()

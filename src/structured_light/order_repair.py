@@ -49,12 +49,15 @@ def gray_contrast(gray: Tensor, reference: Tensor) -> Tensor:
 _OFFSETS = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if (dy, dx) != (0, 0)]
 
 
-def _shifted(x: Tensor, dy: int, dx: int, fill: float | bool) -> Tensor:
-    """``out[..., y, x] = x[..., y + dy, x + dx]`` for ``(M, H, W)``, ``fill`` outside."""
-    padded = F.pad(x.unsqueeze(1).to(torch.float32) if x.dtype == torch.bool else x.unsqueeze(1), (1, 1, 1, 1), value=float(fill))
-    h, w = x.shape[-2:]
-    out = padded[:, 0, 1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w]
-    return out.bool() if x.dtype == torch.bool else out
+def _padded(x: Tensor, fill: float) -> Tensor:
+    """``(M, H + 2, W + 2)``: ``x`` with a one-pixel ``fill`` border (bool as float)."""
+    return F.pad(x.to(torch.float32) if x.dtype == torch.bool else x, (1, 1, 1, 1), value=float(fill))
+
+
+def _shift(padded: Tensor, dy: int, dx: int) -> Tensor:
+    """``out[..., y, x] = x[..., y + dy, x + dx]`` from ``_padded(x)`` (a view)."""
+    h, w = padded.shape[-2] - 2, padded.shape[-1] - 2
+    return padded[:, 1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w]
 
 
 def _wrap_difference(d: Tensor) -> Tensor:
@@ -67,12 +70,28 @@ def _neighbour_estimate(work: Tensor, known: Tensor, wrapped: Tensor) -> tuple[T
     neighbour: exact while adjacent pixels differ by less than pi), and the neighbour count."""
     total = torch.zeros_like(work)
     count = torch.zeros_like(work)
+    # Pad once, shift by views: the neighbours of a pixel outside the map are unknown.
+    known_p, work_p, wrapped_p = _padded(known, 0.0), _padded(work, 0.0), _padded(wrapped, 0.0)
     for dy, dx in _OFFSETS:
-        k = _shifted(known, dy, dx, False)
-        candidate = _shifted(work, dy, dx, 0.0) + _wrap_difference(wrapped - _shifted(wrapped, dy, dx, 0.0))
-        total += torch.where(k, candidate, torch.zeros_like(candidate))
-        count += k.to(work.dtype)
+        k = _shift(known_p, dy, dx)
+        candidate = _shift(work_p, dy, dx) + _wrap_difference(wrapped - _shift(wrapped_p, dy, dx))
+        total.addcmul_(k, candidate)
+        count += k
     return total / count.clamp_min(1.0), count
+
+
+def _todo_box(todo: Tensor, box: tuple[int, int, int, int]) -> tuple[int, int, int, int] | None:
+    """Rows/columns ``(y0, y1, x0, x1)`` of the unresolved pixels inside ``box`` (which holds
+    them all), grown by one pixel so every neighbour is inside; None when none is left."""
+    y0, y1, x0, x1 = box
+    inside = todo[:, y0:y1, x0:x1]
+    rows = torch.nonzero(inside.any(dim=(0, 2))).flatten()
+    if rows.numel() == 0:
+        return None
+    cols = torch.nonzero(inside.any(dim=(0, 1))).flatten()
+    h, w = todo.shape[-2:]
+    return (max(0, y0 + int(rows[0]) - 1), min(h, y0 + int(rows[-1]) + 2),
+            max(0, x0 + int(cols[0]) - 1), min(w, x0 + int(cols[-1]) + 2))
 
 
 def repair_order(phase: Tensor, wrapped: Tensor, reliable: Tensor, max_iterations: int | None = None) -> Tensor:
@@ -105,19 +124,26 @@ def repair_order(phase: Tensor, wrapped: Tensor, reliable: Tensor, max_iteration
     known = flat(reliable.bool()) & has_point
     todo = has_point & ~known
     work = flat(phase).detach().masked_fill(~known, 0.0)
-    wrapped_f = flat(wrapped).detach()
+    wrapped_f = flat(wrapped).detach().nan_to_num(0.0)  # finite: unknown neighbours are weighted by 0, not masked
     limit = h + w if max_iterations is None else int(max_iterations)
+    box = (0, h, 0, w)
     for _ in range(limit):
-        if not bool(todo.any()):
+        box = _todo_box(todo, box)
+        if box is None:
             break
-        estimate, count = _neighbour_estimate(work, known, wrapped_f)
-        front = todo & (count > 0)
+        # Only the box around what is left is recomputed: the remaining regions shrink
+        # ring by ring, and a full-map pass per ring cost seconds on a 2-MP scan.
+        y0, y1, x0, x1 = box
+        view = (slice(None), slice(y0, y1), slice(x0, x1))
+        estimate, count = _neighbour_estimate(work[view], known[view], wrapped_f[view])
+        front = todo[view] & (count > 0)
         if not bool(front.any()):
             break
-        repaired = wrapped_f + TWO_PI * torch.round((estimate - wrapped_f) / TWO_PI)
-        work = torch.where(front, repaired, work)
-        known = known | front
-        todo = todo & ~front
+        phi = wrapped_f[view]
+        repaired = phi + TWO_PI * torch.round((estimate - phi) / TWO_PI)
+        work[view] = torch.where(front, repaired, work[view])
+        known[view] |= front
+        todo[view] &= ~front
     # Order per pixel, applied to the differentiable inputs.
     order = torch.round((work - wrapped_f) / TWO_PI)
     keep = flat(reliable.bool()) & has_point
