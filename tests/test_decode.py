@@ -21,6 +21,7 @@ from src.structured_light import (
     modulation,
     phase_shift_intensity,
     phase_terms,
+    phase_usable,
     saturation_aware_fit,
     saturation_aware_phase,
     saturation_mask,
@@ -472,3 +473,21 @@ def test_blocked_cpu_path_equals_whole_map_decoding(monkeypatch, mode):
     plain = decode_sequence(cap["ps"], cap["gray"], period=period, background_frames=cap["ps"][:, :3])
     monkeypatch.setattr(decode_module, "_BLOCK_PIXELS", 1 << 18)
     torch.testing.assert_close(plain.phase, decode_sequence(cap["ps"], cap["gray"], period=period, background_frames=cap["ps"][:, :3]).phase, equal_nan=True)
+
+
+def test_phase_usable_is_the_complement_of_the_non_phase_regions():
+    """Modulation, saturation and underexposure each remove a pixel; integer frames read like their float copies."""
+    x = torch.linspace(0, 40, 24, dtype=torch.float64).view(1, 4, 6)
+    frames = 0.45 + 0.35 * phase_shift_intensity(x, 3, 10.0)
+    frames[0, 0, 0, 0] = 1.0                               # a clipped frame
+    frames[0, :, 0, 1] = 0.5                               # flat: no modulation
+    dark_but_modulated = 0.015 + 0.012 * torch.cos(torch.arange(3) * TWO_PI / 3)
+    frames[0, :, 0, 3] = dark_but_modulated.to(frames.dtype)  # B = 3 grey levels, brightest 7 grey levels
+    q = (frames * 255).round().to(torch.uint8)
+    keep = phase_usable(q)
+    dropped = torch.zeros_like(keep)
+    dropped[0, 0, [0, 1, 3]] = True
+    assert torch.equal(keep, ~dropped)
+    assert torch.equal(keep, phase_usable(q.float() / 255))
+    assert phase_usable(q, underexposure=0.0)[0, 0, 3]     # only the underexposure rule dropped it
+    assert phase_usable(q, saturation_level=2.0)[0, 0, 0]  # only the saturation rule dropped it

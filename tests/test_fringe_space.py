@@ -8,9 +8,9 @@ import pytest
 import torch
 
 from src.models.components.blocks import RestorationOutput
-from src.models.components.fringe_space import FRINGE_AMPLITUDE, gate_by_amplitude, harmonic, ideal_fringes, project_to_fringes, usable
+from src.models.components.fringe_space import FRINGE_AMPLITUDE, gate_by_amplitude, harmonic, ideal_fringes, normalised_channels, project_to_fringes
 from src.models.components.mafusionnet import MAFusionNet
-from src.structured_light.decode import modulation, wrapped_phase
+from src.structured_light.decode import modulation, phase_usable, wrapped_phase
 from src.utils.callbacks import BudgetCosineLR
 
 
@@ -42,7 +42,7 @@ def test_usable_excludes_clipped_dark_and_flat_pixels():
     frames[0, 0, 0, 0] = 1.0                 # clipped frame
     frames[0, :, 0, 1] = 0.01                # dark and flat
     frames[0, :, 0, 2] = 0.5                 # bright but flat
-    keep = usable(frames)
+    keep = phase_usable(frames)
     assert not keep[0, 0, :3].any() and keep[0, 1:].all()
 
 
@@ -95,3 +95,13 @@ def test_budget_cosine_factor_runs_from_one_to_the_floor():
     assert cb.factor(1.0) == pytest.approx(0.1)
     with pytest.raises(ValueError, match="floor"):
         BudgetCosineLR(floor=1.5)
+
+
+def test_normalised_channels_show_a_dark_fringe_like_a_bright_one():
+    frames, phase = fringes(3)
+    dark = 0.02 + 0.02 * (frames - frames.mean(1, keepdim=True)) / frames.std()
+    bright = normalised_channels(frames)
+    dim = normalised_channels(dark)
+    assert bright.shape == (frames.shape[0], 4, *frames.shape[-2:])
+    torch.testing.assert_close(dim[:, :3], bright[:, :3], atol=1e-6, rtol=0)  # same phase, same ideal fringe
+    assert (dim[:, 3] < bright[:, 3]).all() and (dim[:, 3] > 0).all() and (bright[:, 3] <= 1).all()

@@ -204,7 +204,8 @@ def recalibrated_eval(net: torch.nn.Module, x: torch.Tensor) -> torch.Tensor:
 def test_overfit_fringe_head_restores_the_phase_of_clipped_pixels():
     """The tiny preset as configured (fringe head, normalised target): a short CPU overfit
     puts the phase of clipped pixels far closer to the matte twin's than the capture's."""
-    from src.models.components.fringe_space import ideal_fringes, usable
+    from src.models.components.fringe_space import ideal_fringes
+    from src.structured_light.decode import phase_usable
     from src.structured_light.decode import wrapped_phase
 
     torch.manual_seed(0)
@@ -216,7 +217,7 @@ def test_overfit_fringe_head_restores_the_phase_of_clipped_pixels():
         cfg = compose(overrides=["+model=mafusionnet_tiny"])
     assert cfg.model.net.output == "fringe" and cfg.model.target == "normalised"
     net = hydra.utils.instantiate(cfg.model.net, channels=3, phase_input="never")
-    target = ideal_fringes(y, usable(y, underexposure=0.0))
+    target = ideal_fringes(y, phase_usable(y, underexposure=0.0))
     optimizer = torch.optim.Adam(net.parameters(), lr=3e-3)
     loss_fn = FringeLoss()
     for _ in range(60):

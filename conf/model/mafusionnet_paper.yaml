@@ -21,4 +21,5 @@ net:
   reflection_aware: true
   phase_dropout: 0.5
   output: residual            # residual: clamp(input + correction) | sigmoid
+  normalised_input: false     # also feed E_s the amplitude-normalised fringes + log modulation (needs frames: N)
   dc_impl: auto               # auto: torchvision on CUDA, grid_sample form on CPU (same numbers)

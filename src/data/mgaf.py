@@ -30,6 +30,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from src.data.transforms import Sample, spatial_keys
+from src.structured_light.decode import modulation, phase_usable  # noqa: F401  (modulation: MGAF's public name)
 
 
 @dataclass(frozen=True)
@@ -51,21 +52,6 @@ class NPRThresholds:
     underexposure: float = 8.0 / 255.0
     full_scale: float = 255.0
     dilate: int = 1
-
-
-def modulation(frames: Tensor) -> Tensor:
-    """Fringe modulation ``B = (2/N) |sum_i I_i exp(j 2 pi i / N)|``.
-
-    Args:
-        frames: ``(..., N, H, W)`` phase-shift frames in [0, 1].
-    Returns:
-        ``(..., H, W)`` in image units.
-    """
-    n = frames.shape[-3]
-    delta = 2 * math.pi * torch.arange(n, dtype=frames.dtype, device=frames.device) / n
-    s = (frames * torch.sin(delta)[:, None, None]).sum(-3)
-    c = (frames * torch.cos(delta)[:, None, None]).sum(-3)
-    return (2.0 / n) * torch.sqrt(s * s + c * c)
 
 
 def foreground_mask(sample: Mapping[str, Tensor], source: str = "truth", frames_key: str = "shiny/ps3",
@@ -105,10 +91,8 @@ def nonphase_regions(frames: Tensor, mask: Tensor, thresholds: NPRThresholds = N
         frames: ``(N, H, W)`` captured phase-shift frames in [0, 1].
         mask: ``(H, W)`` foreground M.
     """
-    saturated = (frames >= thresholds.saturation).any(-3)
-    low_modulation = modulation(frames) * thresholds.full_scale < thresholds.min_modulation
-    underexposed = frames.amax(-3) < thresholds.underexposure
-    bad = saturated | low_modulation | underexposed
+    bad = ~phase_usable(frames, thresholds.min_modulation, thresholds.saturation, thresholds.underexposure,
+                        thresholds.full_scale)
     return _dilate(bad & mask, thresholds.dilate) & mask
 
 

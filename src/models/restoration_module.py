@@ -8,7 +8,8 @@ from typing import Any
 import lightning as L
 import torch
 
-from src.models.components.fringe_space import ideal_fringes, usable
+from src.models.components.fringe_space import ideal_fringes
+from src.structured_light.decode import phase_usable
 from src.models.common import (
     build_loss,
     build_net,
@@ -162,7 +163,7 @@ class RestorationModule(L.LightningModule):
         if self.hparams.get("target", "matte") == "matte":
             return frames
         decode = self.hparams.decode
-        keep = usable(frames, min_modulation=float(decode.get("min_modulation", 1.5)),
+        keep = phase_usable(frames, min_modulation=float(decode.get("min_modulation", 1.5)),
                       saturation_level=float(decode.get("saturation_level", 254.0 / 255.0)), underexposure=0.0)
         return ideal_fringes(frames, keep)
 

@@ -27,7 +27,7 @@ from typing import Collection, NamedTuple, Sequence
 import torch
 from torch import Tensor
 
-from src.structured_light.decode import modulation, saturation_mask
+from src.structured_light.decode import phase_usable
 from src.structured_light.geometry import camera_rays, project
 
 from . import heightfield
@@ -387,7 +387,4 @@ class TwinRenderer:
         grey levels) or underexposed (brightest frame < camera.dark_level).
         """
         seq, cam = self.config.sequence, self.config.camera
-        sat = saturation_mask(frames)
-        weak = modulation(frames) * 255.0 < seq.min_modulation
-        dark = frames.amax(dim=-3) * 255.0 < cam.dark_level
-        return mask & (sat | weak | dark)
+        return mask & ~phase_usable(frames, seq.min_modulation, underexposure=cam.dark_level / 255.0)

@@ -38,6 +38,7 @@ __all__ = [
     "gray_threshold",
     "modulation",
     "phase_terms",
+    "phase_usable",
     "saturation_aware_fit",
     "saturation_aware_phase",
     "saturation_mask",
@@ -253,6 +254,23 @@ def saturation_mask(frames: Tensor, level: float = 254.0 / 255.0, out: Tensor | 
             return torch.ge(peak, info.max, out=out).logical_and_(torch.zeros((), dtype=torch.bool))
         return torch.ge(peak, torch.full_like(peak, max(level, info.min)), out=out)
     return torch.ge(peak, level, out=out)
+
+
+def phase_usable(
+    frames: Tensor,
+    min_modulation: float = 1.5,
+    saturation_level: float = 254.0 / 255.0,
+    underexposure: float = 8.0 / 255.0,
+    full_scale: float = 255.0,
+) -> Tensor:
+    """``(B, H, W)`` bool: pixels whose phase the frames carry. The complement is what MGAF
+    calls a non-phase region (paper section 3.1): the modulation is below ``min_modulation``
+    grey levels of ``full_scale``, a frame is at or above ``saturation_level``, or the
+    brightest frame stays below ``underexposure`` (levels in image units, 0..1).
+    """
+    _check_frames(frames)
+    lit = to_intensity(frames.amax(dim=-3)) >= underexposure
+    return valid_mask(modulation(frames), min_modulation, full_scale, saturation_mask(frames, saturation_level)) & lit
 
 
 def valid_mask(

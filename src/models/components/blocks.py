@@ -6,7 +6,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from src.models.components.fringe_space import gate_by_amplitude, ideal_fringes, project_to_fringes, usable
+from src.models.components.fringe_space import gate_by_amplitude, ideal_fringes, project_to_fringes
+from src.structured_light.decode import phase_usable
 
 
 class ConvBNAct(nn.Sequential):
@@ -91,7 +92,7 @@ class RestorationOutput(nn.Module):
         if self.mode == "sigmoid":
             return torch.sigmoid(delta)
         if self.mode == "fringe":
-            base = ideal_fringes(fringe, usable(fringe, saturation_level=self.saturation_level))
+            base = ideal_fringes(fringe, phase_usable(fringe, saturation_level=self.saturation_level))
             restored = project_to_fringes(base + delta)
             if self.confidence_floor > 0 and not self.training:
                 restored = gate_by_amplitude(restored, self.confidence_floor)

@@ -8,7 +8,8 @@ pinned at 0.5, so every restored pixel is an exact N-step sinusoid (no
 harmonics for the decoder to misread) whose amplitude ``b`` says how sure the
 net is: a pixel it cannot restore gets ``b`` below the decoder's modulation
 threshold and makes no point. ``ideal_fringes`` also builds the matching
-training target from the matte twin's frames (``normalised`` target).
+training target from the matte twin's frames (``normalised`` target); which
+pixels carry a phase is the core's ``phase_usable``.
 
 Shapes: frames ``(B, N, H, W)``, N >= 3; maps ``(B, H, W)``.
 """
@@ -19,7 +20,7 @@ import math
 import torch
 from torch import Tensor
 
-from src.structured_light.decode import phase_terms, saturation_mask
+from src.structured_light.decode import phase_terms
 
 FRINGE_AMPLITUDE = 0.4  # b of the ideal fringes: 102 grey levels, far above any validity threshold
 
@@ -68,11 +69,14 @@ def ideal_fringes(frames: Tensor, keep: Tensor, amplitude: float = FRINGE_AMPLIT
     return from_harmonic(b_cos * gain, b_sin * gain, frames.shape[1])
 
 
-def usable(frames: Tensor, min_modulation: float = 1.5, saturation_level: float = 254.0 / 255.0,
-           underexposure: float = 0.03, full_scale: float = 255.0) -> Tensor:
-    """``(B, H, W)`` pixels whose phase can be read (MGAF's complement of an NPR): modulation
-    >= ``min_modulation`` grey levels, no clipped frame, brightest frame >= ``underexposure``."""
+def normalised_channels(frames: Tensor, full_scale: float = 255.0) -> Tensor:
+    """``(B, N + 1, H, W)`` net input that shows a dark fringe as clearly as a bright one: the
+    capture's ideal fringes (its phase at amplitude ``FRINGE_AMPLITUDE``, flat where B = 0)
+    and ``log1p(B * full_scale) / log1p(full_scale / 2)`` (0 = no modulation, 1 = full swing)."""
+    _check(frames, "normalised_channels")
     b_cos, b_sin = harmonic(frames)
-    modulation = torch.sqrt(b_cos * b_cos + b_sin * b_sin)[:, 0]
-    bright_enough = frames.amax(1) >= underexposure
-    return (modulation * full_scale >= min_modulation) & ~saturation_mask(frames, saturation_level) & bright_enough
+    amplitude = torch.sqrt(b_cos * b_cos + b_sin * b_sin)
+    gain = FRINGE_AMPLITUDE / amplitude.clamp_min(1e-6 / full_scale)
+    unit = from_harmonic(b_cos * gain, b_sin * gain, frames.shape[1])
+    level = torch.log1p(amplitude * full_scale) / math.log1p(full_scale / 2)
+    return torch.cat((unit, level), dim=1)

@@ -32,6 +32,7 @@ from torch import nn
 
 from src.models.components.blocks import ConvBlock, ConvBNAct, RestorationOutput, check_fringe, pad_to_multiple
 from src.models.components.deform import DeformableConv2d
+from src.models.components.fringe_space import normalised_channels
 from src.models.components.rama import RAMABlock
 from src.models.components.reflection import REFLECTION_CHANNELS, ReflectionGate, pool_reflection, reflection_map
 
@@ -94,6 +95,9 @@ class MAFusionNet(nn.Module):
             ``fringe`` (ideal fringes, a whole N-step stack per call; ``components.fringe_space``).
         confidence_floor: ``fringe`` output only: in eval mode, restored pixels whose
             amplitude is below this share of the ideal one make no point.
+        normalised_input: also feed E_s the capture's amplitude-normalised fringes and
+            its log modulation (``fringe_space.normalised_channels``), so a fringe of a few
+            grey levels in the dark looks like a bright one (needs ``channels >= 3``).
         saturation_level, dark_level: input levels counted as saturated / underexposed.
         dc_impl: deformable-conv kernel, ``auto | torchvision | grid`` (see ``deform.py``).
     """
@@ -122,6 +126,7 @@ class MAFusionNet(nn.Module):
         dark_level: float = 4.0 / 255.0,
         dc_impl: str = "auto",
         confidence_floor: float = 0.0,
+        normalised_input: bool = False,
     ) -> None:
         super().__init__()
         widths, depths, heads, sr_ratios = list(widths), list(depths), list(heads), list(sr_ratios)
@@ -144,7 +149,10 @@ class MAFusionNet(nn.Module):
         # Every stage halves the size and SRA needs at least sr_ratio tokens a side.
         self.multiple = max([32] + [2 ** (k + 2) * sr for k, sr in enumerate(sr_ratios)])
 
-        self.fringe_encoder = ConvBNAct(channels, stem_width)
+        if normalised_input and channels < 3:
+            raise ValueError(f"MAFusionNet: normalised_input needs a whole N-step stack per call (channels >= 3), got {channels}")
+        self.normalised_input = bool(normalised_input)
+        self.fringe_encoder = ConvBNAct(2 * channels + 1 if normalised_input else channels, stem_width)
         self.phase_width = phase_width if phase_input != "never" else 0
         self.phase_encoder = ConvBNAct(PHASE_ENCODING_CHANNELS, phase_width) if phase_input != "never" else None
         fused = stem_width + self.phase_width
@@ -196,7 +204,7 @@ class MAFusionNet(nn.Module):
     def forward(self, fringe: torch.Tensor, phase: torch.Tensor | None = None) -> torch.Tensor:
         check_fringe("MAFusionNet", fringe, self.channels)
         x, (height, width) = pad_to_multiple(fringe, self.multiple)
-        fringe_features = self.fringe_encoder(x)
+        fringe_features = self.fringe_encoder(torch.cat((x, normalised_channels(x)), dim=1) if self.normalised_input else x)
         features = fringe_features
         phase_features = self._phase_features(phase, x)
         if phase_features is not None:
