@@ -348,14 +348,14 @@ def reconstruct(cfg: DictConfig, stages: _Stages | None = None) -> Reconstructio
         summary["evaluation"] = {"reference": reference[2], **evaluate(phase_np, made_np, reference[0], reference[1])}
         if classic is not None:
             summary["classic_evaluation"], summary["gain_over_classic"] = _compare_with_classic(
-                classic, summary["evaluation"], reference)
+                classic, summary["evaluation"], reference, phase_np)
             # ... and against classic decoding of the scan's other sequences (the 4-step the 3-step
             # model should beat), same validity and Gray rule, so a user sees the whole trade.
             others = {}
             for name, other_frames in capture.phase_shift.items():
                 if name != sequence:
                     other = decode_capture(capture, scan, name, other_frames, **options)
-                    others[name] = dict(zip(("evaluation", "gain"), _compare_with_classic(other, summary["evaluation"], reference)))
+                    others[name] = dict(zip(("evaluation", "gain"), _compare_with_classic(other, summary["evaluation"], reference, phase_np)))
             if others:
                 summary["classic_other_sequences"] = others
         if "depth" in scan.truth and depth is not None:
@@ -412,12 +412,14 @@ def _summary(scan: Scan, cfg: DictConfig, sequence: str, level: float, capture: 
 
 
 def _compare_with_classic(classic: DecodeResult, restored_eval: dict,
-                          reference: tuple[np.ndarray, np.ndarray, str]) -> tuple[dict, dict]:
+                          reference: tuple[np.ndarray, np.ndarray, str], restored_phase: np.ndarray) -> tuple[dict, dict]:
     """Classic decoding of the unrestored capture, and what the model changed against it.
 
     Classic points are the decoded pixels (the same validity rule as the restored
     decode); the gains are restored minus classic, so a positive coverage gain and a
-    negative phase-error gain are improvements.
+    negative phase-error gain are improvements. Each method's phase MAE is over its
+    own points, so a model that adds points in highlights is charged for them; the
+    ``*_common_*`` entries compare both on the reference points both made.
     """
     phase = classic.phase[0].float().numpy()
     classic_eval = evaluate(phase, np.isfinite(phase), reference[0], reference[1])
@@ -425,6 +427,13 @@ def _compare_with_classic(classic: DecodeResult, restored_eval: dict,
     for key in ("coverage", "accurate_coverage", "phase_mae_rad"):
         a, b = restored_eval.get(key), classic_eval.get(key)
         gain[key] = None if a is None or b is None else float(a) - float(b)
+    common = reference[0] & np.isfinite(phase) & np.isfinite(restored_phase)
+    truth = reference[1][common].astype(np.float64)
+    model_mae = float(np.abs(restored_phase[common] - truth).mean()) if common.any() else None
+    classic_mae = float(np.abs(phase[common] - truth).mean()) if common.any() else None
+    gain.update(common_points=int(common.sum()), phase_mae_common_model_rad=model_mae,
+                phase_mae_common_classic_rad=classic_mae,
+                phase_mae_common_rad=None if model_mae is None else model_mae - classic_mae)
     return classic_eval, gain
 
 

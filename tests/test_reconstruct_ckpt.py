@@ -153,6 +153,14 @@ def test_summary_compares_with_the_scans_other_sequences(trained_ckpt, tmp_path)
     assert set(other) == {"evaluation", "gain"}
     assert other["gain"]["accurate_coverage"] == pytest.approx(
         summary["evaluation"]["accurate_coverage"] - other["evaluation"]["accurate_coverage"])
+    # the like-for-like comparison: both methods on the reference points both made
+    gain = other["gain"]
+    assert 0 < gain["common_points"] <= min(summary["evaluation"]["reconstructed_reference_points"],
+                                            other["evaluation"]["reconstructed_reference_points"])
+    assert gain["phase_mae_common_rad"] == pytest.approx(gain["phase_mae_common_model_rad"] - gain["phase_mae_common_classic_rad"])
+    phase = np.load(tmp_path / "out" / "phase.npy")
+    common = np.isfinite(phase) & d["truth/mask"].numpy() & np.isfinite(d["truth/phase"].numpy())
+    assert gain["common_points"] <= int(common.sum())
     # the checkpoint's own decode settings apply when the options are left null
     trained = torch.load(trained_ckpt, map_location="cpu", weights_only=False)["hyper_parameters"]["decode"]
     assert summary["options"]["min_gray_contrast"] == float(trained.get("min_gray_contrast", 0.0))
