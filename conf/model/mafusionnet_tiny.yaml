@@ -1,6 +1,6 @@
 # MA-FusionNet, `tiny` preset: same structure as `paper`, widths cut so it trains on 2 CPU cores.
 # It restores ideal fringes (output: fringe, target: normalised; src/models/components/fringe_space.py):
-# the capacity of a 7-minute CPU fit goes to the phase, none to re-painting the matte albedo.
+# the capacity of a short CPU fit goes to the phase, none to re-painting the matte albedo.
 defaults:
   - mafusionnet_paper
   - _self_
