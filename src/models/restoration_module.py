@@ -164,7 +164,7 @@ class RestorationModule(L.LightningModule):
             return frames
         decode = self.hparams.decode
         keep = phase_usable(frames, min_modulation=float(decode.get("min_modulation", 1.5)),
-                      saturation_level=float(decode.get("saturation_level", 254.0 / 255.0)), underexposure=0.0)
+                            saturation_level=float(decode.get("saturation_level", 254.0 / 255.0)), underexposure=0.0)
         return ideal_fringes(frames, keep)
 
     def _phase(self, batch: Mapping[str, torch.Tensor], frames: torch.Tensor) -> torch.Tensor | None:
