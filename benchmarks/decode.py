@@ -251,6 +251,16 @@ def main() -> None:
     repair = dict(min_gray_contrast=2.0, order_repair=True)
     t = timed(lambda: decode_sequence(ps, gray, period=PERIOD, complementary=comp, **repair), max(3, args.repeat // 3))
     rows.append((f"(a) project + Gray reliability + order repair, {args.threads} thread(s)", "1624x1240", *t))
+    # Order repair's own worst shape: two large unreliable regions far apart (highlights at
+    # opposite corners), every pixel of them repaired ring by ring.
+    from src.structured_light.order_repair import repair_order
+
+    true = res.phase.nan_to_num(0.0)
+    blobs = torch.ones_like(res.valid)
+    blobs[0, 50:350, 50:350] = False
+    blobs[0, 900:1200, 1300:1600] = False
+    t = timed(lambda: repair_order(true, res.wrapped, blobs), max(3, args.repeat // 3))
+    rows.append((f"(a) repair_order alone, two 300x300 unreliable blobs, {args.threads} thread(s)", "1624x1240", *t))
     numpy_t = timed(lambda: numpy_decode(scan["ps"], scan["gray"], scan["comp"]), max(5, args.repeat // 2))
     rows.append(("(b) numpy reference (float64, grey levels)", "1624x1240", *numpy_t))
     ours_t = rows[0][2]

@@ -117,7 +117,7 @@ def test_bad_input_names_the_problem(call, match):
 
 def _full_map_repair(phase, wrapped, reliable):
     """The repair rule written plainly: every ring recomputed over the whole map (the reference
-    for repair_order's shrinking box)."""
+    for repair_order's front-by-front rings)."""
     h, w = phase.shape[-2:]
     known = reliable & torch.isfinite(phase)
     todo = torch.isfinite(phase) & ~known
@@ -142,7 +142,7 @@ def _full_map_repair(phase, wrapped, reliable):
     return torch.where(known, work, torch.full_like(work, float("nan")))
 
 
-def test_shrinking_box_repairs_like_full_map_rings():
+def test_front_repair_equals_full_map_rings():
     """Blobs of very different sizes, scattered pixels, a blob on the border and one out of reach."""
     gen = torch.Generator().manual_seed(5)
     x = tilted_plane(60, 70)

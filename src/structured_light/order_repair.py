@@ -22,7 +22,6 @@ from __future__ import annotations
 import math
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor
 
 TWO_PI = 2.0 * math.pi
@@ -49,49 +48,59 @@ def gray_contrast(gray: Tensor, reference: Tensor) -> Tensor:
 _OFFSETS = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if (dy, dx) != (0, 0)]
 
 
-def _padded(x: Tensor, fill: float) -> Tensor:
-    """``(M, H + 2, W + 2)``: ``x`` with a one-pixel ``fill`` border (bool as float)."""
-    return F.pad(x.to(torch.float32) if x.dtype == torch.bool else x, (1, 1, 1, 1), value=float(fill))
-
-
-def _shift(padded: Tensor, dy: int, dx: int) -> Tensor:
-    """``out[..., y, x] = x[..., y + dy, x + dx]`` from ``_padded(x)`` (a view)."""
-    h, w = padded.shape[-2] - 2, padded.shape[-1] - 2
-    return padded[:, 1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w]
-
-
 def _wrap_difference(d: Tensor) -> Tensor:
     """``d`` wrapped into ``[-pi, pi)``."""
     return torch.remainder(d + math.pi, TWO_PI) - math.pi
 
 
-def _neighbour_estimate(work: Tensor, known: Tensor, wrapped: Tensor) -> tuple[Tensor, Tensor]:
-    """Mean over resolved 8-neighbours ``j`` of ``Phi_j + wrap(phi - phi_j)`` (Itoh's rule per
-    neighbour: exact while adjacent pixels differ by less than pi), and the neighbour count."""
-    total = torch.zeros_like(work)
-    count = torch.zeros_like(work)
-    # Pad once, shift by views: the neighbours of a pixel outside the map are unknown.
-    known_p, work_p, wrapped_p = _padded(known, 0.0), _padded(work, 0.0), _padded(wrapped, 0.0)
-    for dy, dx in _OFFSETS:
-        k = _shift(known_p, dy, dx)
-        candidate = _shift(work_p, dy, dx) + _wrap_difference(wrapped - _shift(wrapped_p, dy, dx))
-        total.addcmul_(k, candidate)
-        count += k
-    return total / count.clamp_min(1.0), count
+def _padded_flat(x: Tensor, fill: float | bool) -> Tensor:
+    """``(M, H, W)`` -> ``(M * (H + 2) * (W + 2),)`` with a one-pixel ``fill`` border: in these
+    coordinates the 8 neighbours of an inner pixel are fixed index offsets, and the border
+    keeps them from wrapping into the next row or map."""
+    m, h, w = x.shape
+    out = torch.full((m, h + 2, w + 2), fill, dtype=x.dtype, device=x.device)
+    out[:, 1:-1, 1:-1] = x
+    return out.flatten()
 
 
-def _todo_box(todo: Tensor, box: tuple[int, int, int, int]) -> tuple[int, int, int, int] | None:
-    """Rows/columns ``(y0, y1, x0, x1)`` of the unresolved pixels inside ``box`` (which holds
-    them all), grown by one pixel so every neighbour is inside; None when none is left."""
-    y0, y1, x0, x1 = box
-    inside = todo[:, y0:y1, x0:x1]
-    rows = torch.nonzero(inside.any(dim=(0, 2))).flatten()
-    if rows.numel() == 0:
-        return None
-    cols = torch.nonzero(inside.any(dim=(0, 1))).flatten()
-    h, w = todo.shape[-2:]
-    return (max(0, y0 + int(rows[0]) - 1), min(h, y0 + int(rows[-1]) + 2),
-            max(0, x0 + int(cols[0]) - 1), min(w, x0 + int(cols[-1]) + 2))
+def _grow_rings(work: Tensor, known: Tensor, todo: Tensor, wrapped: Tensor, limit: int) -> tuple[Tensor, Tensor]:
+    """Resolve ``todo`` ring by ring; ``(work, known)`` after at most ``limit`` rings, ``(M, H, W)``.
+
+    Each ring touches only its own pixels (the front: unresolved pixels next to a
+    resolved one) through index lists, so the cost follows the number of repaired
+    pixels, not rings x map size: whole-map rings took 10 s for two 300-px highlights
+    at opposite corners of a 2-MP scan.
+    """
+    m, h, w = work.shape
+    stride = w + 2
+    offsets = torch.tensor([dy * stride + dx for dy, dx in _OFFSETS], device=work.device)
+    work_p, wrapped_p = _padded_flat(work, 0.0), _padded_flat(wrapped, 0.0)
+    known_p, todo_p = _padded_flat(known, False), _padded_flat(todo, False)
+    # The first front: unresolved pixels with a resolved neighbour.
+    inner = torch.nonzero(todo_p).flatten()
+    front = inner[known_p[inner[:, None] + offsets].any(dim=1)]
+    for _ in range(limit):
+        if front.numel() == 0:
+            break
+        neighbours = front[:, None] + offsets  # (F, 8)
+        phi = wrapped_p[front]
+        total = torch.zeros_like(phi)
+        count = torch.zeros_like(phi)
+        for j in range(len(_OFFSETS)):  # neighbour by neighbour, as the rule is written
+            k = known_p[neighbours[:, j]].to(phi.dtype)
+            candidate = work_p[neighbours[:, j]] + _wrap_difference(phi - wrapped_p[neighbours[:, j]])
+            total.addcmul_(k, candidate)
+            count += k
+        estimate = total / count.clamp_min(1.0)
+        work_p[front] = phi + TWO_PI * torch.round((estimate - phi) / TWO_PI)
+        known_p[front] = True
+        todo_p[front] = False
+        # The next front: unresolved neighbours of this one (any pixel next to an earlier
+        # resolved one was in an earlier front).
+        reached = neighbours.flatten()
+        front = torch.unique(reached[todo_p[reached]])
+    unpad = lambda t: t.view(m, h + 2, w + 2)[:, 1:-1, 1:-1]  # noqa: E731
+    return unpad(work_p), unpad(known_p)
 
 
 def repair_order(phase: Tensor, wrapped: Tensor, reliable: Tensor, max_iterations: int | None = None) -> Tensor:
@@ -126,24 +135,7 @@ def repair_order(phase: Tensor, wrapped: Tensor, reliable: Tensor, max_iteration
     work = flat(phase).detach().masked_fill(~known, 0.0)
     wrapped_f = flat(wrapped).detach().nan_to_num(0.0)  # finite: unknown neighbours are weighted by 0, not masked
     limit = h + w if max_iterations is None else int(max_iterations)
-    box = (0, h, 0, w)
-    for _ in range(limit):
-        box = _todo_box(todo, box)
-        if box is None:
-            break
-        # Only the box around what is left is recomputed: the remaining regions shrink
-        # ring by ring, and a full-map pass per ring cost seconds on a 2-MP scan.
-        y0, y1, x0, x1 = box
-        view = (slice(None), slice(y0, y1), slice(x0, x1))
-        estimate, count = _neighbour_estimate(work[view], known[view], wrapped_f[view])
-        front = todo[view] & (count > 0)
-        if not bool(front.any()):
-            break
-        phi = wrapped_f[view]
-        repaired = phi + TWO_PI * torch.round((estimate - phi) / TWO_PI)
-        work[view] = torch.where(front, repaired, work[view])
-        known[view] |= front
-        todo[view] &= ~front
+    work, known = _grow_rings(work, known, todo, wrapped_f, limit)
     # Order per pixel, applied to the differentiable inputs.
     order = torch.round((work - wrapped_f) / TWO_PI)
     keep = flat(reliable.bool()) & has_point
