@@ -428,9 +428,11 @@ def _compare_with_classic(classic: DecodeResult, restored_eval: dict,
         a, b = restored_eval.get(key), classic_eval.get(key)
         gain[key] = None if a is None or b is None else float(a) - float(b)
     common = reference[0] & np.isfinite(phase) & np.isfinite(restored_phase)
-    truth = reference[1][common].astype(np.float64)
-    model_mae = float(np.abs(restored_phase[common] - truth).mean()) if common.any() else None
-    classic_mae = float(np.abs(phase[common] - truth).mean()) if common.any() else None
+    model_mae = classic_mae = None
+    if common.any():
+        truth = reference[1][common].astype(np.float64)
+        model_mae = float(np.abs(restored_phase[common] - truth).mean())
+        classic_mae = float(np.abs(phase[common] - truth).mean())
     gain.update(common_points=int(common.sum()), phase_mae_common_model_rad=model_mae,
                 phase_mae_common_classic_rad=classic_mae,
                 phase_mae_common_rad=None if model_mae is None else model_mae - classic_mae)

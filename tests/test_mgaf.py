@@ -4,8 +4,9 @@ import random
 import pytest
 import torch
 
-from src.data.mgaf import (MGAF, NPRThresholds, centroid, foreground_mask, fuse, modulation, nonphase_regions,
-                           select_reference, window_around)
+from src.data.mgaf import (MGAF, NPRThresholds, centroid, foreground_mask, fuse, nonphase_regions, select_reference,
+                           window_around)
+from src.structured_light.decode import modulation
 from tests._fringe_fixtures import fringe_sample
 
 

@@ -30,7 +30,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from src.data.transforms import Sample, spatial_keys
-from src.structured_light.decode import modulation, phase_usable  # noqa: F401  (modulation: MGAF's public name)
+from src.structured_light.decode import phase_usable
 
 
 @dataclass(frozen=True)

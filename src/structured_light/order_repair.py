@@ -84,13 +84,13 @@ def _grow_rings(work: Tensor, known: Tensor, todo: Tensor, wrapped: Tensor, limi
             break
         neighbours = front[:, None] + offsets  # (F, 8)
         phi = wrapped_p[front]
+        known_n = known_p[neighbours].to(phi.dtype)
+        candidates = work_p[neighbours] + _wrap_difference(phi[:, None] - wrapped_p[neighbours])
         total = torch.zeros_like(phi)
         count = torch.zeros_like(phi)
-        for j in range(len(_OFFSETS)):  # neighbour by neighbour, as the rule is written
-            k = known_p[neighbours[:, j]].to(phi.dtype)
-            candidate = work_p[neighbours[:, j]] + _wrap_difference(phi - wrapped_p[neighbours[:, j]])
-            total.addcmul_(k, candidate)
-            count += k
+        for j in range(len(_OFFSETS)):  # summed neighbour by neighbour, in the rule's order
+            total.addcmul_(known_n[:, j], candidates[:, j])
+            count += known_n[:, j]
         estimate = total / count.clamp_min(1.0)
         work_p[front] = phi + TWO_PI * torch.round((estimate - phi) / TWO_PI)
         known_p[front] = True
