@@ -6,9 +6,11 @@ Builds one synthetic 8-bit scan with the project's own pattern and geometry code
 plane + sphere, albedo texture, a specular blob that saturates, projector shadow, sensor
 noise), then times, per scan:
 
-(a) ``src.structured_light.decode_sequence`` on the uint8 frames (torch, float32), also with
-    the Gray-code reliability rule and spatial order repair that training and eval use
-    (``min_gray_contrast=2, order_repair=True``; not part of the floor, which is plain SCAN_FORMAT decoding);
+(a) ``src.structured_light.decode_sequence`` on the uint8 frames: the compiled fused decoder
+    (``_decode_kernel.c``, what 8-bit CPU scans use), its torch path (what float, 16-bit and
+    GPU input use; ``set_native_decode(False)``), and with the Gray-code reliability rule and
+    spatial order repair that training and eval use (``min_gray_contrast=2, order_repair=True``;
+    not part of the floor, which is plain SCAN_FORMAT decoding);
 (b) a plain numpy implementation of the same SCAN_FORMAT decoding (written below);
 (c) OpenCV-contrib ``cv2.structured_light`` where it has an equivalent:
     - ``SinusoidalPattern`` PSP (3-step only) ``computePhaseMap``: wrapped phase + shadow mask,
@@ -237,12 +239,20 @@ def main() -> None:
     accurate = float((np.abs(ours - truth)[lit_valid] < 0.1).mean())
     coverage = float(lit_valid.sum() / scan["lit"].sum())
 
+    from src.structured_light.decode import native_available, set_native_decode
+
+    kernel = "compiled kernel" if native_available() else "torch path: kernel not built"
     rows = []
     for threads in sorted({args.threads, 1}, reverse=True):
         torch.set_num_threads(threads)
         t = timed(lambda: decode_sequence(ps, gray, period=PERIOD, complementary=comp), args.repeat)
-        rows.append((f"(a) project decode_sequence, uint8 in, {threads} thread(s)", "1624x1240", *t))
+        rows.append((f"(a) project decode_sequence, uint8 in ({kernel}), {threads} thread(s)", "1624x1240", *t))
     torch.set_num_threads(args.threads)
+    if native_available():
+        previous = set_native_decode(False)
+        t = timed(lambda: decode_sequence(ps, gray, period=PERIOD, complementary=comp), args.repeat)
+        set_native_decode(previous)
+        rows.append((f"(a) project, uint8 in, torch path (kernel off), {args.threads} thread(s)", "1624x1240", *t))
     psf, grayf, compf = ps.float() / 255, gray.float() / 255, comp.float() / 255
     t = timed(lambda: decode_sequence(psf, grayf, period=PERIOD, complementary=compf), args.repeat)
     rows.append((f"(a) project, float32 in [0,1], {args.threads} thread(s)", "1624x1240", *t))

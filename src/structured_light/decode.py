@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -25,6 +26,11 @@ import torch
 from torch import Tensor
 
 from .patterns import check_gray_capacity
+
+try:  # the optional compiled decoder (setup.py); the torch path below is the reference
+    from . import _decode_kernel
+except ImportError:  # pragma: no cover - built by `pip install -e .` where a C compiler exists
+    _decode_kernel = None
 
 __all__ = [
     "DecodeResult",
@@ -37,11 +43,13 @@ __all__ = [
     "gray_bits",
     "gray_threshold",
     "modulation",
+    "native_available",
     "phase_terms",
     "phase_usable",
     "saturation_aware_fit",
     "saturation_aware_phase",
     "saturation_mask",
+    "set_native_decode",
     "valid_mask",
     "wrapped_phase",
 ]
@@ -670,6 +678,18 @@ class DecodeResult:
         return self.phase * (self.period / TWO_PI)
 
 
+def _complementary_bit(comp: Tensor, mode: str, reference: Tensor, gray: Tensor, inverse: Tensor | None) -> Tensor:
+    """``(B, H, W)`` bool: the complementary image above its reference (see ``_complementary_reference``).
+
+    Integer inverse-mode images compare exactly: ``C > sum(G + I) / (2 bits)`` as
+    ``2 bits C > sum(G + I)`` in integers, so no float rounding decides a tie.
+    """
+    if mode == "inverse" and not comp.is_floating_point() and comp.dtype == gray.dtype == inverse.dtype:
+        pair_sum = gray.sum(dim=-3, dtype=torch.int32) + inverse.sum(dim=-3, dtype=torch.int32)
+        return comp[..., 0, :, :].to(torch.int32).mul_(2 * gray.shape[-3]) > pair_sum
+    return gray_bits(comp, _complementary_reference(mode, reference, gray, inverse))[..., 0, :, :]
+
+
 def _complementary_reference(
     mode: str, reference: Tensor, gray: Tensor, inverse: Tensor | None
 ) -> Tensor:
@@ -771,6 +791,8 @@ def _decode_maps(inputs: dict, options: dict, period: float, saturation_aware: b
     lead, (h, w) = ps_frames.shape[:-3], ps_frames.shape[-2:]
     if saturation_aware:
         return _decode_block(**inputs, **options, period=period, saturation_aware=True)
+    if _native_applies(inputs, options):
+        return _native_decode(inputs, options, period)
     grad = any(t is not None and t.requires_grad for t in inputs.values()) and torch.is_grad_enabled()
     rows = max(1, _BLOCK_PIXELS // w)
     if grad or ps_frames.device.type != "cpu" or h <= 2 * rows:
@@ -787,6 +809,74 @@ def _decode_maps(inputs: dict, options: dict, period: float, saturation_aware: b
         block = {k: None if t is None else t[..., r : r + rows, :] for k, t in inputs.items()}
         out = DecodeResult(**{f: getattr(result, f)[..., r : r + rows, :] for f in _MAP_FIELDS}, period=float(period))
         _decode_block(**block, **options, period=period, out=out)
+    return result
+
+
+# ----------------------------------------------------------------------------- compiled CPU path
+_native_enabled = os.environ.get("SHINYSCAN_NATIVE_DECODE", "1") != "0"
+_NATIVE_MODES = {"background": 0, "inverse": 1, "white_black": 2}
+
+
+def native_available() -> bool:
+    """Whether ``decode_sequence`` uses the compiled CPU decoder for 8-bit scans: built at
+    install time (``setup.py``; optional) and not switched off (``set_native_decode(False)``
+    or the environment variable ``SHINYSCAN_NATIVE_DECODE=0``)."""
+    return _decode_kernel is not None and _native_enabled
+
+
+def set_native_decode(enabled: bool) -> bool:
+    """Switch the compiled CPU decoder on or off (for comparisons); returns the previous setting."""
+    global _native_enabled
+    previous, _native_enabled = _native_enabled, bool(enabled)
+    return previous
+
+
+def _native_applies(inputs: dict, options: dict) -> bool:
+    """The compiled decoder covers plain N-step + Gray decoding of uint8 CPU images with the
+    threshold taken from the frames, the inverse images or white/black; anything else
+    (float or 16-bit images, GPU, another background sequence) takes the torch path."""
+    if not native_available() or options["mode"] not in _NATIVE_MODES or inputs["bg_frames"] is not None:
+        return False
+    needed = [inputs["ps"], inputs["gray"]] + [inputs[k] for k in ("comp", "inverse", "white", "black") if inputs[k] is not None]
+    return (
+        all(t.dtype == torch.uint8 and t.device.type == "cpu" for t in needed)
+        and inputs["ps"].shape[-3] <= 64
+        and inputs["gray"].shape[-3] <= 30
+    )
+
+
+def _native_decode(inputs: dict, options: dict, period: float) -> DecodeResult:
+    """``_decode_block``'s result from the fused C kernel (``_decode_kernel.c``), same layout."""
+    ps = inputs["ps"]
+    lead, (steps, h, w) = ps.shape[:-3], ps.shape[-3:]
+    bits = inputs["gray"].shape[-3]
+    mode = options["mode"]
+    flat = lambda t, planes: None if t is None else t.reshape(-1, planes, h, w).contiguous()  # noqa: E731
+    ps_f, gray_f = flat(ps, steps), flat(inputs["gray"], bits)
+    inverse = flat(inputs["inverse"], bits) if mode == "inverse" else None
+    white, black = (flat(inputs[k], 1) if mode == "white_black" else None for k in ("white", "black"))
+    comp = flat(inputs["comp"], 1)
+    offset = float(options["offset"])
+    rows = _difference_rows(steps, offset)
+    weights = _step_weights64(steps, offset)
+    level = math.ceil(options["level"] * 255.0 - 1e-6)
+    empty = lambda dt: torch.empty((*lead, h, w), dtype=dt)  # noqa: E731
+    result = DecodeResult(
+        phase=empty(torch.float32), wrapped=empty(torch.float32), order=empty(ORDER_DTYPE),
+        modulation=empty(torch.float32), background=empty(torch.float32), saturated=empty(torch.bool),
+        valid=empty(torch.bool), period=float(period),
+    )
+    address = lambda t: 0 if t is None else t.data_ptr()  # noqa: E731
+    (ci, cj), (sk, sl) = rows if rows is not None else ((0, 0), (0, 0))
+    _decode_kernel.decode_u8(
+        address(ps_f), address(gray_f), address(inverse), address(white), address(black), address(comp),
+        *(getattr(result, f).data_ptr() for f in ("phase", "wrapped", "order", "modulation", "background", "saturated", "valid")),
+        ps_f.shape[0], h * w, steps, bits, _NATIVE_MODES[mode], int(rows is not None), ci, cj, sk, sl,
+        tuple(weights[1].tolist()), tuple(weights[2].tolist()),
+        options["min_modulation"] * 255.0 / options["full_scale"], min(max(level, 0), 256),
+        2.0 / steps, 1.0 / 255.0, 1.0 / (steps * 255.0), float(steps),
+        math.pi, _below_two_pi(torch.float32), TWO_PI, 0.5 * math.pi, 1.5 * math.pi, torch.get_num_threads(),
+    )
     return result
 
 
@@ -871,7 +961,7 @@ def _decode_block(
         reference = gray_threshold(mode, inverse=inverse, white=white, black=black)
     bits = gray_bits(gray, reference)
     if comp is not None:
-        comp_bit = gray_bits(comp, _complementary_reference(mode, reference, gray, inverse))[..., 0, :, :]
+        comp_bit = _complementary_bit(comp, mode, reference, gray, inverse)
         half_order = _gray_to_binary(_pack_gray([*bits.unbind(-3), comp_bit]), bits.shape[-3] + 1)
         regions = None if saturation_aware else _phase_regions(wrapped, ps, offset)
         order = _corrected_order(wrapped, half_order, regions)
