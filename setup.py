@@ -1,8 +1,8 @@
-"""Build hook for the optional compiled decoder (everything else is in pyproject.toml).
+"""Build hook for the optional compiled CPU kernels (everything else is in pyproject.toml).
 
-``src/structured_light/_decode_kernel.c`` is a plain C extension (no torch headers, a
-second to compile). It is optional: without a C compiler the install still succeeds
-and ``decode_sequence`` uses its torch path (``structured_light.decode.native_available``).
+Each is a plain C extension (no torch headers, a second to compile). They are
+optional: without a C compiler the install still succeeds and the torch code takes
+over (``structured_light.decode.native_available``, ``simulate.sensor.native_available``).
 """
 import sys
 
@@ -13,16 +13,22 @@ if sys.platform == "win32":
 else:
     # No -ffast-math: the kernel must round like the torch path (signed zeros, NaN, no FMA
     # contraction); -fno-trapping-math and -fno-math-errno change no result, they let loops vectorise.
-    compile_args = ["-O3", "-fno-math-errno", "-fno-trapping-math", "-ffp-contract=off", "-std=c99", "-pthread"]
+    compile_args = ["-O3", "-fno-math-errno", "-fno-trapping-math", "-ffp-contract=off", "-std=gnu99", "-pthread"]
+
+KERNELS = {
+    "src.structured_light._decode_kernel": "src/structured_light/_decode_kernel.c",  # 8-bit scan decoding
+    "src.simulate._sensor_kernel": "src/simulate/_sensor_kernel.c",  # digital twin: exposure, noise, quantisation
+}
 
 setup(
     ext_modules=[
         Extension(
-            "src.structured_light._decode_kernel",
-            ["src/structured_light/_decode_kernel.c"],
+            name,
+            [source],
             extra_compile_args=compile_args,
             extra_link_args=[] if sys.platform == "win32" else ["-pthread"],
             optional=True,
         )
+        for name, source in KERNELS.items()
     ]
 )

@@ -16,7 +16,8 @@ truth and the NPR mask. Rows:
   formation; their sum bounds the 2-core rate from above (``cpu_bound_2_cores``);
 - ``numpy reference``: the image-formation stage written in plain numpy
   (``src/simulate/reference.py``) on the same shading maps, against the
-  torch stage, both 1 thread;
+  compiled stage (``src/simulate/_sensor_kernel.c``, what CPU renders use) and
+  the torch stage (GPU renders, installs without a C compiler), all 1 thread;
 - GPU (when CUDA is available): batches of 32 scenes;
 - training: the default training step (``conf/train.yaml``:
   ``RestorationModule.training_step`` with its net, loss and phase decoding,
@@ -111,7 +112,10 @@ def stages(size: int, scenes: int) -> dict:
     try:
         ds = SyntheticFringeDataset("train", seed=0, size=(size, size), n=scenes)
         r = ds.renderer
-        acc = {"plan_maps": 0.0, "ray_cast": 0.0, "shading": 0.0, "images": 0.0, "numpy_images": 0.0}
+        from src.simulate import sensor
+
+        acc = {"plan_maps": 0.0, "ray_cast": 0.0, "shading": 0.0, "images": 0.0, "numpy_images": 0.0,
+               "torch_images": 0.0}
         for i in range(scenes + 1):
             scene = ds.index.scene("train", i)
             t = time.process_time()
@@ -129,12 +133,18 @@ def stages(size: int, scenes: int) -> dict:
             if i < 3 or i == scenes:  # the numpy stage is slow: a few scenes suffice
                 form_images_numpy(arrays, r.config, np.random.default_rng(i))
             t5 = time.process_time()
+            # The torch image stage (what GPUs and installs without the compiled kernel use).
+            previous = sensor.set_native_sensor(False)
+            r.form_images(sh, [i])
+            sensor.set_native_sensor(previous)
+            t6 = time.process_time()
             if i == 0:
                 continue  # warm-up
-            for key, dt in zip(acc, (t1 - t, t2 - t1, t3 - t2, t4 - t3, t5 - t4)):
+            for key, dt in zip(acc, (t1 - t, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5)):
                 acc[key] += dt
         out = {k: 1e3 * v / scenes for k, v in acc.items() if k != "numpy_images"}
         out["numpy_images"] = 1e3 * acc["numpy_images"] / 3
+        out["images_kernel"] = sensor.native_available()
         return out
     finally:
         torch.set_num_threads(old)
@@ -263,12 +273,15 @@ def main() -> None:
     res["torch_2_threads"] = render_rate_single(args.size, args.scenes, 2)
     print(f"torch 2 threads  {res['torch_2_threads']:6.1f} scenes/s at {args.size}^2")
     res["stages_ms"] = stages(args.size, max(8, args.scenes // 4))
-    res["cpu_ms_per_scene"] = sum(v for k, v in res["stages_ms"].items() if k != "numpy_images")
+    st = res["stages_ms"]
+    res["cpu_ms_per_scene"] = sum(st[k] for k in ("plan_maps", "ray_cast", "shading", "images"))
     res["cpu_bound_2_cores"] = 2000.0 / res["cpu_ms_per_scene"]
-    print("stages (CPU ms/scene, 1 thread): " + ", ".join(f"{k} {v:.1f}" for k, v in res["stages_ms"].items()))
-    print(f"CPU time {res['cpu_ms_per_scene']:.1f} ms/scene -> {res['cpu_bound_2_cores']:.1f} scenes/s on 2 idle cores; "
-          f"numpy reference of the image stage {res['stages_ms']['numpy_images'] / res['stages_ms']['images']:.1f}x "
-          "the torch stage")
+    print("stages (CPU ms/scene, 1 thread): " + ", ".join(f"{k} {st[k]:.1f}" for k in ("plan_maps", "ray_cast", "shading", "images")))
+    stage = "compiled kernel" if st["images_kernel"] else "torch, kernel not built"
+    print(f"image stage ({stage}) {st['images']:.1f} ms; torch stage {st['torch_images']:.1f} ms "
+          f"({st['torch_images'] / st['images']:.1f}x); numpy reference {st['numpy_images']:.1f} ms "
+          f"({st['numpy_images'] / st['images']:.1f}x)")
+    print(f"CPU time {res['cpu_ms_per_scene']:.1f} ms/scene -> {res['cpu_bound_2_cores']:.1f} scenes/s on 2 idle cores")
     res["gpu"] = gpu_rate(args.size)
     print("GPU: " + (f"{res['gpu']['scenes_per_s']:.1f} scenes/s ({res['gpu']['gpu']}, batch 32)"
                      if res["gpu"] else "no CUDA device here"))

@@ -38,7 +38,7 @@ from .reflectance import lobe_terms
 from .rig import build_rig, projector_centre
 from .scenes import CHANNELS, ScenePlan, SceneMaps, build_maps, plan_scene
 from .seeding import sample_generator, sample_seed
-from .sensor import emission, exposure_terms, expose_into, finish, gaussian_blur, split_black
+from .sensor import emission, exposure_terms, expose_into, finish, form_frames_native, gaussian_blur, native_available, split_black
 
 __all__ = ["Geometry", "Shading", "TwinRenderer"]
 
@@ -312,11 +312,17 @@ class TwinRenderer:
         # has its own noise stream: a sample's bytes do not depend on the
         # batch or on which other keys are rendered.
         chunk = max(1, (1 << 18) // (H * W)) if dev.type == "cpu" else buffer.shape[1]
-        z_buf, sd_buf = self._scratch((B, chunk, H, W))
+        fused = dev.type == "cpu" and cam.camera_blur_px <= 0 and native_available()
+        z_buf, sd_buf = (None, None) if fused else self._scratch((B, chunk, H, W))
         start = 0
         for group in groups:
             s_term, a_term = terms[group.key.split("/")[0] if group.exposure is None else group.exposure]
             E = emitted[group.sequence]
+            if fused:  # one pass per frame, noise from the kernel's own per-frame streams
+                seeds = None if noise_seeds is None else [_group_seed(s, group) for s in noise_seeds]
+                form_frames_native(buffer[:, start:start + group.frames], s_term, a_term, E, seeds, cam.gain, cam)
+                start += group.frames
+                continue
             generators = None if noise_seeds is None else [
                 torch.Generator(device=dev).manual_seed(_group_seed(s, group)) for s in noise_seeds]
             for a in range(0, group.frames, chunk):

@@ -18,6 +18,7 @@ passes over memory.
 from __future__ import annotations
 
 import math
+import os
 
 import torch
 import torch.nn.functional as F
@@ -25,9 +26,62 @@ from torch import Tensor
 
 from .config import CameraConfig
 
-__all__ = ["emission", "exposure_terms", "expose_into", "finish", "gaussian_blur", "split_black"]
+__all__ = ["emission", "exposure_terms", "expose_into", "finish", "form_frames_native", "gaussian_blur",
+           "native_available", "set_native_sensor", "split_black"]
 
 FULL_SCALE = 255.0
+
+try:  # the optional compiled image-formation stage (setup.py); the torch functions below are the reference
+    from . import _sensor_kernel
+except ImportError:  # pragma: no cover - built by `pip install -e .` where a C compiler exists
+    _sensor_kernel = None
+_native_enabled = os.environ.get("SHINYSCAN_NATIVE_SENSOR", "1") != "0"
+
+
+def native_available() -> bool:
+    """Whether CPU renders form their images in the compiled kernel (``_sensor_kernel.c``):
+    built at install time and not switched off (``set_native_sensor(False)`` or
+    ``SHINYSCAN_NATIVE_SENSOR=0``). Its noise comes from its own generator, so a sample's
+    bytes differ between the two stages (each is deterministic)."""
+    return _sensor_kernel is not None and _native_enabled
+
+
+def set_native_sensor(enabled: bool) -> bool:
+    """Switch the compiled image-formation stage on or off; returns the previous setting."""
+    global _native_enabled
+    previous, _native_enabled = _native_enabled, bool(enabled)
+    return previous
+
+
+def _frame_layout_ok(t: Tensor) -> bool:
+    return t.dtype == torch.float32 and t.device.type == "cpu" and t.stride(-1) == 1 and t.stride(-2) == t.shape[-1] \
+        and (t.shape[1] <= 1 or t.stride(1) == t.shape[-1] * t.shape[-2])
+
+
+def form_frames_native(out: Tensor, s: Tensor, a: Tensor, emitted: Tensor, seeds: list[int] | None,
+                       gain: float, camera: CameraConfig) -> None:
+    """``expose_into`` + ``finish`` in one pass (the compiled kernel), noise drawn per frame
+    from ``seeds`` (one per item: the capture group's seed; None = noise-free).
+
+    Shapes: ``out`` and ``emitted`` ``(B, F, H, W)`` float32 CPU views with contiguous
+    frames (any item stride), ``s`` and ``a`` ``(B, 1, H, W)``.
+    """
+    if not native_available():
+        raise RuntimeError("form_frames_native: the compiled sensor kernel is not available (see native_available())")
+    B, F_, H, W = out.shape
+    s, a = s.contiguous(), a.contiguous()
+    if emitted.shape != out.shape or s.shape != (B, 1, H, W) or a.shape != (B, 1, H, W):
+        raise ValueError(f"form_frames_native: out {tuple(out.shape)}, emitted {tuple(emitted.shape)}, "
+                         f"s {tuple(s.shape)}, a {tuple(a.shape)} do not match")
+    if not all(_frame_layout_ok(t) for t in (out, emitted, s, a)):
+        raise ValueError("form_frames_native: needs float32 CPU tensors whose frames are contiguous")
+    shot, read = gain * camera.shot_noise, gain * camera.read_noise
+    noise = seeds is not None
+    _sensor_kernel.form_frames(
+        out.data_ptr(), s.data_ptr(), a.data_ptr(), emitted.data_ptr(), B, F_, H * W, out.stride(0), emitted.stride(0),
+        tuple(int(x) for x in seeds) if noise else (), int(noise),
+        math.sqrt(shot) if shot > 0 else 0.0, read * read / shot if shot > 0 else 0.0, read, torch.get_num_threads(),
+    )
 
 
 def emission(patterns: Tensor, camera: CameraConfig) -> Tensor:
