@@ -20,11 +20,53 @@ object boxes ``(B, M, 4)`` as ``x_lo, x_hi, y_lo, y_hi`` (NaN rows unused).
 
 from __future__ import annotations
 
+import os
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-__all__ = ["GridFrame", "object_boxes", "sample_maps", "segment_hits_boxes", "shadow", "trace"]
+__all__ = ["GridFrame", "native_available", "object_boxes", "sample_maps", "segment_hits_boxes", "set_native_rays",
+           "shadow", "trace"]
+
+try:  # the optional compiled ray caster (setup.py); the torch functions below are the reference
+    from . import _heightfield_kernel
+except ImportError:  # pragma: no cover - built by `pip install -e .` where a C compiler exists
+    _heightfield_kernel = None
+_native_enabled = os.environ.get("SHINYSCAN_NATIVE_RAYS", "1") != "0"
+
+
+def native_available() -> bool:
+    """Whether CPU float32 ray casting runs in the compiled kernel (``_heightfield_kernel.c``):
+    each ray marches only until its first hit. Off with ``set_native_rays(False)`` or
+    ``SHINYSCAN_NATIVE_RAYS=0``."""
+    return _heightfield_kernel is not None and _native_enabled
+
+
+def set_native_rays(enabled: bool) -> bool:
+    """Switch the compiled ray caster on or off; returns the previous setting."""
+    global _native_enabled
+    previous, _native_enabled = _native_enabled, bool(enabled)
+    return previous
+
+
+def _native_applies(height: Tensor, *tensors: Tensor | None) -> bool:
+    return native_available() and all(
+        t is None or (t.device.type == "cpu" and t.dtype == torch.float32 and not (t.requires_grad and torch.is_grad_enabled()))
+        for t in (height, *tensors))
+
+
+def _native_common(height: Tensor, frame: "GridFrame", hmax: Tensor, boxes: Tensor | None) -> tuple[list, list]:
+    """Per-scene arguments of both kernel calls, and the tensors that must outlive the call."""
+    G = height.shape[-1]
+    if height.shape[1] != 1 or height.shape[-2] != G or height.stride(-1) != 1 or height.stride(-2) != G:
+        raise ValueError(f"heightfield: height must be (B, 1, G, G) with contiguous rows, got {tuple(height.shape)}")
+    keep = [frame.scale.reshape(-1).contiguous(), frame.shift.contiguous(), hmax.contiguous(),
+            None if boxes is None else boxes.contiguous()]
+    scale, shift, hmax_c, boxes_c = keep
+    head = [height.data_ptr(), height.stride(0), scale.data_ptr(), shift.data_ptr(), hmax_c.data_ptr(),
+            0 if boxes_c is None else boxes_c.data_ptr()]
+    return head, keep + [height]
 
 
 class GridFrame:
@@ -137,6 +179,13 @@ def trace(height: Tensor, frame: GridFrame, origin: Tensor, dirs: Tensor, hmax: 
         steps: uniform samples across the slab; refine: regula-falsi iterations.
         boxes: (B, M, 4) object boxes to cull against (None: march every ray).
     """
+    if _native_applies(height, origin, dirs, hmax, boxes):
+        head, keep = _native_common(height, frame, hmax, boxes)
+        origin_c, dirs_c = origin.contiguous(), dirs.contiguous()
+        t = torch.empty(dirs.shape[:2], dtype=torch.float32)
+        _heightfield_kernel.trace(*head, origin_c.data_ptr(), dirs_c.data_ptr(), 0, t.data_ptr(), dirs.shape[0], dirs.shape[1],
+                                  height.shape[-1], 0 if boxes is None else boxes.shape[1], steps, refine, torch.get_num_threads())
+        return t
     oz = origin[:, 2:3]
     t_top = (hmax[:, None] - oz) / dirs[..., 2]
     t_plane = -oz / dirs[..., 2]
@@ -185,6 +234,14 @@ def shadow(height: Tensor, frame: GridFrame, points: Tensor, light: Tensor, hmax
     facing the light does not shadow itself through interpolation error.
     ``boxes`` as in :func:`trace`.
     """
+    if _native_applies(height, points, light, hmax, boxes, frame.texel):
+        head, keep = _native_common(height, frame, hmax, boxes)
+        points_c, light_c, texel = points.contiguous(), light.contiguous(), frame.texel.contiguous()
+        out = torch.empty(points.shape[:2], dtype=torch.bool)
+        _heightfield_kernel.shadow(*head, points_c.data_ptr(), light_c.data_ptr(), texel.data_ptr(), out.data_ptr(),
+                                   points.shape[0], points.shape[1], height.shape[-1],
+                                   0 if boxes is None else boxes.shape[1], steps, 0, torch.get_num_threads())
+        return out
     L = light[:, None, :] - points
     s_top = (((hmax[:, None] + 1e-3) - points[..., 2]) / L[..., 2].clamp(min=1e-9)).clamp(min=0)
     active = None

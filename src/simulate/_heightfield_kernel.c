@@ -1,0 +1,312 @@
+/* Height-field ray casting on the CPU: camera hits and projector shadows, one ray at a time.
+ *
+ * The same marching as heightfield._trace_dense / _shadow_dense (uniform samples
+ * across the slab, the first sample below the surface brackets the hit, regula
+ * falsi refines it; a shadow ray is any sample below the surface), with the same
+ * bilinear height lookup as grid_sample(align_corners=True, padding zeros) and
+ * the same object-box culling. The torch version evaluates every sample of every
+ * ray as a (B, N, K) tensor; here a ray stops at its first hit, and rays whose
+ * path misses every object box cost a box test. Float32 throughout, like the
+ * torch path; the lookups sum the four corners in grid_sample's order, so hits
+ * agree with it to float rounding (tests).
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+
+#include <math.h>
+#include <pthread.h>
+#include <stdint.h>
+#include <string.h>
+
+#define MAX_THREADS 64
+#define TILE 8
+
+typedef struct {
+    const float *height; /* (B, G, G) with item stride height_stride */
+    int64_t height_stride;
+    int grid;
+    const float *scale, *shift; /* (B,), (B, 2): grid coordinate = plane * scale + shift */
+    const float *hmax;          /* (B,) */
+    const float *boxes;         /* (B, M, 4) x_lo x_hi y_lo y_hi, NaN rows unused; NULL: no culling */
+    int boxes_per_scene;
+    int64_t batch, rays;
+    int steps, refine;
+    /* trace */
+    const float *origin, *dirs; /* (B, 3), (B, N, 3) */
+    float *t_out;               /* (B, N) */
+    /* shadow */
+    const float *points, *light, *texel; /* (B, N, 3), (B, 3), (B,) */
+    uint8_t *shadow_out;                 /* (B, N) */
+    /* per scene: an upper bound of the bilinear height over each TILE x TILE block of cells */
+    float *bound;
+    int tiles;
+} Job;
+
+typedef struct {
+    const Job *job;
+    int64_t start, stop;
+    int shadow;
+} Slice;
+
+static inline int floor_int(float x) {
+    /* floor for |x| < 2^31 without a libm call (the baseline x86-64 build has no roundss). */
+    int i = (int)x;
+    return i - ((float)i > x);
+}
+
+static inline float linspace_at(int i, int count, float step) {
+    /* torch.linspace(0, 1, count)[i] on the CPU: start + i step for the first half, end - (count - 1 - i) step after. */
+    return i < count / 2 ? step * (float)i : 1.0f - step * (float)(count - 1 - i);
+}
+
+static inline float height_at(const float *h, int g, float gx, float gy) {
+    /* grid_sample(..., mode="bilinear", padding_mode="zeros", align_corners=True) of one channel. */
+    float ix = ((gx + 1.0f) / 2.0f) * (float)(g - 1);
+    float iy = ((gy + 1.0f) / 2.0f) * (float)(g - 1);
+    if (!(ix >= -1.0f && ix < (float)g && iy >= -1.0f && iy < (float)g)) return 0.0f; /* all corners outside; NaN too */
+    int x0 = floor_int(ix), y0 = floor_int(iy), x1 = x0 + 1, y1 = y0 + 1;
+    float fx0 = (float)x0, fy0 = (float)y0;
+    float wx1 = ix - fx0, wx0 = (fx0 + 1.0f) - ix, wy1 = iy - fy0, wy0 = (fy0 + 1.0f) - iy;
+    int inx0 = x0 >= 0, inx1 = x1 <= g - 1, iny0 = y0 >= 0, iny1 = y1 <= g - 1;
+    float out = 0.0f;
+    if (inx0 && iny0) out += h[(int64_t)y0 * g + x0] * (wx0 * wy0);
+    if (inx1 && iny0) out += h[(int64_t)y0 * g + x1] * (wx1 * wy0);
+    if (inx0 && iny1) out += h[(int64_t)y1 * g + x0] * (wx0 * wy1);
+    if (inx1 && iny1) out += h[(int64_t)y1 * g + x1] * (wx1 * wy1);
+    return out;
+}
+
+static void build_bounds(Job *j) {
+    /* Tile T (per axis) holds the cells whose index + 1 lies in [TILE T, TILE T + TILE - 1], i.e.
+     * cells x0 in [TILE T - 1, TILE T + TILE - 2] with corners [TILE T - 1, TILE T + TILE - 1].
+     * Its bound is the max over texels one wider each side, [TILE T - 2, TILE T + TILE], and 0:
+     * corners outside the grid contribute 0 and the bilinear weights sum to <= 1, so it bounds
+     * every height whose cell lies in the tile, also when the cell was located from a
+     * position off by less than a texel (see ray_bound). */
+    const int g = j->grid, n = j->tiles;
+    for (int64_t b = 0; b < j->batch; ++b) {
+        const float *h = j->height + b * j->height_stride;
+        float *out = j->bound + b * n * n;
+        for (int ty = 0; ty < n; ++ty)
+            for (int tx = 0; tx < n; ++tx) {
+                float m = 0.0f;
+                int y_lo = ty * TILE - 2 < 0 ? 0 : ty * TILE - 2, y_hi = ty * TILE + TILE > g - 1 ? g - 1 : ty * TILE + TILE;
+                int x_lo = tx * TILE - 2 < 0 ? 0 : tx * TILE - 2, x_hi = tx * TILE + TILE > g - 1 ? g - 1 : tx * TILE + TILE;
+                for (int y = y_lo; y <= y_hi; ++y)
+                    for (int x = x_lo; x <= x_hi; ++x) m = h[(int64_t)y * g + x] > m ? h[(int64_t)y * g + x] : m;
+                out[ty * n + tx] = m;
+            }
+    }
+}
+
+static inline float ray_bound(const Job *j, int64_t b, float ix, float iy) {
+    /* Upper bound of the height at texel position (ix, iy), which may be off by < 0.5 texel. */
+    const float g = (float)j->grid;
+    if (ix < -1.5f || iy < -1.5f || ix > g + 0.5f || iy > g + 0.5f || ix != ix || iy != iy) return 0.0f;
+    int cx = floor_int(ix) + 1, cy = floor_int(iy) + 1;
+    cx = cx < 0 ? 0 : cx, cy = cy < 0 ? 0 : cy;
+    int tx = cx / TILE, ty = cy / TILE;
+    tx = tx < j->tiles ? tx : j->tiles - 1, ty = ty < j->tiles ? ty : j->tiles - 1;
+    return j->bound[(b * j->tiles + ty) * j->tiles + tx];
+}
+
+static int segment_meets_a_box(const Job *j, int64_t b, float ax, float ay, float bx, float by) {
+    if (!j->boxes) return 1;
+    float lox = ax < bx ? ax : bx, hix = ax < bx ? bx : ax, loy = ay < by ? ay : by, hiy = ay < by ? by : ay;
+    const float *box = j->boxes + b * j->boxes_per_scene * 4;
+    for (int m = 0; m < j->boxes_per_scene; ++m, box += 4)
+        if (hix >= box[0] && lox <= box[1] && hiy >= box[2] && loy <= box[3]) return 1; /* NaN: no */
+    return 0;
+}
+
+static void trace_ray(const Job *j, int64_t b, int64_t n) {
+    const float *o = j->origin + b * 3, *d = j->dirs + (b * j->rays + n) * 3;
+    const float oz = o[2], dz = d[2], hmax = j->hmax[b];
+    const float t_top = (hmax - oz) / dz, t_plane = -oz / dz;
+    float *t_out = j->t_out + b * j->rays + n;
+    if (!segment_meets_a_box(j, b, o[0] + t_top * d[0], o[1] + t_top * d[1], o[0] + t_plane * d[0], o[1] + t_plane * d[1])) {
+        *t_out = t_plane;
+        return;
+    }
+    const float *h = j->height + b * j->height_stride;
+    const float scale = j->scale[b], sx = j->shift[2 * b], sy = j->shift[2 * b + 1];
+    const float g0x = sx + o[0] * scale, g0y = sy + o[1] * scale;
+    const float gdx = d[0] * scale, gdy = d[1] * scale;
+    const float startx = g0x + t_top * gdx, starty = g0y + t_top * gdy;
+    const float span = t_plane - t_top, deltax = span * gdx, deltay = span * gdy;
+    const int steps = j->steps;
+    float f_prev = 0.0f, k_prev = 0.0f, f_a = 0.0f, f_b = 0.0f, k_a = 0.0f, k_b = 0.0f;
+    int known = 0; /* whether f_prev holds the previous sample's value (skipped samples do not) */
+    const float half = 0.5f * (float)(j->grid - 1); /* texel position = (grid coordinate + 1) * half */
+    const float tex_x = (startx + 1.0f) * half, tex_y = (starty + 1.0f) * half, step_x = deltax * half, step_y = deltay * half;
+    const float step = 1.0f / (float)steps;
+    for (int i = 0; i <= steps; ++i) {
+        float k = linspace_at(i, steps + 1, step);
+        float z = hmax * (1.0f - k);
+        if (i < steps && z > ray_bound(j, b, tex_x + step_x * k, tex_y + step_y * k)) {
+            known = 0, k_prev = k; /* f = z - height > 0 for sure: no lookup */
+            continue;
+        }
+        float gx = startx + deltax * k, gy = starty + deltay * k;
+        float f = z - height_at(h, j->grid, gx, gy);
+        if (i == steps && f > 0.0f) f = 0.0f; /* the plane itself always stops the ray */
+        if (f <= 0.0f && i >= 1) {
+            if (!known) f_prev = hmax * (1.0f - k_prev) - height_at(h, j->grid, startx + deltax * k_prev, starty + deltay * k_prev);
+            k_a = k_prev, f_a = f_prev, k_b = k, f_b = f;
+            break;
+        }
+        if (f <= 0.0f && i == 0) { /* entering below the surface: torch clamps the bracket to samples 0, 1 */
+            float k1 = linspace_at(1, steps + 1, step);
+            float f1 = hmax * (1.0f - k1) - height_at(h, j->grid, startx + deltax * k1, starty + deltay * k1);
+            if (steps == 1 && f1 > 0.0f) f1 = 0.0f;
+            k_a = 0.0f, f_a = f, k_b = k1, f_b = f1;
+            break;
+        }
+        f_prev = f, k_prev = k, known = 1;
+    }
+    float t_a = t_top + span * k_a, t_b = t_top + span * k_b;
+    for (int r = 0; r < j->refine; ++r) {
+        float denom = f_a - f_b;
+        float t_m = t_a + (t_b - t_a) * (f_a / (denom > 1e-12f ? denom : 1e-12f));
+        float f_m = oz + t_m * dz - height_at(h, j->grid, g0x + t_m * gdx, g0y + t_m * gdy);
+        if (f_m > 0.0f) t_a = t_m, f_a = f_m;
+        else t_b = t_m, f_b = f_m;
+    }
+    float denom = f_a - f_b;
+    *t_out = t_a + (t_b - t_a) * (f_a / (denom > 1e-12f ? denom : 1e-12f));
+}
+
+static void shadow_ray(const Job *j, int64_t b, int64_t n) {
+    const float *p = j->points + (b * j->rays + n) * 3, *light = j->light + b * 3;
+    const float lx = light[0] - p[0], ly = light[1] - p[1], lz = light[2] - p[2];
+    float s_top = ((j->hmax[b] + 1e-3f) - p[2]) / (lz > 1e-9f ? lz : 1e-9f);
+    s_top = s_top > 0.0f ? s_top : 0.0f;
+    uint8_t *out = j->shadow_out + b * j->rays + n;
+    *out = 0;
+    if (!(s_top > 0.0f) || !segment_meets_a_box(j, b, p[0], p[1], p[0] + s_top * lx, p[1] + s_top * ly)) return;
+    const float *h = j->height + b * j->height_stride;
+    const float scale = j->scale[b], sx = j->shift[2 * b], sy = j->shift[2 * b + 1], texel = j->texel[b];
+    float lxy = sqrtf(lx * lx + ly * ly);
+    lxy = lxy > 1e-9f ? lxy : 1e-9f;
+    float s_start = 1.5f * texel / lxy;
+    s_start = s_start < s_top ? s_start : s_top;
+    const float gpx = sx + p[0] * scale, gpy = sy + p[1] * scale, glx = lx * scale, gly = ly * scale;
+    const float startx = gpx + s_start * glx, starty = gpy + s_start * gly;
+    const float span = s_top - s_start, deltax = span * glx, deltay = span * gly;
+    const float z0 = p[2] + s_start * lz, dz = span * lz, bias = 0.25f * texel;
+    const float half = 0.5f * (float)(j->grid - 1);
+    const float tex_x = (startx + 1.0f) * half, tex_y = (starty + 1.0f) * half, step_x = deltax * half, step_y = deltay * half;
+    const int steps = j->steps;
+    const float step = steps > 1 ? 1.0f / (float)(steps - 1) : 0.0f;
+    for (int i = 0; i < steps; ++i) {
+        float k = linspace_at(i, steps, step);
+        float z = z0 + dz * k + bias;
+        if (z >= ray_bound(j, b, tex_x + step_x * k, tex_y + step_y * k)) continue; /* not under the surface */
+        float gx = startx + deltax * k, gy = starty + deltay * k;
+        if (z < height_at(h, j->grid, gx, gy)) {
+            *out = 1;
+            return;
+        }
+    }
+}
+
+static void *run_slice(void *arg) {
+    const Slice *s = (const Slice *)arg;
+    const Job *j = s->job;
+    for (int64_t g = s->start; g < s->stop; ++g) {
+        if (s->shadow) shadow_ray(j, g / j->rays, g % j->rays);
+        else trace_ray(j, g / j->rays, g % j->rays);
+    }
+    return NULL;
+}
+
+static void *as_pointer(Py_ssize_t address) { return (void *)(uintptr_t)address; }
+
+static void run(const Job *j, int shadow, int threads) {
+    int64_t total = j->batch * j->rays;
+    if (threads < 1) threads = 1;
+    if (threads > MAX_THREADS) threads = MAX_THREADS;
+    if (total < (int64_t)threads * 4096) threads = 1;
+    Slice slices[MAX_THREADS];
+    pthread_t ids[MAX_THREADS];
+    int started = 0, failed = 0;
+    for (int t = 0; t < threads; ++t) {
+        /* interleave-free contiguous ranges; rays near objects cluster, so split finely */
+        slices[t].job = j, slices[t].shadow = shadow;
+        slices[t].start = total * t / threads, slices[t].stop = total * (t + 1) / threads;
+    }
+    for (int t = 1; t < threads; ++t) {
+        if (pthread_create(&ids[t], NULL, run_slice, &slices[t]) != 0) {
+            failed = t;
+            break;
+        }
+        started = t;
+    }
+    run_slice(&slices[0]);
+    if (failed)
+        for (int t = failed; t < threads; ++t) run_slice(&slices[t]);
+    for (int t = 1; t <= started; ++t) pthread_join(ids[t], NULL);
+}
+
+static int parse_common(PyObject *args, Job *j, Py_ssize_t *a, Py_ssize_t *b, Py_ssize_t *c, Py_ssize_t *out, int *threads) {
+    Py_ssize_t height, scale, shift, hmax, boxes, batch, rays, stride;
+    if (!PyArg_ParseTuple(args, "nnnnnnnnnnnniiiii", &height, &stride, &scale, &shift, &hmax, &boxes, a, b, c, out, &batch,
+                          &rays, &j->grid, &j->boxes_per_scene, &j->steps, &j->refine, threads))
+        return 0;
+    if (batch < 0 || rays < 0 || j->grid < 2 || j->steps < 1 || j->refine < 0 || !height || !scale || !shift || !hmax || !*out) {
+        PyErr_SetString(PyExc_ValueError, "_heightfield_kernel: bad sizes or null buffers");
+        return 0;
+    }
+    j->height = as_pointer(height), j->height_stride = stride, j->scale = as_pointer(scale), j->shift = as_pointer(shift);
+    j->hmax = as_pointer(hmax), j->boxes = boxes ? as_pointer(boxes) : NULL;
+    j->batch = batch, j->rays = rays;
+    return 1;
+}
+
+static PyObject *trace(PyObject *self, PyObject *args) {
+    (void)self;
+    Job j;
+    memset(&j, 0, sizeof j);
+    Py_ssize_t origin, dirs, unused, out;
+    int threads;
+    if (!parse_common(args, &j, &origin, &dirs, &unused, &out, &threads)) return NULL;
+    j.origin = as_pointer(origin), j.dirs = as_pointer(dirs), j.t_out = as_pointer(out);
+    j.tiles = j.grid / TILE + 1; /* shifted cells 0..G */
+    j.bound = PyMem_Malloc(sizeof(float) * (size_t)(j.batch > 0 ? j.batch : 1) * (size_t)j.tiles * (size_t)j.tiles);
+    if (!j.bound) return PyErr_NoMemory();
+    Py_BEGIN_ALLOW_THREADS
+    build_bounds(&j);
+    run(&j, 0, threads);
+    Py_END_ALLOW_THREADS
+    PyMem_Free(j.bound);
+    Py_RETURN_NONE;
+}
+
+static PyObject *shadow(PyObject *self, PyObject *args) {
+    (void)self;
+    Job j;
+    memset(&j, 0, sizeof j);
+    Py_ssize_t points, light, texel, out;
+    int threads;
+    if (!parse_common(args, &j, &points, &light, &texel, &out, &threads)) return NULL;
+    j.points = as_pointer(points), j.light = as_pointer(light), j.texel = as_pointer(texel), j.shadow_out = as_pointer(out);
+    j.tiles = j.grid / TILE + 1; /* shifted cells 0..G */
+    j.bound = PyMem_Malloc(sizeof(float) * (size_t)(j.batch > 0 ? j.batch : 1) * (size_t)j.tiles * (size_t)j.tiles);
+    if (!j.bound) return PyErr_NoMemory();
+    Py_BEGIN_ALLOW_THREADS
+    build_bounds(&j);
+    run(&j, 1, threads);
+    Py_END_ALLOW_THREADS
+    PyMem_Free(j.bound);
+    Py_RETURN_NONE;
+}
+
+static PyMethodDef methods[] = {
+    {"trace", trace, METH_VARARGS, "Camera-ray hits of height fields; see src/simulate/heightfield.py."},
+    {"shadow", shadow, METH_VARARGS, "Projector shadows of height fields; see src/simulate/heightfield.py."},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_heightfield_kernel", NULL, -1, methods, NULL, NULL, NULL, NULL};
+
+PyMODINIT_FUNC PyInit__heightfield_kernel(void) { return PyModule_Create(&module); }
