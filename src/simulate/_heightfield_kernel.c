@@ -14,11 +14,11 @@
 #include <Python.h>
 
 #include <math.h>
-#include <pthread.h>
 #include <stdint.h>
 #include <string.h>
 
-#define MAX_THREADS 64
+#include "../structured_light/_parallel.h"
+
 #define TILE 8
 
 typedef struct {
@@ -42,11 +42,6 @@ typedef struct {
     int tiles;
 } Job;
 
-typedef struct {
-    const Job *job;
-    int64_t start, stop;
-    int shadow;
-} Slice;
 
 static inline int floor_int(float x) {
     /* floor for |x| < 2^31 without a libm call (the baseline x86-64 build has no roundss). */
@@ -210,42 +205,20 @@ static void shadow_ray(const Job *j, int64_t b, int64_t n) {
     }
 }
 
-static void *run_slice(void *arg) {
-    const Slice *s = (const Slice *)arg;
-    const Job *j = s->job;
-    for (int64_t g = s->start; g < s->stop; ++g) {
-        if (s->shadow) shadow_ray(j, g / j->rays, g % j->rays);
-        else trace_ray(j, g / j->rays, g % j->rays);
-    }
-    return NULL;
+static void trace_range(const void *job, int64_t start, int64_t stop) {
+    const Job *j = (const Job *)job;
+    for (int64_t g = start; g < stop; ++g) trace_ray(j, g / j->rays, g % j->rays);
 }
 
-static void *as_pointer(Py_ssize_t address) { return (void *)(uintptr_t)address; }
+static void shadow_range(const void *job, int64_t start, int64_t stop) {
+    const Job *j = (const Job *)job;
+    for (int64_t g = start; g < stop; ++g) shadow_ray(j, g / j->rays, g % j->rays);
+}
 
-static void run(const Job *j, int shadow, int threads) {
+static void run(const Job *j, range_fn fn, int threads) {
     int64_t total = j->batch * j->rays;
-    if (threads < 1) threads = 1;
-    if (threads > MAX_THREADS) threads = MAX_THREADS;
-    if (total < (int64_t)threads * 4096) threads = 1;
-    Slice slices[MAX_THREADS];
-    pthread_t ids[MAX_THREADS];
-    int started = 0, failed = 0;
-    for (int t = 0; t < threads; ++t) {
-        /* interleave-free contiguous ranges; rays near objects cluster, so split finely */
-        slices[t].job = j, slices[t].shadow = shadow;
-        slices[t].start = total * t / threads, slices[t].stop = total * (t + 1) / threads;
-    }
-    for (int t = 1; t < threads; ++t) {
-        if (pthread_create(&ids[t], NULL, run_slice, &slices[t]) != 0) {
-            failed = t;
-            break;
-        }
-        started = t;
-    }
-    run_slice(&slices[0]);
-    if (failed)
-        for (int t = failed; t < threads; ++t) run_slice(&slices[t]);
-    for (int t = 1; t <= started; ++t) pthread_join(ids[t], NULL);
+    if (total < (int64_t)threads * 4096) threads = 1; /* a thread costs more than a few thousand rays */
+    parallel_for(fn, j, total, threads, 1);
 }
 
 static int parse_common(PyObject *args, Job *j, Py_ssize_t *a, Py_ssize_t *b, Py_ssize_t *c, Py_ssize_t *out, int *threads) {
@@ -276,7 +249,7 @@ static PyObject *trace(PyObject *self, PyObject *args) {
     if (!j.bound) return PyErr_NoMemory();
     Py_BEGIN_ALLOW_THREADS
     build_bounds(&j);
-    run(&j, 0, threads);
+    run(&j, trace_range, threads);
     Py_END_ALLOW_THREADS
     PyMem_Free(j.bound);
     Py_RETURN_NONE;
@@ -295,7 +268,7 @@ static PyObject *shadow(PyObject *self, PyObject *args) {
     if (!j.bound) return PyErr_NoMemory();
     Py_BEGIN_ALLOW_THREADS
     build_bounds(&j);
-    run(&j, 1, threads);
+    run(&j, shadow_range, threads);
     Py_END_ALLOW_THREADS
     PyMem_Free(j.bound);
     Py_RETURN_NONE;

@@ -22,13 +22,13 @@
 #include <Python.h>
 
 #include <math.h>
-#include <pthread.h>
 #include <stdint.h>
 #include <string.h>
 
+#include "../structured_light/_parallel.h"
+
 #define LANES 8
 #define BLOCK 512 /* pixels per noise block, a multiple of 2 * LANES */
-#define MAX_THREADS 64
 
 typedef struct {
     float *out;
@@ -40,16 +40,6 @@ typedef struct {
     float shot_root, shot_offset, read;
 } Job;
 
-typedef struct {
-    const Job *job;
-    int64_t start, stop; /* flat (item, frame) range */
-} Slice;
-
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
-#define CLONES __attribute__((target_clones("arch=x86-64-v3", "default")))
-#else
-#define CLONES
-#endif
 
 static uint64_t splitmix64(uint64_t *state) {
     uint64_t z = (*state += 0x9E3779B97F4A7C15ull);
@@ -84,13 +74,14 @@ static inline __attribute__((always_inline)) void sincos_quarter(float x, float 
 
 typedef uint32_t lanes_u32 __attribute__((vector_size(4 * LANES))); /* the LANES streams side by side */
 
-static inline __attribute__((always_inline)) lanes_u32 xoshiro_step(lanes_u32 *x0, lanes_u32 *x1, lanes_u32 *x2, lanes_u32 *x3) {
+static inline __attribute__((always_inline)) void xoshiro_step(lanes_u32 *x0, lanes_u32 *x1, lanes_u32 *x2, lanes_u32 *x3,
+                                                              lanes_u32 *result) {
     /* One xoshiro128+ step of every stream; vector types, since GCC finds lane-wise
      * loops over small state arrays "not profitable" and leaves them scalar. */
-    lanes_u32 result = *x0 + *x3, t = *x1 << 9;
+    lanes_u32 t = *x1 << 9;
+    *result = *x0 + *x3;
     *x2 ^= *x0, *x3 ^= *x1, *x1 ^= *x2, *x0 ^= *x3, *x2 ^= t;
     *x3 = (*x3 << 11) | (*x3 >> 21);
-    return result;
 }
 
 CLONES static void form_frame(const Job *j, int64_t item, int64_t frame) {
@@ -117,8 +108,9 @@ CLONES static void form_frame(const Job *j, int64_t item, int64_t frame) {
     for (int64_t first = 0; first < P; first += BLOCK) {
         /* BLOCK normals, 2 * LANES per round: the stream order does not depend on P. */
         for (int round = 0; round < BLOCK / (2 * LANES); ++round) {
-            lanes_u32 d1 = xoshiro_step(&x0, &x1, &x2, &x3);
-            lanes_u32 d2 = xoshiro_step(&x0, &x1, &x2, &x3);
+            lanes_u32 d1, d2;
+            xoshiro_step(&x0, &x1, &x2, &x3, &d1);
+            xoshiro_step(&x0, &x1, &x2, &x3, &d2);
             float *z = normal + round * 2 * LANES;
             for (int l = 0; l < LANES; ++l) {
                 float u1 = (float)((d1[l] >> 8) + 1u) * 5.96046448e-8f;  /* (0, 1] */
@@ -159,13 +151,10 @@ CLONES static void form_frame(const Job *j, int64_t item, int64_t frame) {
     }
 }
 
-static void *run_slice(void *arg) {
-    const Slice *sl = (const Slice *)arg;
-    for (int64_t g = sl->start; g < sl->stop; ++g) form_frame(sl->job, g / sl->job->frames, g % sl->job->frames);
-    return NULL;
+static void form_range(const void *job, int64_t start, int64_t stop) {
+    const Job *j = (const Job *)job; /* flat (item, frame) range */
+    for (int64_t g = start; g < stop; ++g) form_frame(j, g / j->frames, g % j->frames);
 }
-
-static void *as_pointer(Py_ssize_t address) { return (void *)(uintptr_t)address; }
 
 static PyObject *form_frames(PyObject *self, PyObject *args) {
     (void)self;
@@ -198,30 +187,8 @@ static PyObject *form_frames(PyObject *self, PyObject *args) {
     j.batch = batch, j.frames = frames, j.pixels = pixels;
     j.out_item_stride = out_stride, j.emitted_item_stride = emitted_stride, j.seeds = seed_values;
 
-    int64_t total = (int64_t)batch * frames;
-    if (threads < 1) threads = 1;
-    if (threads > MAX_THREADS) threads = MAX_THREADS;
-    if (threads > total) threads = (int)(total > 0 ? total : 1);
-    Slice slices[MAX_THREADS];
-    pthread_t ids[MAX_THREADS];
-    int started = 0, failed = 0;
     Py_BEGIN_ALLOW_THREADS
-    for (int t = 0; t < threads; ++t) {
-        slices[t].job = &j;
-        slices[t].start = total * t / threads;
-        slices[t].stop = total * (t + 1) / threads;
-    }
-    for (int t = 1; t < threads; ++t) {
-        if (pthread_create(&ids[t], NULL, run_slice, &slices[t]) != 0) {
-            failed = t;
-            break;
-        }
-        started = t;
-    }
-    run_slice(&slices[0]);
-    if (failed)
-        for (int t = failed; t < threads; ++t) run_slice(&slices[t]);
-    for (int t = 1; t <= started; ++t) pthread_join(ids[t], NULL);
+    parallel_for(form_range, &j, (int64_t)batch * frames, threads, 1);
     Py_END_ALLOW_THREADS
     PyMem_Free(seed_values);
     Py_RETURN_NONE;

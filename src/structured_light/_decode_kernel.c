@@ -17,13 +17,13 @@
 #include <Python.h>
 
 #include <math.h>
-#include <pthread.h>
 #include <stdint.h>
 #include <string.h>
 
+#include "_parallel.h"
+
 #define MAX_STEPS 64
 #define MAX_BITS 30
-#define MAX_THREADS 64
 #define BLOCK 512
 
 enum { MODE_BACKGROUND = 0, MODE_INVERSE = 1, MODE_WHITE_BLACK = 2 };
@@ -43,16 +43,6 @@ typedef struct {
     uint8_t *saturated, *valid;
 } Job;
 
-typedef struct {
-    const Job *job;
-    int64_t start, stop; /* flat (item, pixel) range */
-} Slice;
-
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
-#define CLONES __attribute__((target_clones("arch=x86-64-v3", "default")))
-#else
-#define CLONES
-#endif
 
 static inline __attribute__((always_inline)) float atan2_poly(float y, float x) {
     /* atan2 by octant reduction and Cephes' atanf polynomial on |u| <= tan(pi/8). */
@@ -193,22 +183,19 @@ CLONES static void decode_block(const Job *j, int64_t item, int64_t first, int n
     }
 }
 
-static void *run_slice(void *arg) {
-    const Slice *s = (const Slice *)arg;
-    const Job *j = s->job;
-    int64_t g = s->start;
-    while (g < s->stop) {
+static void decode_range(const void *job, int64_t start, int64_t stop) {
+    /* Flat (item, pixel) range, block by block; a block never crosses an item. */
+    const Job *j = (const Job *)job;
+    int64_t g = start;
+    while (g < stop) {
         int64_t item = g / j->pixels, first = g % j->pixels;
         int64_t left = j->pixels - first;
-        if (left > s->stop - g) left = s->stop - g;
+        if (left > stop - g) left = stop - g;
         int n = left > BLOCK ? BLOCK : (int)left;
         decode_block(j, item, first, n);
         g += n;
     }
-    return NULL;
 }
-
-static void *as_pointer(Py_ssize_t address) { return (void *)(uintptr_t)address; }
 
 static PyObject *decode_u8(PyObject *self, PyObject *args) {
     (void)self;
@@ -258,31 +245,9 @@ static PyObject *decode_u8(PyObject *self, PyObject *args) {
     j.batch = batch, j.pixels = pixels;
 
     int64_t total = (int64_t)batch * pixels;
-    if (threads < 1) threads = 1;
-    if (threads > MAX_THREADS) threads = MAX_THREADS;
     if (total < (int64_t)threads * 4 * BLOCK) threads = 1; /* small maps: a thread costs more than it saves */
-    Slice slices[MAX_THREADS];
-    pthread_t ids[MAX_THREADS];
-    int started = 0, failed = 0;
     Py_BEGIN_ALLOW_THREADS
-    int64_t chunk = (total + threads - 1) / threads;
-    chunk = (chunk + BLOCK - 1) / BLOCK * BLOCK; /* whole blocks per thread */
-    for (int t = 0; t < threads; ++t) {
-        slices[t].job = &j;
-        slices[t].start = t * chunk < total ? t * chunk : total;
-        slices[t].stop = (t + 1) * chunk < total ? (t + 1) * chunk : total;
-    }
-    for (int t = 1; t < threads; ++t) {
-        if (pthread_create(&ids[t], NULL, run_slice, &slices[t]) != 0) {
-            failed = t; /* run the rest on this thread */
-            break;
-        }
-        started = t;
-    }
-    run_slice(&slices[0]);
-    if (failed)
-        for (int t = failed; t < threads; ++t) run_slice(&slices[t]);
-    for (int t = 1; t <= started; ++t) pthread_join(ids[t], NULL);
+    parallel_for(decode_range, &j, total, threads, BLOCK);
     Py_END_ALLOW_THREADS
     Py_RETURN_NONE;
 }
@@ -292,6 +257,6 @@ static PyMethodDef methods[] = {
     {NULL, NULL, 0, NULL},
 };
 
-static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_decode_kernel", NULL, -1, methods};
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_decode_kernel", NULL, -1, methods, NULL, NULL, NULL, NULL};
 
 PyMODINIT_FUNC PyInit__decode_kernel(void) { return PyModule_Create(&module); }
