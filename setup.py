@@ -28,6 +28,7 @@ setup(
             [source],
             extra_compile_args=compile_args,
             extra_link_args=[] if sys.platform == "win32" else ["-pthread"],
+            depends=["src/structured_light/_parallel.h"],  # shared by every kernel
             optional=True,
         )
         for name, source in KERNELS.items()
