@@ -76,6 +76,23 @@ def test_shards_refuse_another_dataset_and_detect_corruption(tmp_path):
         write_shards(tmp_path / "stranger", [ds], log=_quiet)
 
 
+def test_shards_refuse_to_resume_under_another_noise_stream(tmp_path):
+    """Noisy bytes depend on which stage draws the noise: a folder never mixes two."""
+    from src.simulate import sensor
+
+    if sensor._sensor_kernel is None:
+        pytest.skip("needs both image stages: the compiled one is not built")
+    ds = SyntheticFringeDataset("test", seed=0, size=(32, 32), n=2)
+    manifest = write_shards(tmp_path, [ds], shard_size=1, log=_quiet)
+    assert manifest["settings"]["noise_stream"] == ds.renderer.noise_stream
+    previous = sensor.set_native_sensor(not sensor.native_available())
+    try:
+        with pytest.raises(ShardError, match="noise stream"):
+            write_shards(tmp_path, [SyntheticFringeDataset("test", seed=0, size=(32, 32), n=2)], shard_size=1, log=_quiet)
+    finally:
+        sensor.set_native_sensor(previous)
+
+
 def test_a_killed_generation_resumes_without_redoing_finished_shards(tmp_path):
     out = tmp_path / "data"
     args = [sys.executable, "-m", "src.generate", f"out={out}", "n=16", "split=train", "size=[48,48]",

@@ -253,6 +253,16 @@ class TwinRenderer:
             projector_x=img(torch.where(lit, u, torch.full_like(u, float("nan")))),
         )
 
+    def _fused_images(self) -> bool:
+        """Whether images are formed by the compiled kernel (CPU, no camera blur, kernel built)."""
+        return self.device.type == "cpu" and self.config.camera.camera_blur_px <= 0 and native_available()
+
+    @property
+    def noise_stream(self) -> str:
+        """Which generator draws the sensor noise: the same ``(seed, i)`` gives the same bytes only
+        under the same stream (shard manifests record it)."""
+        return "compiled-xoshiro128+-box-muller-v1" if self._fused_images() else f"torch-{self.device.type}"
+
     def frame_groups(self, keys: Collection[str] | None = None, bracket_full: bool = False) -> list[FrameGroup]:
         """The capture groups to render, in buffer order (all of them when ``keys`` is None).
 
@@ -312,7 +322,7 @@ class TwinRenderer:
         # has its own noise stream: a sample's bytes do not depend on the
         # batch or on which other keys are rendered.
         chunk = max(1, (1 << 18) // (H * W)) if dev.type == "cpu" else buffer.shape[1]
-        fused = dev.type == "cpu" and cam.camera_blur_px <= 0 and native_available()
+        fused = self._fused_images()
         z_buf, sd_buf = (None, None) if fused else self._scratch((B, chunk, H, W))
         start = 0
         for group in groups:

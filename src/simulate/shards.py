@@ -78,7 +78,9 @@ def _pack(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
 def _settings(dataset: SyntheticFringeDataset, shard_size: int) -> dict:
     settings = {"format": FORMAT, "seed": dataset.seed, "size": list(dataset.size), "shard_size": shard_size,
                 "noise": dataset.noise, "splits": dataset.index.fractions, "simulator": dataset.config.to_dict(),
-                "meshes": [str(p) for p in dataset.renderer.meshes.paths] if dataset.renderer.meshes else []}
+                "meshes": [str(p) for p in dataset.renderer.meshes.paths] if dataset.renderer.meshes else [],
+                # noisy bytes depend on the generator (compiled CPU stage, torch CPU, CUDA): never mix two in one dataset
+                "noise_stream": dataset.renderer.noise_stream if dataset.noise else None}
     return json.loads(json.dumps(settings))  # as it reads back from the manifest
 
 
@@ -115,8 +117,9 @@ def write_shards(root: str | Path, datasets: Iterable[SyntheticFringeDataset], s
         manifest = {"settings": settings, "shards": {}}
     elif manifest.get("settings") != settings:
         raise ShardError(
-            f"{root / MANIFEST}: the folder holds another dataset (different seed, size, shard size or simulator "
-            "settings); choose another out= (outputs are never overwritten)")
+            f"{root / MANIFEST}: the folder holds another dataset (different seed, size, shard size, simulator "
+            f"settings or noise stream: it has {manifest.get('settings', {}).get('noise_stream')!r}, this run draws "
+            f"{settings['noise_stream']!r}); choose another out= (outputs are never overwritten)")
     for tmp in root.glob("*/.shard_*.tmp"):
         tmp.unlink()  # left by a killed run
     for dataset in datasets:
