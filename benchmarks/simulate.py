@@ -18,6 +18,7 @@ truth and the NPR mask. Rows:
   (``src/simulate/reference.py``) on the same shading maps, against the
   compiled stage (``src/simulate/_sensor_kernel.c``, what CPU renders use) and
   the torch stage (GPU renders, installs without a C compiler), all 1 thread;
+  likewise the compiled ray caster (``_heightfield_kernel.c``) against the torch one;
 - GPU (when CUDA is available): batches of 32 scenes;
 - training: the default training step (``conf/train.yaml``:
   ``RestorationModule.training_step`` with its net, loss and phase decoding,
@@ -112,10 +113,10 @@ def stages(size: int, scenes: int) -> dict:
     try:
         ds = SyntheticFringeDataset("train", seed=0, size=(size, size), n=scenes)
         r = ds.renderer
-        from src.simulate import sensor
+        from src.simulate import heightfield, sensor
 
         acc = {"plan_maps": 0.0, "ray_cast": 0.0, "shading": 0.0, "images": 0.0, "numpy_images": 0.0,
-               "torch_images": 0.0}
+               "torch_images": 0.0, "torch_ray_cast": 0.0}
         for i in range(scenes + 1):
             scene = ds.index.scene("train", i)
             t = time.process_time()
@@ -138,13 +139,18 @@ def stages(size: int, scenes: int) -> dict:
             r.form_images(sh, [i])
             sensor.set_native_sensor(previous)
             t6 = time.process_time()
+            previous = heightfield.set_native_rays(False)  # the torch ray caster (GPUs, no compiler)
+            r.geometry([plan], maps)
+            heightfield.set_native_rays(previous)
+            t7 = time.process_time()
             if i == 0:
                 continue  # warm-up
-            for key, dt in zip(acc, (t1 - t, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5)):
+            for key, dt in zip(acc, (t1 - t, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, t7 - t6)):
                 acc[key] += dt
         out = {k: 1e3 * v / scenes for k, v in acc.items() if k != "numpy_images"}
         out["numpy_images"] = 1e3 * acc["numpy_images"] / 3
         out["images_kernel"] = sensor.native_available()
+        out["rays_kernel"] = heightfield.native_available()
         return out
     finally:
         torch.set_num_threads(old)
@@ -281,6 +287,9 @@ def main() -> None:
     print(f"image stage ({stage}) {st['images']:.1f} ms; torch stage {st['torch_images']:.1f} ms "
           f"({st['torch_images'] / st['images']:.1f}x); numpy reference {st['numpy_images']:.1f} ms "
           f"({st['numpy_images'] / st['images']:.1f}x)")
+    rays = "compiled kernel" if st["rays_kernel"] else "torch, kernel not built"
+    print(f"ray casting ({rays}) {st['ray_cast']:.1f} ms; torch ray caster {st['torch_ray_cast']:.1f} ms "
+          f"({st['torch_ray_cast'] / st['ray_cast']:.1f}x)")
     print(f"CPU time {res['cpu_ms_per_scene']:.1f} ms/scene -> {res['cpu_bound_2_cores']:.1f} scenes/s on 2 idle cores")
     res["gpu"] = gpu_rate(args.size)
     print("GPU: " + (f"{res['gpu']['scenes_per_s']:.1f} scenes/s ({res['gpu']['gpu']}, batch 32)"

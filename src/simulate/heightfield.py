@@ -14,6 +14,11 @@ object's bounding box meets the bare plane (camera ray) or nothing (shadow
 ray), so only the others are marched; on a GPU marching everything at once
 is faster than compacting.
 
+On the CPU (float32) both run in a compiled kernel (``_heightfield_kernel.c``,
+optional, built at install): the same samples, brackets and culling, one ray at
+a time, stopping at the first hit; the torch code below is the reference and
+the GPU path (``native_available``, ``set_native_rays``).
+
 Shapes: maps ``(B, C, G, G)``; rays ``(B, N, 3)``; per-scene values ``(B,)``;
 object boxes ``(B, M, 4)`` as ``x_lo, x_hi, y_lo, y_hi`` (NaN rows unused).
 """
