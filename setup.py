@@ -1,6 +1,6 @@
 """Build hook for the optional compiled CPU kernels (everything else is in pyproject.toml).
 
-Each is a plain C extension (no torch headers, a second to compile). They are
+Each is a plain C extension (no torch headers, seconds to compile). They are
 optional: without a C compiler the install still succeeds and the torch code takes
 over (``structured_light.decode.native_available``, ``simulate.sensor.native_available``).
 """
