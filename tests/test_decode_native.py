@@ -121,3 +121,12 @@ def test_float_and_gradient_input_take_the_torch_path():
     result = decode_sequence(frames, gray, period=8.0)
     result.wrapped.sum().backward()
     assert frames.grad is not None and torch.isfinite(frames.grad).all()
+
+
+def test_empty_and_one_pixel_scans_decode(torch_path):
+    empty = decode_sequence(torch.zeros(0, 4, 5, 6, dtype=torch.uint8), torch.zeros(0, 5, 5, 6, dtype=torch.uint8), period=8.0)
+    assert empty.phase.shape == (0, 5, 6)
+    gen = torch.Generator().manual_seed(9)
+    ps = torch.randint(0, 256, (1, 4, 1, 1), generator=gen, dtype=torch.uint8)
+    gray = torch.randint(0, 256, (1, 5, 1, 1), generator=gen, dtype=torch.uint8)
+    _assert_same(decode_sequence(ps, gray, period=8.0), torch_path(ps, gray, period=8.0))

@@ -57,7 +57,8 @@ def set_native_rays(enabled: bool) -> bool:
 
 def _native_applies(height: Tensor, *tensors: Tensor | None) -> bool:
     return native_available() and all(
-        t is None or (t.device.type == "cpu" and t.dtype == torch.float32 and not (t.requires_grad and torch.is_grad_enabled()))
+        t is None or (t.device.type == "cpu" and t.dtype == torch.float32 and t.numel() > 0
+                      and not (t.requires_grad and torch.is_grad_enabled()))
         for t in (height, *tensors))
 
 

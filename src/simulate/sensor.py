@@ -75,6 +75,8 @@ def form_frames_native(out: Tensor, s: Tensor, a: Tensor, emitted: Tensor, seeds
                          f"s {tuple(s.shape)}, a {tuple(a.shape)} do not match")
     if not all(_frame_layout_ok(t) for t in (out, emitted, s, a)):
         raise ValueError("form_frames_native: needs float32 CPU tensors whose frames are contiguous")
+    if out.numel() == 0:
+        return
     shot, read = gain * camera.shot_noise, gain * camera.read_noise
     noise = seeds is not None
     _sensor_kernel.form_frames(

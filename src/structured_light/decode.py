@@ -839,7 +839,7 @@ def _native_applies(inputs: dict, options: dict) -> bool:
         return False
     needed = [inputs["ps"], inputs["gray"]] + [inputs[k] for k in ("comp", "inverse", "white", "black") if inputs[k] is not None]
     return (
-        all(t.dtype == torch.uint8 and t.device.type == "cpu" for t in needed)
+        all(t.dtype == torch.uint8 and t.device.type == "cpu" and t.numel() > 0 for t in needed)
         and inputs["ps"].shape[-3] <= 64
         and inputs["gray"].shape[-3] <= 30
     )
