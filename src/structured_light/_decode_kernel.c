@@ -78,7 +78,7 @@ static inline __attribute__((always_inline)) void accumulate_frame(float *restri
 
 CLONES static void decode_block(const Job *j, int64_t item, int64_t first, int n) {
     float total[BLOCK], neg_cos[BLOCK], neg_sin[BLOCK], wrapped[BLOCK], mod_raw[BLOCK];
-    uint8_t lit_max[BLOCK];
+    uint8_t brightest[BLOCK];
     const int64_t P = j->pixels;
     const int64_t base = item * P + first;
     const uint8_t *ps = j->ps + item * j->steps * P + first;
@@ -93,6 +93,7 @@ CLONES static void decode_block(const Job *j, int64_t item, int64_t first, int n
             neg_sin[i] = -((float)s0[i] - (float)s1[i]);
         }
     } else {
+        /* sum I, sum w_c I, sum w_s I, negated below like the torch path's neg_() */
         for (int i = 0; i < n; ++i) total[i] = neg_cos[i] = neg_sin[i] = 0.0f;
         for (int k = 0; k < j->steps; ++k) accumulate_frame(total, neg_cos, neg_sin, ps + k * P, j->cos_row[k], j->sin_row[k], n);
         for (int i = 0; i < n; ++i) {
@@ -100,8 +101,8 @@ CLONES static void decode_block(const Job *j, int64_t item, int64_t first, int n
             neg_sin[i] = -neg_sin[i];
         }
     }
-    for (int i = 0; i < n; ++i) lit_max[i] = ps[i];
-    for (int k = 1; k < j->steps; ++k) max_into(lit_max, ps + k * P, n);
+    for (int i = 0; i < n; ++i) brightest[i] = ps[i];
+    for (int k = 1; k < j->steps; ++k) max_into(brightest, ps + k * P, n);
 
     /* Wrapped phase, modulation, background, masks. */
     float *out_wrapped = j->wrapped + base, *out_mod = j->modulation + base, *out_bg = j->background + base;
@@ -117,7 +118,7 @@ CLONES static void decode_block(const Job *j, int64_t item, int64_t first, int n
         out_bg[i] = total[i] * j->background_scale;
     }
     for (int i = 0; i < n; ++i) {
-        uint8_t sat = lit_max[i] >= j->saturation_level;
+        uint8_t sat = brightest[i] >= j->saturation_level;
         out_sat[i] = sat;
         out_valid[i] = (uint8_t)(mod_raw[i] >= j->min_modulation) & (uint8_t)(sat ^ 1u);
     }
