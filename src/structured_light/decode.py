@@ -248,15 +248,20 @@ def modulation(frames: Tensor) -> Tensor:
     return _modulation_from_terms(_raw_terms(frames), steps, raw_full_scale(frames))
 
 
+def _integer_level(level: float, frames: Tensor) -> int:
+    """First integer grey level of ``frames`` at or above ``level`` (image units):
+    ``I / full >= level  <=>  I >= ceil(level * full)``; the epsilon absorbs 254/255*255
+    evaluating to 254.00000000000003."""
+    return math.ceil(level * raw_full_scale(frames) - 1e-6)
+
+
 def saturation_mask(frames: Tensor, level: float = 254.0 / 255.0, out: Tensor | None = None) -> Tensor:
     """``(B, H, W)`` bool: any frame at or above ``level`` (image units, i.e. >= 254 of 255)."""
     _check_tensor(frames, "frames", 3, "frames (B, N, H, W)")
     peak = frames.amax(dim=-3)
     if not frames.is_floating_point():
-        # integer images: I/full >= level  <=>  I >= ceil(level*full); the epsilon absorbs
-        # 254/255*255 evaluating to 254.00000000000003. Comparing against a tensor takes
-        # the vectorised kernel (a scalar operand does not, on the CPU).
-        level = math.ceil(level * raw_full_scale(frames) - 1e-6)
+        # Comparing against a tensor takes the vectorised kernel (a scalar operand does not, on the CPU).
+        level = _integer_level(level, frames)
         info = torch.iinfo(peak.dtype)
         if level > info.max:  # nothing reaches it
             return torch.ge(peak, info.max, out=out).logical_and_(torch.zeros((), dtype=torch.bool))
@@ -419,7 +424,7 @@ def saturation_aware_phase(
 def _frame_saturation(frames: Tensor, level: float) -> Tensor:
     if frames.is_floating_point():
         return frames >= level
-    return frames >= math.ceil(level * raw_full_scale(frames) - 1e-6)
+    return frames >= _integer_level(level, frames)
 
 
 # ----------------------------------------------------------------------------- Gray code
@@ -859,7 +864,7 @@ def _native_decode(inputs: dict, options: dict, period: float) -> DecodeResult:
     offset = float(options["offset"])
     rows = _difference_rows(steps, offset)
     weights = _step_weights64(steps, offset)
-    level = math.ceil(options["level"] * 255.0 - 1e-6)
+    level = _integer_level(options["level"], ps)
     empty = lambda dt: torch.empty((*lead, h, w), dtype=dt)  # noqa: E731
     result = DecodeResult(
         phase=empty(torch.float32), wrapped=empty(torch.float32), order=empty(ORDER_DTYPE),
