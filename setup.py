@@ -19,6 +19,7 @@ KERNELS = {
     "src.structured_light._decode_kernel": "src/structured_light/_decode_kernel.c",  # 8-bit scan decoding
     "src.simulate._sensor_kernel": "src/simulate/_sensor_kernel.c",  # digital twin: exposure, noise, quantisation
     "src.simulate._heightfield_kernel": "src/simulate/_heightfield_kernel.c",  # digital twin: height-field ray casting
+    "src.simulate._shading_kernel": "src/simulate/_shading_kernel.c",  # digital twin: materials, GGX, projector coordinate
 }
 
 setup(

@@ -9,16 +9,20 @@ truth and the NPR mask. Rows:
 
 - ``torch 1 thread``: one process, ``torch.set_num_threads(1)``;
 - ``torch 2 workers``: a ``DataLoader`` with 2 worker processes of 1 thread
-  each (how training consumes it: the 2-core figure);
+  each (how training consumes it: the 2-core figure), with float32 frames
+  (the default) and with uint8 frames (``frames_dtype=torch.uint8``: a quarter
+  of the bytes to hand from the worker to the main process);
 - ``torch 2 threads``: one process with 2 intra-op threads;
 - stage breakdown (1 thread, process CPU time, so other jobs on the machine
-  barely move it): plan + height maps, ray casting, shading, image
-  formation; their sum bounds the 2-core rate from above (``cpu_bound_2_cores``);
+  barely move it) over the same scenes: plan + height maps, ray casting (+ hit
+  points, normals, ids), shading, image formation; their sum bounds the 2-core
+  rate from above (``cpu_bound_2_cores``);
 - ``numpy reference``: the image-formation stage written in plain numpy
   (``src/simulate/reference.py``) on the same shading maps, against the
   compiled stage (``src/simulate/_sensor_kernel.c``, what CPU renders use) and
   the torch stage (GPU renders, installs without a C compiler), all 1 thread;
-  likewise the compiled ray caster (``_heightfield_kernel.c``) against the torch one;
+  likewise the compiled ray caster (``_heightfield_kernel.c``) and shading
+  (``_shading_kernel.c``) against the torch ones;
 - GPU (when CUDA is available): batches of 32 scenes;
 - training: the default training step (``conf/train.yaml``:
   ``RestorationModule.training_step`` with its net, loss and phase decoding,
@@ -81,12 +85,12 @@ def _worker_init(_):
     torch.set_num_threads(1)
 
 
-def render_rate_workers(size: int, scenes: int, workers: int) -> float:
+def render_rate_workers(size: int, scenes: int, workers: int, frames_dtype: torch.dtype = torch.float32) -> float:
     from torch.utils.data import DataLoader
 
     from src.simulate.dataset import SyntheticFringeDataset
 
-    ds = SyntheticFringeDataset("train", seed=0, size=(size, size), n=10_000)
+    ds = SyntheticFringeDataset("train", seed=0, size=(size, size), n=10_000, frames_dtype=frames_dtype)
     loader = DataLoader(ds, batch_size=None, num_workers=workers, worker_init_fn=_worker_init,
                         persistent_workers=True, prefetch_factor=4)
     it = iter(loader)
@@ -103,22 +107,37 @@ def render_rate_workers(size: int, scenes: int, workers: int) -> float:
 
 
 def stages(size: int, scenes: int) -> dict:
-    """Per-scene milliseconds of each stage (1 thread, process CPU time) and the numpy reference."""
+    """Per-scene milliseconds of each stage (1 thread, process CPU time) and the references.
+
+    The same scenes as the rate rows (training split, indices 0..scenes-1; scene
+    cost varies with the objects, so a few scenes are not representative).
+    """
+    from src.simulate import heightfield, sensor, shading
     from src.simulate.dataset import SyntheticFringeDataset
     from src.simulate.reference import form_images_numpy
     from src.simulate.scenes import build_maps
 
     old = torch.get_num_threads()
     torch.set_num_threads(1)
+
+    def off(switch):  # run fn with one compiled stage switched off (the torch reference / GPU path)
+        def run(fn):
+            previous = switch(False)
+            try:
+                return fn()
+            finally:
+                switch(previous)
+        return run
+
     try:
         ds = SyntheticFringeDataset("train", seed=0, size=(size, size), n=scenes)
         r = ds.renderer
-        from src.simulate import heightfield, sensor
-
-        acc = {"plan_maps": 0.0, "ray_cast": 0.0, "shading": 0.0, "images": 0.0, "numpy_images": 0.0,
-               "torch_images": 0.0, "torch_ray_cast": 0.0}
+        keys = ("plan_maps", "ray_cast", "shading", "images", "numpy_images", "torch_images", "torch_ray_cast",
+                "torch_shading")
+        acc = dict.fromkeys(keys, 0.0)
+        numpy_scenes = 0
         for i in range(scenes + 1):
-            scene = ds.index.scene("train", i)
+            scene = ds.index.scene("train", i % scenes)
             t = time.process_time()
             plan, d = r.plan(0, scene)
             maps = [build_maps(plan, d, r.config)]
@@ -129,28 +148,27 @@ def stages(size: int, scenes: int) -> dict:
             t3 = time.process_time()
             r.form_images(sh, [i])
             t4 = time.process_time()
-            arrays = {k: getattr(sh, k).numpy() for k in ("shiny", "shiny_ambient", "diffuse", "diffuse_ambient",
-                                                          "projector_x")}
-            if i < 3 or i == scenes:  # the numpy stage is slow: a few scenes suffice
+            if i < 4:  # the numpy stage is slow: a few scenes suffice
+                arrays = {k: getattr(sh, k).numpy() for k in ("shiny", "shiny_ambient", "diffuse", "diffuse_ambient",
+                                                              "projector_x")}
                 form_images_numpy(arrays, r.config, np.random.default_rng(i))
+                numpy_scenes += i > 0
             t5 = time.process_time()
-            # The torch image stage (what GPUs and installs without the compiled kernel use).
-            previous = sensor.set_native_sensor(False)
-            r.form_images(sh, [i])
-            sensor.set_native_sensor(previous)
+            off(sensor.set_native_sensor)(lambda: r.form_images(sh, [i]))  # the torch image stage
             t6 = time.process_time()
-            previous = heightfield.set_native_rays(False)  # the torch ray caster (GPUs, no compiler)
-            r.geometry([plan], maps)
-            heightfield.set_native_rays(previous)
+            off(heightfield.set_native_rays)(lambda: r.geometry([plan], maps))  # the torch ray caster + surface
             t7 = time.process_time()
+            off(shading.set_native_shading)(lambda: r.shade([plan], maps, geo))  # the torch shading
+            t8 = time.process_time()
             if i == 0:
                 continue  # warm-up
-            for key, dt in zip(acc, (t1 - t, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, t7 - t6)):
+            for key, dt in zip(keys, (t1 - t, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, t7 - t6, t8 - t7)):
                 acc[key] += dt
         out = {k: 1e3 * v / scenes for k, v in acc.items() if k != "numpy_images"}
-        out["numpy_images"] = 1e3 * acc["numpy_images"] / 3
+        out["numpy_images"] = 1e3 * acc["numpy_images"] / max(numpy_scenes, 1)
         out["images_kernel"] = sensor.native_available()
         out["rays_kernel"] = heightfield.native_available()
+        out["shading_kernel"] = shading.native_available()
         return out
     finally:
         torch.set_num_threads(old)
@@ -275,10 +293,13 @@ def main() -> None:
     res["torch_1_thread"] = render_rate_single(args.size, args.scenes, 1)
     print(f"torch 1 thread   {res['torch_1_thread']:6.1f} scenes/s at {args.size}^2")
     res["torch_2_workers"] = render_rate_workers(args.size, args.scenes, 2)
-    print(f"torch 2 workers  {res['torch_2_workers']:6.1f} scenes/s at {args.size}^2")
+    print(f"torch 2 workers  {res['torch_2_workers']:6.1f} scenes/s at {args.size}^2 (float32 frames)")
+    res["torch_2_workers_uint8"] = render_rate_workers(args.size, args.scenes, 2, torch.uint8)
+    print(f"torch 2 workers  {res['torch_2_workers_uint8']:6.1f} scenes/s at {args.size}^2 (uint8 frames, "
+          f"frames_dtype=torch.uint8)")
     res["torch_2_threads"] = render_rate_single(args.size, args.scenes, 2)
     print(f"torch 2 threads  {res['torch_2_threads']:6.1f} scenes/s at {args.size}^2")
-    res["stages_ms"] = stages(args.size, max(8, args.scenes // 4))
+    res["stages_ms"] = stages(args.size, args.scenes)
     st = res["stages_ms"]
     res["cpu_ms_per_scene"] = sum(st[k] for k in ("plan_maps", "ray_cast", "shading", "images"))
     res["cpu_bound_2_cores"] = 2000.0 / res["cpu_ms_per_scene"]
@@ -288,8 +309,11 @@ def main() -> None:
           f"({st['torch_images'] / st['images']:.1f}x); numpy reference {st['numpy_images']:.1f} ms "
           f"({st['numpy_images'] / st['images']:.1f}x)")
     rays = "compiled kernel" if st["rays_kernel"] else "torch, kernel not built"
-    print(f"ray casting ({rays}) {st['ray_cast']:.1f} ms; torch ray caster {st['torch_ray_cast']:.1f} ms "
+    print(f"ray casting + surface ({rays}) {st['ray_cast']:.1f} ms; torch {st['torch_ray_cast']:.1f} ms "
           f"({st['torch_ray_cast'] / st['ray_cast']:.1f}x)")
+    kind = "compiled kernel" if st["shading_kernel"] else "torch, kernel not built"
+    print(f"shading ({kind}) {st['shading']:.1f} ms; torch shading {st['torch_shading']:.1f} ms "
+          f"({st['torch_shading'] / st['shading']:.1f}x)")
     print(f"CPU time {res['cpu_ms_per_scene']:.1f} ms/scene -> {res['cpu_bound_2_cores']:.1f} scenes/s on 2 idle cores")
     res["gpu"] = gpu_rate(args.size)
     print("GPU: " + (f"{res['gpu']['scenes_per_s']:.1f} scenes/s ({res['gpu']['gpu']}, batch 32)"

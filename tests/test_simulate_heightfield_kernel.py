@@ -2,7 +2,9 @@
 
 Both march the same samples and refine the same brackets; the kernel stops each
 ray at its first hit and skips samples that a per-tile height bound proves to be
-above the surface, so hits must agree to float rounding and shadows exactly.
+above the surface, so hits must agree to float rounding and shadows exactly. The
+compiled surface pass (hit points, normals, object ids in the camera frame) is
+checked against the torch code of ``TwinRenderer.geometry`` the same way.
 """
 from __future__ import annotations
 
@@ -90,6 +92,10 @@ def test_twin_geometry_is_the_same_with_either_ray_caster(torch_rays):
         assert (native.points - reference.points).norm(dim=-1).max() < 2e-3
         assert torch.equal(native.shadowed, reference.shadowed)
         assert torch.equal(native.ids, reference.ids)
+        # the compiled surface pass: bilinear slopes of the same hits, to float rounding of the lookup
+        assert (native.normals - reference.normals).abs().max() < 2e-3
+        assert (native.normals.norm(dim=-1) - 1).abs().max() < 1e-5
+        assert (native.plane_xy - reference.plane_xy).abs().max() < 2e-3
 
 
 def test_gradient_tracking_and_float64_take_the_torch_path():

@@ -1,6 +1,8 @@
 """The compiled image-formation stage (``src/simulate/_sensor_kernel.c``) against the torch one.
 
-Noise-free, both give the same bytes. With noise, the kernel draws from its own
+Noise-free, both give the same bytes from the same patterns (whole renders, whose
+patterns the kernel computes too, are compared in test_simulate_shading_kernel.py).
+With noise, the kernel draws from its own
 per-frame streams, so the test checks what the noise must be: zero-mean, the
 stated variance ``(gain read)^2 + gain shot I``, Gaussian, and independent across
 pixels and frames; and that a frame's bytes depend only on its seed.
@@ -95,19 +97,6 @@ def test_a_frame_depends_only_on_its_seed_and_index():
     sensor.form_frames_native(other, s, a, E, [7, 9], CAM.gain, CAM)
     assert torch.equal(other[0], full[0]) and not torch.equal(other[1], full[1])
     assert not torch.equal(full[0, 0], full[0, 1])  # frames of one group have their own streams
-
-
-def test_noise_free_renders_are_the_same_with_either_stage():
-    ds = SyntheticFringeDataset("train", seed=2, size=(48, 64), n=2, noise=False)
-    native = ds[0]
-    previous = sensor.set_native_sensor(False)
-    try:
-        reference = SyntheticFringeDataset("train", seed=2, size=(48, 64), n=2, noise=False)[0]
-    finally:
-        sensor.set_native_sensor(previous)
-    for key, value in reference.items():
-        if isinstance(value, torch.Tensor) and value.is_floating_point():
-            assert torch.equal(torch.nan_to_num(native[key], nan=-1.0), torch.nan_to_num(value, nan=-1.0)), key
 
 
 def test_bad_layouts_are_refused():

@@ -80,7 +80,9 @@ class SyntheticScenes:
 
     def fingerprint(self, keys: Sequence[str] | None) -> str:
         spec = {"n": self.n, "size": self.size, "seed": self.seed, "simulator": self.simulator,
-                "keys": sorted(keys) if keys is not None else None}
+                "keys": sorted(keys) if keys is not None else None,
+                # the code that renders the bytes: a cache written by another stream is not these scenes
+                "stream": self.renderer.noise_stream if self.noise else None}
         return hashlib.blake2b(json.dumps(spec, sort_keys=True, default=str).encode(), digest_size=8).hexdigest()
 
     def _render(self, indices: Sequence[int], keys: Sequence[str] | None) -> list[dict[str, torch.Tensor]]:

@@ -274,9 +274,110 @@ static PyObject *shadow(PyObject *self, PyObject *args) {
     Py_RETURN_NONE;
 }
 
+/* ----------------------------------------------------------------------------- surface */
+
+typedef struct {
+    const float *t, *origin, *dirs;   /* (B, N), (B, 3), (B, N, 3): hits at origin + t dirs, plane coordinates */
+    const float *slopes, *ids;        /* (B, 2, G, G) slope channels, (B, G, G) object ids; item strides below */
+    int64_t slopes_stride, ids_stride;
+    int grid;
+    const float *scale, *shift;       /* the grid frame */
+    const float *basis, *plane_origin; /* (B, 3, 3) plane axes (columns e1 e2 n) and (B, 3) origin, camera frame */
+    float foreground_height;
+    float *hit, *points, *normals;    /* (B, N, 3) each */
+    int64_t *ids_out;                 /* (B, N) */
+    int64_t batch, rays;
+} SurfaceJob;
+
+static inline float border_index(float g, int size) {
+    /* grid_sample's unnormalised coordinate (align_corners=True), clipped to the border. */
+    float i = ((g + 1.0f) / 2.0f) * (float)(size - 1);
+    const float top = (float)(size - 1);
+    return i < 0.0f ? 0.0f : (i > top ? top : i); /* NaN stays NaN */
+}
+
+static void surface_point(const SurfaceJob *j, int64_t b, int64_t n) {
+    const int64_t at = b * j->rays + n;
+    const float *o = j->origin + 3 * b, *d = j->dirs + 3 * at, t = j->t[at];
+    float *hit = j->hit + 3 * at;
+    hit[0] = o[0] + t * d[0], hit[1] = o[1] + t * d[1], hit[2] = o[2] + t * d[2];
+    const int g = j->grid;
+    const float ix = border_index(hit[0] * j->scale[b] + j->shift[2 * b], g);
+    const float iy = border_index(hit[1] * j->scale[b] + j->shift[2 * b + 1], g);
+    float sx = 0.0f, sy = 0.0f, id = 0.0f;
+    if (ix == ix && iy == iy) {
+        /* bilinear slopes (heightfield.sample_maps, border padding) */
+        int x0 = floor_int(ix), y0 = floor_int(iy), x1 = x0 + 1, y1 = y0 + 1;
+        float fx0 = (float)x0, fy0 = (float)y0;
+        float wx1 = ix - fx0, wx0 = (fx0 + 1.0f) - ix, wy1 = iy - fy0, wy0 = (fy0 + 1.0f) - iy;
+        int inx1 = x1 <= g - 1, iny1 = y1 <= g - 1;
+        const float *m = j->slopes + b * j->slopes_stride;
+        float v[2];
+        for (int c = 0; c < 2; ++c, m += (int64_t)g * g) {
+            float acc = m[(int64_t)y0 * g + x0] * (wx0 * wy0);
+            if (inx1) acc += m[(int64_t)y0 * g + x1] * (wx1 * wy0);
+            if (iny1) acc += m[(int64_t)y1 * g + x0] * (wx0 * wy1);
+            if (inx1 && iny1) acc += m[(int64_t)y1 * g + x1] * (wx1 * wy1);
+            v[c] = acc;
+        }
+        sx = v[0], sy = v[1];
+        /* nearest object id (mode="nearest" rounds half to even, like nearbyint) */
+        const int64_t nx = (int64_t)rintf(ix), ny = (int64_t)rintf(iy);
+        id = j->ids[b * j->ids_stride + ny * g + nx];
+    }
+    j->ids_out[at] = hit[2] > j->foreground_height ? (int64_t)rintf(id) : 0;
+    /* normal of the height field (-sx, -sy, 1) normalised, then both rotated into the camera frame */
+    float nx = -sx, ny = -sy, nz = 1.0f;
+    float len = sqrtf(nx * nx + ny * ny + nz * nz);
+    len = len > 1e-12f ? len : 1e-12f;
+    nx /= len, ny /= len, nz /= len;
+    const float *M = j->basis + 9 * b, *po = j->plane_origin + 3 * b;
+    float *p = j->points + 3 * at, *nr = j->normals + 3 * at;
+    for (int i = 0; i < 3; ++i) {
+        p[i] = po[i] + ((hit[0] * M[3 * i] + hit[1] * M[3 * i + 1]) + hit[2] * M[3 * i + 2]);
+        nr[i] = (nx * M[3 * i] + ny * M[3 * i + 1]) + nz * M[3 * i + 2];
+    }
+}
+
+static void surface_range(const void *job, int64_t start, int64_t stop) {
+    const SurfaceJob *j = (const SurfaceJob *)job;
+    for (int64_t b = start / j->rays, n = start % j->rays, g = start; g < stop; ++g) {
+        surface_point(j, b, n);
+        if (++n == j->rays) n = 0, ++b;
+    }
+}
+
+static PyObject *surface(PyObject *self, PyObject *args) {
+    (void)self;
+    SurfaceJob j;
+    memset(&j, 0, sizeof j);
+    Py_ssize_t t, origin, dirs, slopes, ids, scale, shift, basis, plane_origin, hit, points, normals, ids_out;
+    int threads;
+    if (!PyArg_ParseTuple(args, "nnnnnnnnnnnnnnnnnifi", &t, &origin, &dirs, &slopes, &j.slopes_stride, &ids, &j.ids_stride,
+                          &scale, &shift, &basis, &plane_origin, &hit, &points, &normals, &ids_out, &j.batch, &j.rays,
+                          &j.grid, &j.foreground_height, &threads))
+        return NULL;
+    if (j.batch < 0 || j.rays < 0 || j.grid < 2 || !t || !origin || !dirs || !slopes || !ids || !scale || !shift || !basis ||
+        !plane_origin || !hit || !points || !normals || !ids_out) {
+        PyErr_SetString(PyExc_ValueError, "_heightfield_kernel.surface: bad sizes or null buffers");
+        return NULL;
+    }
+    j.t = as_pointer(t), j.origin = as_pointer(origin), j.dirs = as_pointer(dirs), j.slopes = as_pointer(slopes);
+    j.ids = as_pointer(ids), j.scale = as_pointer(scale), j.shift = as_pointer(shift), j.basis = as_pointer(basis);
+    j.plane_origin = as_pointer(plane_origin), j.hit = as_pointer(hit), j.points = as_pointer(points);
+    j.normals = as_pointer(normals), j.ids_out = as_pointer(ids_out);
+    int64_t total = j.batch * j.rays;
+    if (total < (int64_t)threads * 8192) threads = 1;
+    Py_BEGIN_ALLOW_THREADS
+    parallel_for(surface_range, &j, total, threads, 1);
+    Py_END_ALLOW_THREADS
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef methods[] = {
     {"trace", trace, METH_VARARGS, "Camera-ray hits of height fields; see src/simulate/heightfield.py."},
     {"shadow", shadow, METH_VARARGS, "Projector shadows of height fields; see src/simulate/heightfield.py."},
+    {"surface", surface, METH_VARARGS, "Hit points, normals and object ids of height fields; see src/simulate/heightfield.py."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -31,14 +31,23 @@
 #define BLOCK 512 /* pixels per noise block, a multiple of 2 * LANES */
 
 typedef struct {
-    float *out;
+    float *out;    /* frames as v / 255 (float32), or */
+    uint8_t *out8; /* frames as bytes (the other is NULL) */
     const float *s, *a, *emitted;
     int64_t batch, frames, pixels;
     int64_t out_item_stride, emitted_item_stride; /* elements between items */
     const uint64_t *seeds;                         /* one per item (the group's noise seed) */
     int noise;
     float shot_root, shot_offset, read;
+    /* patterns(): per item and pixel the projector column x, 1 / (sqrt(2) blur sigma), the fringe
+     * phasor (c, s) and the Gray code of the fringe order; per frame a descriptor */
+    const float *x, *inv_blur, *c, *s_phasor; /* (B, P) each */
+    const int32_t *gray_code;                 /* (B, P) */
+    const float *descriptors;              /* (F, 4): kind, then its parameters (see pattern_block) */
+    float period, gamma;
 } Job;
+
+enum { PATTERN_PHASE_SHIFT = 0, PATTERN_GRAY = 1, PATTERN_COMPLEMENTARY = 2, PATTERN_CONSTANT = 3 };
 
 
 static uint64_t splitmix64(uint64_t *state) {
@@ -72,6 +81,73 @@ static inline __attribute__((always_inline)) void sincos_quarter(float x, float 
     *cosine = 1.0f + z * (-0.5f + z * (4.16666667e-2f + z * (-1.38888889e-3f + z * (2.48015873e-5f + z * -2.75573192e-7f))));
 }
 
+static inline __attribute__((always_inline)) float exp_neg(float x) {
+    /* e^x for -87 <= x <= 0 (relative error < 2e-7): 2^n e^r with |r| <= ln2 / 2. */
+    float n = rintf(x * 1.44269504f);
+    float r = (x - n * 0.693145751953125f) - n * 1.428606765330187e-06f;
+    float p = 1.0f + r * (1.0f + r * (0.5f + r * (1.66666672e-1f + r * (4.16666418e-2f + r * (8.33336427e-3f + r * 1.38889148e-3f)))));
+    int32_t bits = ((int32_t)n + 127) << 23;
+    float scale;
+    memcpy(&scale, &bits, sizeof scale);
+    return p * scale;
+}
+
+static inline __attribute__((always_inline)) float erf_nonneg(float x) {
+    /* erf(x) for x >= 0, Abramowitz & Stegun 7.1.26 (absolute error < 1.5e-7). Past x = 4 erf is 1.0f in
+     * float32; the clamp also keeps exp() away from subnormals, which cost ~100 cycles each on some CPUs. */
+    x = x < 4.0f ? x : 4.0f;
+    float t = 1.0f / (1.0f + 0.3275911f * x);
+    float poly = t * (0.254829592f + t * (-0.284496736f + t * (1.421413741f + t * (-1.453152027f + t * 1.061405429f))));
+    return 1.0f - poly * exp_neg(-x * x);
+}
+
+static inline __attribute__((always_inline)) float soften(float sharp, float distance, float inv_blur) {
+    /* fringes._soften: a stripe edge blurred by a Gaussian, inv_blur = 1 / (sqrt(2) max(sigma, 1e-6)). */
+    return 0.5f + (sharp - 0.5f) * erf_nonneg(distance * inv_blur);
+}
+
+static inline __attribute__((always_inline)) float edge_distance(float x, float half_width) {
+    /* fringes.stripe_edge_distance: distance to the nearest edge of stripes edged at odd multiples of half_width. */
+    float q = x / half_width - 1.0f;
+    float r = q - 2.0f * floorf(q * 0.5f);
+    return (r < 2.0f - r ? r : 2.0f - r) * half_width;
+}
+
+CLONES static void pattern_frame(const Job *j, int64_t item, int64_t frame) {
+    /* fringes.pattern_stack for one frame, then sensor.emission (gamma), into out[item, frame]. */
+    const int64_t first = 0, n = j->pixels;
+    float *e = j->out + item * j->out_item_stride + frame * j->pixels;
+    const float *d = j->descriptors + 4 * frame;
+    const int kind = (int)d[0];
+    const int64_t at = item * j->pixels + first;
+    const float *x = j->x + at, *inv_blur = j->inv_blur + at;
+    if (kind == PATTERN_PHASE_SHIFT) { /* 0.5 + c cos(delta) - s sin(delta): p = (cos delta, -sin delta) */
+        const float *c = j->c + at, *s = j->s_phasor + at, cd = d[1], msd = d[2];
+        for (int64_t i = 0; i < n; ++i) e[i] = (0.5f + c[i] * cd) + s[i] * msd;
+    } else if (kind == PATTERN_GRAY) { /* p = (bit shift from the LSB, stripe half width, inverse) */
+        const int32_t *code = j->gray_code + at;
+        const int shift = (int)d[1];
+        const float half_width = d[2];
+        const int inverse = d[3] != 0.0f;
+        for (int64_t i = 0; i < n; ++i) {
+            float sharp = (float)((code[i] >> shift) & 1);
+            float soft = soften(sharp, edge_distance(x[i], half_width), inv_blur[i]);
+            e[i] = inverse ? 1.0f - soft : soft;
+        }
+    } else if (kind == PATTERN_COMPLEMENTARY) { /* the LSB of the Gray code of floor(2 x / period) */
+        const float twice = 2.0f / j->period, half_width = j->period / 2.0f;
+        for (int64_t i = 0; i < n; ++i) {
+            int32_t half_order = (int32_t)floorf(x[i] * twice);
+            float sharp = (float)((half_order ^ (half_order >> 1)) & 1);
+            e[i] = soften(sharp, edge_distance(x[i], half_width), inv_blur[i]);
+        }
+    } else {
+        for (int64_t i = 0; i < n; ++i) e[i] = d[1];
+    }
+    if (j->gamma != 1.0f)
+        for (int64_t i = 0; i < n; ++i) e[i] = powf(e[i] > 0.0f ? e[i] : 0.0f, j->gamma);
+}
+
 typedef uint32_t lanes_u32 __attribute__((vector_size(4 * LANES))); /* the LANES streams side by side */
 
 static inline __attribute__((always_inline)) void xoshiro_step(lanes_u32 *x0, lanes_u32 *x1, lanes_u32 *x2, lanes_u32 *x3,
@@ -84,16 +160,31 @@ static inline __attribute__((always_inline)) void xoshiro_step(lanes_u32 *x0, la
     *x3 = (*x3 << 11) | (*x3 >> 21);
 }
 
+static inline __attribute__((always_inline)) void store_levels(const Job *j, int64_t at, const float *levels, int64_t n) {
+    /* Grey levels 0..255 (integers) to the output: v / 255 as float32 (the torch stage's value), or the byte. */
+    if (j->out8) {
+        uint8_t *o = j->out8 + at;
+        for (int64_t i = 0; i < n; ++i) o[i] = (uint8_t)(int32_t)levels[i];
+    } else {
+        float *o = j->out + at;
+        for (int64_t i = 0; i < n; ++i) o[i] = levels[i] / 255.0f;
+    }
+}
+
 CLONES static void form_frame(const Job *j, int64_t item, int64_t frame) {
     const int64_t P = j->pixels;
-    float *out = j->out + item * j->out_item_stride + frame * P;
+    const int64_t out_at = item * j->out_item_stride + frame * P; /* element offset into out or out8 */
     const float *s = j->s + item * P, *a = j->a + item * P;
     const float *e = j->emitted + item * j->emitted_item_stride + frame * P;
+    float level[BLOCK];
     if (!j->noise) {
-        for (int64_t p = 0; p < P; ++p) {
-            float v = rintf(a[p] + s[p] * e[p]);
-            v = v < 0.0f ? 0.0f : (v > 255.0f ? 255.0f : v);
-            out[p] = v / 255.0f;
+        for (int64_t first = 0; first < P; first += BLOCK) {
+            int n = P - first < BLOCK ? (int)(P - first) : BLOCK;
+            for (int i = 0; i < n; ++i) {
+                float v = rintf(a[first + i] + s[first + i] * e[first + i]);
+                level[i] = v < 0.0f ? 0.0f : (v > 255.0f ? 255.0f : v);
+            }
+            store_levels(j, out_at + first, level, n);
         }
         return;
     }
@@ -128,7 +219,6 @@ CLONES static void form_frame(const Job *j, int64_t item, int64_t frame) {
             }
         }
         int n = P - first < BLOCK ? (int)(P - first) : BLOCK;
-        float *o = out + first;
         const float *sp = s + first, *ap = a + first, *ep = e + first;
         if (j->shot_root > 0.0f) {
             const float root = j->shot_root, offset = j->shot_offset;
@@ -137,17 +227,16 @@ CLONES static void form_frame(const Job *j, int64_t item, int64_t frame) {
                 float variance = signal + offset;
                 variance = variance > 0.0f ? variance : 0.0f;
                 float v = rintf(signal + root * sqrtf(variance) * normal[i]);
-                v = v < 0.0f ? 0.0f : (v > 255.0f ? 255.0f : v);
-                o[i] = v / 255.0f;
+                level[i] = v < 0.0f ? 0.0f : (v > 255.0f ? 255.0f : v);
             }
         } else {
             const float read = j->read;
             for (int i = 0; i < n; ++i) {
                 float v = rintf(ap[i] + sp[i] * ep[i] + read * normal[i]);
-                v = v < 0.0f ? 0.0f : (v > 255.0f ? 255.0f : v);
-                o[i] = v / 255.0f;
+                level[i] = v < 0.0f ? 0.0f : (v > 255.0f ? 255.0f : v);
             }
         }
+        store_levels(j, out_at + first, level, n);
     }
 }
 
@@ -156,6 +245,8 @@ static void form_range(const void *job, int64_t start, int64_t stop) {
     for (int64_t g = start; g < stop; ++g) form_frame(j, g / j->frames, g % j->frames);
 }
 
+static int parse_seeds(PyObject *seeds, Job *j, int64_t batch, uint64_t **values);
+
 static PyObject *form_frames(PyObject *self, PyObject *args) {
     (void)self;
     Job j;
@@ -163,29 +254,21 @@ static PyObject *form_frames(PyObject *self, PyObject *args) {
     Py_ssize_t out, s, a, emitted, batch, frames, pixels, out_stride, emitted_stride;
     PyObject *seeds;
     int threads;
-    if (!PyArg_ParseTuple(args, "nnnnnnnnnOifffi", &out, &s, &a, &emitted, &batch, &frames, &pixels, &out_stride,
-                          &emitted_stride, &seeds, &j.noise, &j.shot_root, &j.shot_offset, &j.read, &threads))
+    int bytes;
+    if (!PyArg_ParseTuple(args, "nnnnnnnnnOifffip", &out, &s, &a, &emitted, &batch, &frames, &pixels, &out_stride,
+                          &emitted_stride, &seeds, &j.noise, &j.shot_root, &j.shot_offset, &j.read, &threads, &bytes))
         return NULL;
     if (batch < 0 || frames < 0 || pixels < 0 || !out || !s || !a || !emitted) {
         PyErr_SetString(PyExc_ValueError, "_sensor_kernel.form_frames: bad sizes or null buffers");
         return NULL;
     }
-    if (!PyTuple_Check(seeds) || PyTuple_GET_SIZE(seeds) != (j.noise ? batch : 0)) {
-        PyErr_SetString(PyExc_ValueError, "_sensor_kernel.form_frames: seeds must be a tuple of one int per item (none without noise)");
-        return NULL;
-    }
-    uint64_t *seed_values = PyMem_Malloc(sizeof(uint64_t) * (size_t)(batch > 0 ? batch : 1));
-    if (!seed_values) return PyErr_NoMemory();
-    for (Py_ssize_t b = 0; j.noise && b < batch; ++b) {
-        seed_values[b] = (uint64_t)PyLong_AsUnsignedLongLongMask(PyTuple_GET_ITEM(seeds, b));
-    }
-    if (PyErr_Occurred()) {
-        PyMem_Free(seed_values);
-        return NULL;
-    }
-    j.out = as_pointer(out), j.s = as_pointer(s), j.a = as_pointer(a), j.emitted = as_pointer(emitted);
+    uint64_t *seed_values = NULL;
+    if (!parse_seeds(seeds, &j, batch, &seed_values)) return NULL;
+    if (bytes) j.out8 = as_pointer(out);
+    else j.out = as_pointer(out);
+    j.s = as_pointer(s), j.a = as_pointer(a), j.emitted = as_pointer(emitted);
     j.batch = batch, j.frames = frames, j.pixels = pixels;
-    j.out_item_stride = out_stride, j.emitted_item_stride = emitted_stride, j.seeds = seed_values;
+    j.out_item_stride = out_stride, j.emitted_item_stride = emitted_stride;
 
     Py_BEGIN_ALLOW_THREADS
     parallel_for(form_range, &j, (int64_t)batch * frames, threads, 1);
@@ -194,8 +277,70 @@ static PyObject *form_frames(PyObject *self, PyObject *args) {
     Py_RETURN_NONE;
 }
 
+static int parse_seeds(PyObject *seeds, Job *j, int64_t batch, uint64_t **values) {
+    if (!PyTuple_Check(seeds) || PyTuple_GET_SIZE(seeds) != (j->noise ? batch : 0)) {
+        PyErr_SetString(PyExc_ValueError, "_sensor_kernel: seeds must be a tuple of one int per item (none without noise)");
+        return 0;
+    }
+    *values = PyMem_Malloc(sizeof(uint64_t) * (size_t)(batch > 0 ? batch : 1));
+    if (!*values) {
+        PyErr_NoMemory();
+        return 0;
+    }
+    for (Py_ssize_t b = 0; j->noise && b < batch; ++b)
+        (*values)[b] = (uint64_t)PyLong_AsUnsignedLongLongMask(PyTuple_GET_ITEM(seeds, b));
+    if (PyErr_Occurred()) {
+        PyMem_Free(*values);
+        return 0;
+    }
+    j->seeds = *values;
+    return 1;
+}
+
+static void pattern_range(const void *job, int64_t start, int64_t stop) {
+    const Job *j = (const Job *)job; /* flat (item, frame) range */
+    for (int64_t g = start; g < stop; ++g) pattern_frame(j, g / j->frames, g % j->frames);
+}
+
+static PyObject *patterns(PyObject *self, PyObject *args) {
+    (void)self;
+    Job j;
+    memset(&j, 0, sizeof j);
+    Py_ssize_t out, x, inv_blur, c, s_phasor, gray_code, batch, frames, pixels;
+    PyObject *descriptors;
+    int threads;
+    if (!PyArg_ParseTuple(args, "nnnnnnnnnOffi", &out, &x, &inv_blur, &c, &s_phasor, &gray_code, &batch, &frames, &pixels,
+                          &descriptors, &j.period, &j.gamma, &threads))
+        return NULL;
+    if (batch < 0 || frames < 0 || pixels < 0 || !out || !x || !inv_blur || !c || !s_phasor || !gray_code ||
+        !(j.period > 0.0f)) {
+        PyErr_SetString(PyExc_ValueError, "_sensor_kernel.patterns: bad sizes, period or null buffers");
+        return NULL;
+    }
+    if (!PyTuple_Check(descriptors) || PyTuple_GET_SIZE(descriptors) != 4 * frames) {
+        PyErr_SetString(PyExc_ValueError, "_sensor_kernel.patterns: descriptors must be a tuple of 4 floats per frame");
+        return NULL;
+    }
+    float *desc = PyMem_Malloc(sizeof(float) * (size_t)(frames > 0 ? 4 * frames : 1));
+    if (!desc) return PyErr_NoMemory();
+    for (Py_ssize_t i = 0; i < 4 * frames; ++i) desc[i] = (float)PyFloat_AsDouble(PyTuple_GET_ITEM(descriptors, i));
+    if (PyErr_Occurred()) {
+        PyMem_Free(desc);
+        return NULL;
+    }
+    j.out = as_pointer(out), j.out_item_stride = (int64_t)frames * pixels;
+    j.x = as_pointer(x), j.inv_blur = as_pointer(inv_blur), j.c = as_pointer(c), j.s_phasor = as_pointer(s_phasor);
+    j.gray_code = as_pointer(gray_code), j.descriptors = desc, j.batch = batch, j.frames = frames, j.pixels = pixels;
+    Py_BEGIN_ALLOW_THREADS
+    parallel_for(pattern_range, &j, (int64_t)batch * frames, threads, 1);
+    Py_END_ALLOW_THREADS
+    PyMem_Free(desc);
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef methods[] = {
     {"form_frames", form_frames, METH_VARARGS, "Fused exposure + noise + 8-bit quantisation; see src/simulate/sensor.py."},
+    {"patterns", patterns, METH_VARARGS, "Every pattern of a capture at each pixel's projector column; see src/simulate/sensor.py."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -7,7 +7,8 @@ shapes are those of docs/CONTRACTS.md (single samples, no batch dimension):
 
 - ``shiny/<seq>``, ``diffuse/<seq>`` for ``ps3 (3, H, W)``, ``ps4``, ``ps12``,
   ``gray (5, H, W)``, ``gray_inverse``, ``complementary (1, H, W)``,
-  ``white (1, H, W)``, ``black (1, H, W)``: float32 in [0, 1], 8-bit levels;
+  ``white (1, H, W)``, ``black (1, H, W)``: float32 in [0, 1], 8-bit levels
+  (``frames_dtype=torch.uint8``: the levels 0..255 themselves);
 - ``bracket/ps4 (E, 4, H, W)``, ``bracket/gray (E, 5, H, W)``, ``bracket/times (E,)``;
 - ``truth/phase``, ``truth/depth`` (float32, NaN where undefined),
   ``truth/mask`` (bool), ``truth/ids`` (long), ``npr`` (bool), ``family``, ``index``.
@@ -21,10 +22,10 @@ from __future__ import annotations
 from typing import Any, Mapping, Sequence
 
 import torch
-from torch.utils.data import Dataset
+from torch.utils.data import Dataset, get_worker_info
 
 from .config import SimConfig
-from .render import TwinRenderer
+from .render import TwinRenderer, share_together
 from .seeding import SceneIndex, SplitError
 
 __all__ = ["SyntheticFringeDataset"]
@@ -46,13 +47,17 @@ class SyntheticFringeDataset(Dataset):
         noise: sensor noise on (off gives noise-free 8-bit captures).
         keys: render only these capture keys (truth always included); None: all.
             The keys rendered are the same bytes as in a full render.
+        frames_dtype: ``torch.float32`` (default, level / 255) or ``torch.uint8`` (the level:
+            a quarter of the bytes, so DataLoader workers hand samples over about twice as
+            fast on a small CPU; convert with ``frames.float() / 255`` where the batch lands,
+            e.g. on the GPU).
     """
 
     def __init__(self, split: str = "train", seed: int = 0, size: Sequence[int] = (256, 256), n: int = 1000,
                  config: SimConfig | Mapping[str, Any] | None = None, device: str | torch.device = "cpu",
                  meshes: Sequence[str] | None = None, mesh_pose: str = "random",
                  splits: Mapping[str, float] | None = None, noise: bool = True,
-                 keys: Sequence[str] | None = None) -> None:
+                 keys: Sequence[str] | None = None, frames_dtype: torch.dtype = torch.float32) -> None:
         self.config = config if isinstance(config, SimConfig) else SimConfig.from_dict(config)
         self.index = SceneIndex(splits)
         self.index.check(split)
@@ -62,6 +67,9 @@ class SyntheticFringeDataset(Dataset):
             raise ValueError(f"size: expected (H, W) with both >= 8 pixels, got {tuple(size)}")
         self.split, self.seed, self.n, self.noise = split, int(seed), n, noise
         self.keys = None if keys is None else list(keys)
+        if frames_dtype not in (torch.float32, torch.uint8):
+            raise ValueError(f"frames_dtype: expected torch.float32 or torch.uint8, got {frames_dtype!r}")
+        self.frames_dtype = frames_dtype
         self.size = (int(size[0]), int(size[1]))
         library = None
         if meshes:
@@ -117,13 +125,17 @@ class SyntheticFringeDataset(Dataset):
         return self.index.scene(self.split, i)
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
-        batch = self.renderer.render(self.seed, [self._scene(i)], noise=self.noise, keys=self.keys)
-        return {k: v[0] for k, v in batch.items()}
+        batch = self.renderer.render(self.seed, [self._scene(i)], noise=self.noise, keys=self.keys,
+                                     frames_dtype=self.frames_dtype)
+        sample = {k: v[0] for k, v in batch.items()}
+        # In a DataLoader worker the frames are rendered into shared memory; the rest goes into one block.
+        return share_together(sample) if get_worker_info() is not None else sample
 
     def render_batch(self, indices: Sequence[int], bracket_full: bool = False) -> dict[str, torch.Tensor]:
         """Samples ``indices`` as one batch (leading dimension ``B``)."""
         return self.renderer.render(self.seed, [self._scene(i) for i in indices], noise=self.noise,
-                                    bracket_full=bracket_full, keys=None if bracket_full else self.keys)
+                                    bracket_full=bracket_full, keys=None if bracket_full else self.keys,
+                                    frames_dtype=self.frames_dtype)
 
     def subset(self, indices: Sequence[int]) -> "DatasetView":
         """A lazy view of some samples (renders on access, keeps the metadata)."""

@@ -26,7 +26,8 @@ from torch import Tensor
 
 from src.structured_light.patterns import complementary_intensity, gray_code_intensity
 
-__all__ = ["FrameLayout", "blur_sigma", "pattern_stack", "phase_shift_stack", "stripe_edge_distance"]
+__all__ = ["FrameLayout", "blur_contrast", "blur_sigma", "frame_descriptors", "fringe_phasor", "pattern_stack",
+           "phase_shift_stack", "stripe_edge_distance"]
 
 
 @dataclass(frozen=True)
@@ -99,14 +100,54 @@ def phase_shift_stack(x: Tensor, contrast: Tensor, steps: tuple[int, ...], perio
     from one cosine and one sine per pixel by the angle-addition formula: the
     per-frame cosines were the costliest part of the pattern stage.
     """
+    c, s = fringe_phasor(x, contrast, period, offset)
+    cos_d, sin_d = _shift_terms(steps, x.dtype)
+    cos_d, sin_d = cos_d.to(x.device).view(-1, 1, 1), sin_d.to(x.device).view(-1, 1, 1)
+    return torch.addcmul(torch.addcmul(torch.full_like(cos_d, 0.5), c.unsqueeze(-3), cos_d), s.unsqueeze(-3), -sin_d)
+
+
+def fringe_phasor(x: Tensor, contrast: Tensor, period: float, offset: float = 0.0) -> tuple[Tensor, Tensor]:
+    """``(c, s) = contrast / 2 * (cos, sin)(2 pi x / period + offset)``, ``(B, H, W)`` each: a phase-shift
+    frame of shift ``delta`` is ``0.5 + c cos(delta) - s sin(delta)``."""
     ratio = x / period
     theta = (ratio - torch.floor(ratio)) * (2 * math.pi) + offset  # reduce the argument first: float32
-    c = 0.5 * contrast * torch.cos(theta)
-    s = 0.5 * contrast * torch.sin(theta)
+    return 0.5 * contrast * torch.cos(theta), 0.5 * contrast * torch.sin(theta)
+
+
+def blur_contrast(sigma: Tensor, period: float) -> Tensor:
+    """How much of a sinusoid of ``period`` survives a Gaussian blur of ``sigma`` projector pixels."""
+    return torch.exp(-2 * math.pi**2 * (sigma / period) ** 2)
+
+
+def _shift_terms(steps: tuple[int, ...], dtype: torch.dtype) -> tuple[Tensor, Tensor]:
+    """``(cos delta, sin delta)`` of every frame of every step count, in ``dtype``."""
     delta = torch.cat([torch.arange(n, dtype=torch.float64) * (2 * math.pi / n) for n in steps])
-    cos_d = torch.cos(delta).to(x.dtype).to(x.device).view(-1, 1, 1)
-    sin_d = torch.sin(delta).to(x.dtype).to(x.device).view(-1, 1, 1)
-    return torch.addcmul(torch.addcmul(torch.full_like(cos_d, 0.5), c.unsqueeze(-3), cos_d), s.unsqueeze(-3), -sin_d)
+    return torch.cos(delta).to(dtype), torch.sin(delta).to(dtype)
+
+
+# Frame descriptors of the compiled pattern stage (sensor.form_pattern_frames_native), 4 floats a frame.
+PHASE_SHIFT, GRAY, COMPLEMENTARY, CONSTANT = 0.0, 1.0, 2.0, 3.0
+
+
+def frame_descriptors(layout: FrameLayout, name: str, period: float) -> list[float]:
+    """What ``pattern_stack`` computes for each frame of capture ``name``, as the compiled stage reads it.
+
+    ``ps{N}``: ``(0, cos delta, -sin delta, 0)`` (float32 constants, as here);
+    ``gray``/``gray_inverse`` bit ``b``: ``(1, shift, half width, inverse)``;
+    ``complementary``: ``(2, 0, 0, 0)``; ``white``/``black``: ``(3, value, 0, 0)``.
+    """
+    if name not in {n for n, _ in layout.entries}:
+        raise ValueError(f"frame_descriptors: unknown capture {name!r}; expected one of {[n for n, _ in layout.entries]}")
+    if name.startswith("ps"):
+        cos_d, sin_d = _shift_terms((int(name[2:]),), torch.float32)
+        return [v for c, s in zip(cos_d.tolist(), sin_d.tolist()) for v in (PHASE_SHIFT, c, -s, 0.0)]
+    if name in ("gray", "gray_inverse"):
+        inverse = 1.0 if name == "gray_inverse" else 0.0
+        return [v for b in range(layout.bits) for v in (GRAY, float(layout.bits - 1 - b),
+                                                          period * 2 ** (layout.bits - 1 - b), inverse)]
+    if name == "complementary":
+        return [COMPLEMENTARY, 0.0, 0.0, 0.0]
+    return [CONSTANT, 1.0 if name == "white" else 0.0, 0.0, 0.0]  # white, black
 
 
 def pattern_stack(x: Tensor, sigma: Tensor, layout: FrameLayout, period: float, offset: float = 0.0,
@@ -121,8 +162,7 @@ def pattern_stack(x: Tensor, sigma: Tensor, layout: FrameLayout, period: float, 
     out: dict[str, Tensor] = {}
     steps = tuple(n for n in layout.steps if f"ps{n}" in names)
     if steps:
-        contrast = torch.exp(-2 * math.pi**2 * (sigma / period) ** 2)
-        ps = phase_shift_stack(x, contrast, steps, period, offset)
+        ps = phase_shift_stack(x, blur_contrast(sigma, period), steps, period, offset)
         start = 0
         for n in steps:
             out[f"ps{n}"] = ps[:, start:start + n]

@@ -32,7 +32,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 __all__ = ["GridFrame", "native_available", "object_boxes", "sample_maps", "segment_hits_boxes", "set_native_rays",
-           "shadow", "trace"]
+           "shadow", "surface_native", "trace"]
 
 try:  # the optional compiled ray caster (setup.py); the torch functions below are the reference
     from . import _heightfield_kernel
@@ -230,6 +230,37 @@ def _trace_dense(dirs, t_top, t_plane, *, height, frame, origin, hmax, steps, re
         t_a, f_a = torch.where(above, t_m, t_a), torch.where(above, f_m, f_a)
         t_b, f_b = torch.where(above, t_b, t_m), torch.where(above, f_b, f_m)
     return t_a + (t_b - t_a) * (f_a / (f_a - f_b).clamp(min=1e-12))
+
+
+def surface_native(t: Tensor, origin: Tensor, dirs: Tensor, slopes: Tensor, ids: Tensor, frame: GridFrame, basis: Tensor,
+                   plane_origin: Tensor, foreground_height: float) -> tuple[Tensor, Tensor, Tensor, Tensor] | None:
+    """``(hit, points, normals, ids)`` of camera rays that met the height field at ``t``, or None where
+    the compiled kernel does not apply (the caller then runs the torch reference, ``TwinRenderer.geometry``).
+
+    Shapes: ``t (B, N)``; ``origin (B, 3)``, ``dirs (B, N, 3)`` plane coordinates; ``slopes (B, 2, G, G)``;
+    ``ids (B, G, G)`` float object ids; ``basis (B, 3, 3)`` plane axes as columns and ``plane_origin (B, 3)``
+    in the camera frame. Returns ``hit (B, N, 3)`` plane coordinates, ``points`` and unit ``normals``
+    ``(B, N, 3)`` in the camera frame, ``ids (B, N)`` long (0 below ``foreground_height``): bilinear
+    slopes and nearest ids as ``sample_maps`` (border padding), to float rounding.
+    """
+    if not _native_applies(slopes, t, origin, dirs, ids, basis, plane_origin):
+        return None
+    B, N = t.shape
+    G = slopes.shape[-1]
+    if slopes.shape[1:] != (2, G, G) or slopes.stride()[1:] != (G * G, G, 1) or ids.shape[1:] != (G, G) \
+            or ids.stride()[1:] != (G, 1):
+        raise ValueError(f"surface_native: slopes {tuple(slopes.shape)} / ids {tuple(ids.shape)} must be (B, 2, G, G) / "
+                         "(B, G, G) with contiguous rows")
+    keep = [x.contiguous() for x in (t, origin, dirs)]
+    frame_terms = [frame.scale.reshape(-1).contiguous(), frame.shift.contiguous()]
+    axes = [basis.contiguous(), plane_origin.contiguous()]
+    hit, points, normals = (torch.empty(B, N, 3) for _ in range(3))
+    ids_out = torch.empty(B, N, dtype=torch.int64)
+    _heightfield_kernel.surface(*(x.data_ptr() for x in keep), slopes.data_ptr(), slopes.stride(0), ids.data_ptr(),
+                                ids.stride(0), *(x.data_ptr() for x in frame_terms), *(x.data_ptr() for x in axes),
+                                hit.data_ptr(), points.data_ptr(), normals.data_ptr(), ids_out.data_ptr(), B, N, G,
+                                float(foreground_height), torch.get_num_threads())
+    return hit, points, normals, ids_out
 
 
 def shadow(height: Tensor, frame: GridFrame, points: Tensor, light: Tensor, hmax: Tensor,

@@ -26,21 +26,23 @@ from typing import Collection, NamedTuple, Sequence
 
 import torch
 from torch import Tensor
+from torch.utils.data import get_worker_info
 
 from src.structured_light.decode import phase_usable
 from src.structured_light.geometry import camera_rays, project
 
-from . import heightfield
+from . import heightfield, shading
 from .config import SimConfig
 from .draw import Draw
-from .fringes import FrameLayout, blur_sigma, pattern_stack
+from .fringes import FrameLayout, blur_contrast, blur_sigma, frame_descriptors, fringe_phasor, pattern_stack
 from .reflectance import lobe_terms
 from .rig import build_rig, projector_centre
 from .scenes import CHANNELS, ScenePlan, SceneMaps, build_maps, plan_scene
 from .seeding import sample_generator, sample_seed
-from .sensor import emission, exposure_terms, expose_into, finish, form_frames_native, gaussian_blur, native_available, split_black
+from .sensor import (emission, exposure_terms, expose_into, finish, form_frames_native, gaussian_blur, native_available,
+                     pattern_pixels, patterns_native, split_black)
 
-__all__ = ["Geometry", "Shading", "TwinRenderer"]
+__all__ = ["Geometry", "Shading", "TwinRenderer", "share_together"]
 
 _CH = {name: i for i, name in enumerate(CHANNELS)}
 _FG_HEIGHT = 0.05  # mm: hits lower than this are the plane, whatever texel is nearest
@@ -76,6 +78,46 @@ def _stack(tensors: list[Tensor]) -> Tensor:
 
 def _normalize(v: Tensor) -> Tensor:
     return v / torch.sqrt(v[..., 0] ** 2 + v[..., 1] ** 2 + v[..., 2] ** 2).clamp(min=1e-12)[..., None]
+
+
+def _frame_buffer(shape: tuple[int, ...], device: torch.device, dtype: torch.dtype = torch.float32) -> Tensor:
+    """The frame buffer of a render (``shape``, ``dtype``): in shared memory inside a DataLoader worker.
+
+    A worker's sample crosses to the main process through shared memory: a buffer
+    allocated there is sent as it is, where an ordinary one would be copied into a
+    fresh shared segment first (some 20 MB and 5000 page faults per 256x256 sample,
+    a quarter of the worker's time on a small VM).
+    """
+    if device.type != "cpu" or get_worker_info() is None:
+        return torch.empty(shape, device=device, dtype=dtype)
+    new_shared = getattr(torch.UntypedStorage, "_new_shared", None)
+    if new_shared is None:  # pragma: no cover - older torch
+        return torch.empty(shape, dtype=dtype).share_memory_()
+    return torch.empty(0, dtype=dtype).set_(new_shared(math.prod(shape) * dtype.itemsize), 0, shape)
+
+
+def share_together(tensors: dict[str, Tensor]) -> dict[str, Tensor]:
+    """The CPU tensors of ``tensors`` that are not in shared memory yet, copied into one shared block.
+
+    Each shared storage costs a DataLoader handover a file descriptor and a socket
+    round trip in both processes; a sample's truth maps and labels are a dozen
+    small storages, so one block instead saves a few ms per sample on a small CPU.
+    Other values come back unchanged (views into one storage each).
+    """
+    small = {k: v for k, v in tensors.items() if isinstance(v, Tensor) and v.device.type == "cpu"
+             and not v.is_shared() and v.numel() > 0}
+    if not small or getattr(torch.UntypedStorage, "_new_shared", None) is None:
+        return tensors
+    offsets, total = {}, 0
+    for key, value in small.items():
+        offsets[key] = total
+        total += -(-value.numel() * value.element_size() // 64) * 64  # 64-byte aligned starts
+    block = torch.UntypedStorage._new_shared(total)
+    out = dict(tensors)
+    for key, value in small.items():
+        view = torch.empty(0, dtype=value.dtype).set_(block, offsets[key] // value.element_size(), value.shape)
+        out[key] = view.copy_(value)
+    return out
 
 
 class FrameGroup(NamedTuple):
@@ -171,15 +213,20 @@ class TwinRenderer:
         boxes = heightfield.object_boxes(ids_grid[:, 0], frame, max(len(p.objects) for p in plans)) \
             if dev.type == "cpu" else None
         t = heightfield.trace(height, frame, cam_plane, dirs, hmax, sc.march_steps, sc.refine_steps, boxes)
-        hit = cam_plane[:, None, :] + t[..., None] * dirs
-        slopes = heightfield.sample_maps(stack[:, 1:3], frame, hit[..., :2])  # (B, 2, N)
-        nearest = heightfield.sample_maps(ids_grid, frame, hit[..., :2], mode="nearest")[:, 0]
-        ids = torch.where(hit[..., 2] > _FG_HEIGHT, nearest, torch.zeros_like(nearest))
-        n_plane = _normalize(torch.stack([-slopes[:, 0], -slopes[:, 1], torch.ones_like(slopes[:, 0])], -1))
+        surface = heightfield.surface_native(t, cam_plane, dirs, stack[:, 1:3], ids_grid[:, 0], frame, basis, origin,
+                                             _FG_HEIGHT)
+        if surface is not None:  # the compiled CPU pass, or the torch reference below
+            hit, points, normals, ids = surface
+        else:
+            hit = cam_plane[:, None, :] + t[..., None] * dirs
+            slopes = heightfield.sample_maps(stack[:, 1:3], frame, hit[..., :2])  # (B, 2, N)
+            nearest = heightfield.sample_maps(ids_grid, frame, hit[..., :2], mode="nearest")[:, 0]
+            ids = torch.where(hit[..., 2] > _FG_HEIGHT, nearest, torch.zeros_like(nearest)).round().long()
+            n_plane = _normalize(torch.stack([-slopes[:, 0], -slopes[:, 1], torch.ones_like(slopes[:, 0])], -1))
+            points = origin[:, None, :] + _mat_vec(basis, hit)
+            normals = _mat_vec(basis, n_plane)
         shadowed = heightfield.shadow(height, frame, hit, light_plane, hmax, sc.shadow_steps, boxes)
-        points = origin[:, None, :] + _mat_vec(basis, hit)
-        normals = _mat_vec(basis, n_plane)
-        geo = Geometry(points, normals, ids.round().long(), hit[..., :2], shadowed, stack, frame)
+        geo = Geometry(points, normals, ids, hit[..., :2], shadowed, stack, frame)
         mesh_rows = [b for b, p in enumerate(plans) if p.objects and p.objects[0].family == "mesh"]
         if mesh_rows:
             self.meshes.trace(self, plans, geo, mesh_rows)
@@ -187,7 +234,7 @@ class TwinRenderer:
 
     # ----------------------------------------------------------------------------- shading + frames
     def render(self, seed: int, scenes: Sequence[int], noise: bool = True, bracket_full: bool = False,
-               keys: Collection[str] | None = None) -> dict:
+               keys: Collection[str] | None = None, frames_dtype: torch.dtype = torch.float32) -> dict:
         """Batched sample dict (docs/CONTRACTS.md) of global scene indices ``scenes`` under ``seed``.
 
         ``bracket_full``: also return every sequence at every bracket exposure
@@ -195,13 +242,18 @@ class TwinRenderer:
         ``keys``: render only these captures (truth always comes along);
         a training loop that needs ``shiny/ps3`` and ``diffuse/ps3`` skips
         the other ~75 % of the frames. The keys rendered are the same bytes.
+        ``frames_dtype``: ``torch.float32`` (level / 255, the contract's default) or
+        ``torch.uint8`` (the grey level itself: the same information in a quarter of
+        the memory, which is what a DataLoader worker's sample costs to hand over).
         """
+        if frames_dtype not in (torch.float32, torch.uint8):
+            raise ValueError(f"frames_dtype: expected torch.float32 or torch.uint8, got {frames_dtype}")
         planned = [self.plan(seed, s) for s in scenes]
         plans = [p for p, _ in planned]
         maps = [build_maps(p, d, self.config, self.device, mesh_objects=p.objects[0].family == "mesh")
                 for p, d in planned]
         geo = self.geometry(plans, maps)
-        return self._capture(seed, scenes, plans, maps, geo, noise, bracket_full, keys)
+        return self._capture(seed, scenes, plans, maps, geo, noise, bracket_full, keys, frames_dtype)
 
     def _materials(self, plans, maps, geo: Geometry) -> dict[str, Tensor]:
         dev = self.device
@@ -226,6 +278,13 @@ class TwinRenderer:
         dev = self.device
         H, W = self.size
         B = len(plans)
+        ambient = torch.tensor([p.ambient for p in plans], device=dev)[:, None]
+        if shading.native_applies(geo.points, geo.normals, geo.plane_xy, geo.maps):  # one pass per pixel
+            bg = [torch.tensor([p.background[k] for p in plans]) for k in ("specular", "roughness")]
+            terms = shading.shade_native(geo.points, geo.normals, geo.plane_xy, geo.ids, geo.shadowed, geo.maps[:, 3:],
+                                         geo.frame.scale, geo.frame.shift, bg[0], bg[1], ambient,
+                                         self.centre.to(torch.float32), cfg.rig.working_distance_mm, self.rig)
+            return Shading(*(t.reshape(B, H, W) for t in terms))
         mat = self._materials(plans, maps, geo)
         light = self.centre.to(dev, torch.float32)
         to_light = light - geo.points
@@ -240,7 +299,6 @@ class TwinRenderer:
         lit = (~geo.shadowed) & (cos_l > 0) & (u >= -0.5) & (u <= pw - 0.5) & (v >= -0.5) & (v <= ph - 0.5)
         lit = lit & torch.isfinite(u)
         weight = cos_l * falloff * lit
-        ambient = torch.tensor([p.ambient for p in plans], device=dev)[:, None]
 
         def img(t: Tensor) -> Tensor:
             return t.reshape(B, H, W)
@@ -259,9 +317,19 @@ class TwinRenderer:
 
     @property
     def noise_stream(self) -> str:
-        """Which generator draws the sensor noise: the same ``(seed, i)`` gives the same bytes only
-        under the same stream (shard manifests record it)."""
-        return "compiled-xoshiro128+-box-muller-v1" if self._fused_images() else f"torch-{self.device.type}"
+        """Which code renders the bytes: the same ``(seed, i)`` gives the same bytes only under the
+        same stream (shard manifests and the training data cache record it).
+
+        It names the sensor noise generator and patterns (the compiled image stage or torch),
+        and whether the compiled ray caster and shading ran: each agrees with its torch
+        reference to float rounding, which moves a few bytes by one grey level.
+        """
+        if self.device.type != "cpu":
+            return f"torch-{self.device.type}"
+        images = "compiled-xoshiro128+-box-muller-v2" if self._fused_images() else "torch-cpu"
+        rays = "rays-compiled" if heightfield.native_available() else "rays-torch"
+        shade = "shading-compiled" if shading.native_available() else "shading-torch"
+        return f"{images}/{rays}/{shade}"
 
     def frame_groups(self, keys: Collection[str] | None = None, bracket_full: bool = False) -> list[FrameGroup]:
         """The capture groups to render, in buffer order (all of them when ``keys`` is None).
@@ -288,7 +356,7 @@ class TwinRenderer:
         return groups
 
     def form_images(self, shading: Shading, noise_seeds: Sequence[int] | None, bracket_full: bool = False,
-                    keys: Collection[str] | None = None) -> dict[str, Tensor]:
+                    keys: Collection[str] | None = None, frames_dtype: torch.dtype = torch.float32) -> dict[str, Tensor]:
         """The captures of both twins and the bracket, in [0, 1] (8-bit levels), as CONTRACTS keys.
 
         Args:
@@ -297,6 +365,7 @@ class TwinRenderer:
             bracket_full: every sequence at every bracket exposure (``bracket_full/<seq>``).
             keys: render only these keys (None: all); what is rendered is the
                 same bytes either way, since each group's noise has its own stream.
+            frames_dtype: float32 (level / 255) or uint8 (the level).
 
         Returns ``{key: (B, n, H, W)}`` (bracket keys ``(B, E, n, H, W)``), views
         into one frame buffer.
@@ -307,9 +376,22 @@ class TwinRenderer:
         groups = self.frame_groups(keys, bracket_full)
         sigma = blur_sigma(shading.projector_x, cam.defocus_px, cam.pixel_footprint)
         x = torch.nan_to_num(shading.projector_x, nan=0.0)
-        patterns = pattern_stack(x, sigma, self.layout, seq.period, seq.offset, {g.sequence for g in groups})
-        emitted = {name: emission(p, cam) for name, p in patterns.items()}
-        buffer = torch.empty(B, sum(g.frames for g in groups), H, W, device=dev)
+        fused = self._fused_images()
+        names = [name for name, _ in self.layout.entries if name in {g.sequence for g in groups}]
+        if fused:  # every pattern in one compiled pass from five per-pixel maps
+            pixels = pattern_pixels(x, sigma, fringe_phasor(x, blur_contrast(sigma, seq.period), seq.period, seq.offset),
+                                    seq.period)
+            stack = patterns_native(pixels, [v for n in names for v in frame_descriptors(self.layout, n, seq.period)],
+                                    seq.period, cam)
+            slices = self.layout.slices()
+            sizes = [slices[n].stop - slices[n].start for n in names]
+            emitted = dict(zip(names, stack.split(sizes, dim=1)))
+        else:
+            patterns = pattern_stack(x, sigma, self.layout, seq.period, seq.offset, set(names))
+            emitted = {name: emission(p, cam) for name, p in patterns.items()}
+        frame_count = sum(g.frames for g in groups)
+        bytes_out = frames_dtype == torch.uint8
+        buffer = _frame_buffer((B, frame_count, H, W), dev, torch.uint8 if bytes_out and fused else torch.float32)
         k = cam.sensitivity * cam.gain * cam.exposure
         terms = {"shiny": exposure_terms(*split_black(shading.shiny, shading.shiny_ambient, cam), k, cam),
                  "diffuse": exposure_terms(*split_black(shading.diffuse, shading.diffuse_ambient, cam), k, cam)}
@@ -322,7 +404,6 @@ class TwinRenderer:
         # has its own noise stream: a sample's bytes do not depend on the
         # batch or on which other keys are rendered.
         chunk = max(1, (1 << 18) // (H * W)) if dev.type == "cpu" else buffer.shape[1]
-        fused = self._fused_images()
         z_buf, sd_buf = (None, None) if fused else self._scratch((B, chunk, H, W))
         start = 0
         for group in groups:
@@ -348,6 +429,10 @@ class TwinRenderer:
                         z[b].normal_(generator=g)
                 finish(out, z, cam.gain, cam, sd_buf[:, :n])
             start += group.frames
+        if bytes_out and buffer.dtype != torch.uint8:  # the torch stage: k / 255 back to k, exactly
+            float_buffer, buffer = buffer, _frame_buffer(buffer.shape, dev, torch.uint8)
+            torch.mul(float_buffer, 255.0, out=float_buffer).round_()
+            buffer.copy_(float_buffer)
         return self._name_frames(buffer, groups, bracket_full)
 
     def _name_frames(self, buffer: Tensor, groups: list[FrameGroup], bracket_full: bool) -> dict[str, Tensor]:
@@ -369,13 +454,13 @@ class TwinRenderer:
         return out
 
     def _capture(self, seed, scenes, plans, maps, geo: Geometry, noise: bool, bracket_full: bool,
-                 keys: Collection[str] | None = None) -> dict:
+                 keys: Collection[str] | None = None, frames_dtype: torch.dtype = torch.float32) -> dict:
         seq = self.config.sequence
         B = len(plans)
         H, W = self.size
         shading = self.shade(plans, maps, geo)
         seeds = [sample_seed(seed, s) for s in scenes] if noise else None
-        out = self.form_images(shading, seeds, bracket_full, keys)
+        out = self.form_images(shading, seeds, bracket_full, keys, frames_dtype)
         mask = (geo.ids > 0).reshape(B, H, W)
         out["truth/phase"] = shading.projector_x * (2 * math.pi / seq.period)
         out["truth/depth"] = geo.points[..., 2].reshape(B, H, W)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import os
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -26,7 +27,8 @@ from torch import Tensor
 
 from .config import CameraConfig
 
-__all__ = ["emission", "exposure_terms", "expose_into", "finish", "form_frames_native", "gaussian_blur",
+__all__ = ["emission", "exposure_terms", "expose_into", "finish", "form_frames_native", "patterns_native",
+           "gaussian_blur", "PatternPixels", "pattern_pixels",
            "native_available", "set_native_sensor", "split_black"]
 
 FULL_SCALE = 255.0
@@ -53,8 +55,8 @@ def set_native_sensor(enabled: bool) -> bool:
     return previous
 
 
-def _frame_layout_ok(t: Tensor) -> bool:
-    return t.dtype == torch.float32 and t.device.type == "cpu" and t.stride(-1) == 1 and t.stride(-2) == t.shape[-1] \
+def _frame_layout_ok(t: Tensor, dtypes: tuple[torch.dtype, ...] = (torch.float32,)) -> bool:
+    return t.dtype in dtypes and t.device.type == "cpu" and t.stride(-1) == 1 and t.stride(-2) == t.shape[-1] \
         and (t.shape[1] <= 1 or t.stride(1) == t.shape[-1] * t.shape[-2])
 
 
@@ -63,8 +65,9 @@ def form_frames_native(out: Tensor, s: Tensor, a: Tensor, emitted: Tensor, seeds
     """``expose_into`` + ``finish`` in one pass (the compiled kernel), noise drawn per frame
     from ``seeds`` (one per item: the capture group's seed; None = noise-free).
 
-    Shapes: ``out`` and ``emitted`` ``(B, F, H, W)`` float32 CPU views with contiguous
-    frames (any item stride), ``s`` and ``a`` ``(B, 1, H, W)``.
+    Shapes: ``out`` and ``emitted`` ``(B, F, H, W)`` CPU views with contiguous frames (any
+    item stride), ``s`` and ``a`` ``(B, 1, H, W)``; all float32 except ``out``, which may be
+    uint8 (the grey level itself instead of level / 255).
     """
     if not native_available():
         raise RuntimeError("form_frames_native: the compiled sensor kernel is not available (see native_available())")
@@ -73,8 +76,9 @@ def form_frames_native(out: Tensor, s: Tensor, a: Tensor, emitted: Tensor, seeds
     if emitted.shape != out.shape or s.shape != (B, 1, H, W) or a.shape != (B, 1, H, W):
         raise ValueError(f"form_frames_native: out {tuple(out.shape)}, emitted {tuple(emitted.shape)}, "
                          f"s {tuple(s.shape)}, a {tuple(a.shape)} do not match")
-    if not all(_frame_layout_ok(t) for t in (out, emitted, s, a)):
-        raise ValueError("form_frames_native: needs float32 CPU tensors whose frames are contiguous")
+    if not (_frame_layout_ok(out, (torch.float32, torch.uint8)) and all(_frame_layout_ok(t) for t in (emitted, s, a))):
+        raise ValueError("form_frames_native: needs CPU tensors whose frames are contiguous, float32 (out: float32 "
+                         "or uint8)")
     if out.numel() == 0:
         return
     shot, read = gain * camera.shot_noise, gain * camera.read_noise
@@ -83,7 +87,53 @@ def form_frames_native(out: Tensor, s: Tensor, a: Tensor, emitted: Tensor, seeds
         out.data_ptr(), s.data_ptr(), a.data_ptr(), emitted.data_ptr(), B, F_, H * W, out.stride(0), emitted.stride(0),
         tuple(int(x) for x in seeds) if noise else (), int(noise),
         math.sqrt(shot) if shot > 0 else 0.0, read * read / shot if shot > 0 else 0.0, read, torch.get_num_threads(),
+        out.dtype == torch.uint8,
     )
+
+
+def patterns_native(pixels: "PatternPixels", descriptors: list[float], period: float, camera: CameraConfig) -> Tensor:
+    """``emission(fringes.pattern_stack(...))`` of the frames ``descriptors`` describes, ``(B, F, H, W)``.
+
+    ``pixels``: the batch's per-pixel pattern terms (:func:`pattern_pixels`); ``descriptors``:
+    ``fringes.frame_descriptors`` of the captures, 4 floats per frame. The values agree with
+    ``pattern_stack`` to float rounding (the kernel's erf is a polynomial, absolute error
+    < 1.5e-7), so images formed from them match the torch stage's bytes except where a value
+    lies within rounding of a quantisation step (tests).
+    """
+    if not native_available():
+        raise RuntimeError("patterns_native: the compiled sensor kernel is not available (see native_available())")
+    B, H, W = pixels.x.shape
+    if len(descriptors) % 4:
+        raise ValueError(f"patterns_native: descriptors hold 4 floats per frame, got {len(descriptors)}")
+    if any(m.shape != (B, H, W) or m.device.type != "cpu" or not m.is_contiguous() for m in pixels) \
+            or any(m.dtype != torch.float32 for m in pixels[:-1]) or pixels.gray_code.dtype != torch.int32:
+        raise ValueError(f"patterns_native: needs contiguous (B, H, W) CPU maps, float32 and an int32 Gray code; got "
+                         f"{[(tuple(m.shape), m.dtype) for m in pixels]}")
+    F_ = len(descriptors) // 4
+    out = torch.empty(B, F_, H, W)
+    if out.numel():
+        _sensor_kernel.patterns(out.data_ptr(), *(m.data_ptr() for m in pixels), B, F_, H * W,
+                                tuple(float(v) for v in descriptors), float(period), float(camera.gamma),
+                                torch.get_num_threads())
+    return out
+
+
+class PatternPixels(NamedTuple):
+    """Per-pixel terms from which the compiled stage computes every pattern, ``(B, H, W)`` each."""
+
+    x: Tensor  # projector column (finite)
+    inv_blur: Tensor  # 1 / (sqrt(2) max(sigma, 1e-6)), sigma the blur in projector pixels
+    c: Tensor  # fringes.fringe_phasor
+    s: Tensor
+    gray_code: Tensor  # int32 Gray code of the fringe order floor(x / period)
+
+
+def pattern_pixels(x: Tensor, sigma: Tensor, phasor: tuple[Tensor, Tensor], period: float) -> PatternPixels:
+    """The :class:`PatternPixels` of projector columns ``x`` (finite), blur ``sigma`` and the fringe phasor."""
+    order = torch.floor(x / period).to(torch.int32)
+    inv_blur = torch.reciprocal(sigma.clamp(min=1e-6).mul_(math.sqrt(2.0)))
+    return PatternPixels(x.contiguous(), inv_blur, phasor[0].contiguous(), phasor[1].contiguous(),
+                         (order ^ (order >> 1)).contiguous())
 
 
 def emission(patterns: Tensor, camera: CameraConfig) -> Tensor:
