@@ -106,3 +106,22 @@ def test_gradient_tracking_and_float64_take_the_torch_path():
                 dirs.double(), hmax.double(), steps=28, refine=5)
     assert t64.dtype == torch.float64 and torch.isfinite(t64).all()
     assert not math.isnan(float(t64.sum()))
+
+
+def test_object_boxes_and_ray_rotation_equal_the_torch_code(torch_rays):
+    from src.simulate.render import _mat_vec
+
+    ds = SyntheticFringeDataset("train", seed=2, size=(48, 64), n=6)
+    r = ds.renderer
+    for i in range(6):
+        plan, draws = r.plan(ds.seed, ds.index.scene("train", i))
+        ids = build_maps(plan, draws, r.config).ids[None]
+        frame = GridFrame(torch.tensor([plan.grid_origin]), torch.tensor([plan.texel]), r.grid_size)
+        count = len(plan.objects) + 1  # one id with no texel: a NaN box
+        native = object_boxes(ids, frame, count)
+        assert torch.equal(native.nan_to_num(-99.0), torch_rays(object_boxes, ids, frame, count).nan_to_num(-99.0))
+        assert native[0, -1].isnan().all() and not native[0, 0].isnan().any()
+    M, v = torch.randn(3, 3, 3), torch.randn(70, 3)
+    assert torch.equal(heightfield.rotate(M, v), _mat_vec(M, v[None].expand(3, -1, -1)))
+    assert torch.equal(heightfield.rotate(M, v[None].expand(3, -1, -1).contiguous() * 2), 2 * heightfield.rotate(M, v))
+    assert heightfield.rotate(M.double(), v.double()) is None  # float64: the torch code

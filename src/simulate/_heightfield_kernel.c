@@ -274,6 +274,63 @@ static PyObject *shadow(PyObject *self, PyObject *args) {
     Py_RETURN_NONE;
 }
 
+/* ----------------------------------------------------------------------------- small passes */
+
+static PyObject *rotate(PyObject *self, PyObject *args) {
+    /* out[b, n] = M[b] @ v[n] (or v[b, n] with a per-item stride), written out per component in the
+     * order of render._mat_vec: (v0 M[i][0] + v1 M[i][1]) + v2 M[i][2]. */
+    (void)self;
+    Py_ssize_t out, vectors, matrices, batch, count, vector_stride;
+    if (!PyArg_ParseTuple(args, "nnnnnn", &out, &vectors, &matrices, &batch, &count, &vector_stride)) return NULL;
+    if (batch < 0 || count < 0 || !out || !vectors || !matrices) {
+        PyErr_SetString(PyExc_ValueError, "_heightfield_kernel.rotate: bad sizes or null buffers");
+        return NULL;
+    }
+    float *o = as_pointer(out);
+    const float *v = as_pointer(vectors), *M = as_pointer(matrices);
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t b = 0; b < batch; ++b) {
+        const float *m = M + 9 * b, *vb = v + b * vector_stride;
+        float *ob = o + 3 * b * count;
+        for (Py_ssize_t n = 0; n < count; ++n)
+            for (int i = 0; i < 3; ++i)
+                ob[3 * n + i] = (vb[3 * n] * m[3 * i] + vb[3 * n + 1] * m[3 * i + 1]) + vb[3 * n + 2] * m[3 * i + 2];
+    }
+    Py_END_ALLOW_THREADS
+    Py_RETURN_NONE;
+}
+
+static PyObject *id_extents(PyObject *self, PyObject *args) {
+    /* Per item and object k = 1..count: the lowest and highest row and column holding id k in a
+     * (B, G, G) float id grid, as (B, count, 4) float rows r_lo r_hi c_lo c_hi (G, -G, G, -G: none). */
+    (void)self;
+    Py_ssize_t out, ids, batch, grid, count, stride;
+    if (!PyArg_ParseTuple(args, "nnnnnn", &out, &ids, &batch, &grid, &count, &stride)) return NULL;
+    if (batch < 0 || grid < 1 || count < 0 || !out || !ids) {
+        PyErr_SetString(PyExc_ValueError, "_heightfield_kernel.id_extents: bad sizes or null buffers");
+        return NULL;
+    }
+    float *o = as_pointer(out);
+    const float *id = as_pointer(ids);
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t b = 0; b < batch; ++b) {
+        float *ob = o + 4 * b * count;
+        for (Py_ssize_t k = 0; k < count; ++k)
+            ob[4 * k] = (float)grid, ob[4 * k + 1] = -(float)grid, ob[4 * k + 2] = (float)grid, ob[4 * k + 3] = -(float)grid;
+        const float *g = id + b * stride;
+        for (Py_ssize_t r = 0; r < grid; ++r)
+            for (Py_ssize_t c = 0; c < grid; ++c) {
+                float v = g[r * grid + c];
+                if (!(v >= 1.0f) || v > (float)count || v != (float)(int64_t)v) continue; /* plane, or not an id */
+                float *e = ob + 4 * ((int64_t)v - 1);
+                e[0] = (float)r < e[0] ? (float)r : e[0], e[1] = (float)r > e[1] ? (float)r : e[1];
+                e[2] = (float)c < e[2] ? (float)c : e[2], e[3] = (float)c > e[3] ? (float)c : e[3];
+            }
+    }
+    Py_END_ALLOW_THREADS
+    Py_RETURN_NONE;
+}
+
 /* ----------------------------------------------------------------------------- surface */
 
 typedef struct {
@@ -377,6 +434,8 @@ static PyObject *surface(PyObject *self, PyObject *args) {
 static PyMethodDef methods[] = {
     {"trace", trace, METH_VARARGS, "Camera-ray hits of height fields; see src/simulate/heightfield.py."},
     {"shadow", shadow, METH_VARARGS, "Projector shadows of height fields; see src/simulate/heightfield.py."},
+    {"rotate", rotate, METH_VARARGS, "Vectors rotated by per-item 3x3 matrices; see src/simulate/heightfield.py."},
+    {"id_extents", id_extents, METH_VARARGS, "Row and column extents of each object id; see src/simulate/heightfield.py."},
     {"surface", surface, METH_VARARGS, "Hit points, normals and object ids of height fields; see src/simulate/heightfield.py."},
     {NULL, NULL, 0, NULL},
 };

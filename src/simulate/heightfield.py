@@ -32,7 +32,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 __all__ = ["GridFrame", "native_available", "object_boxes", "sample_maps", "segment_hits_boxes", "set_native_rays",
-           "shadow", "surface_native", "trace"]
+           "rotate", "shadow", "surface_native", "trace"]
 
 try:  # the optional compiled ray caster (setup.py); the torch functions below are the reference
     from . import _heightfield_kernel
@@ -128,6 +128,14 @@ def object_boxes(ids: Tensor, frame: GridFrame, count: int) -> Tensor:
     One texel of margin; objects that cover no texel get NaN boxes (never hit).
     """
     B, G, _ = ids.shape
+    if _native_applies(ids) and count > 0 and ids.stride()[1:] == (G, 1):
+        extents = torch.empty(B, count, 4)  # rows lo hi, columns lo hi; G, -G, G, -G where absent
+        _heightfield_kernel.id_extents(extents.data_ptr(), ids.data_ptr(), B, G, count, ids.stride(0))
+        r_lo, r_hi, c_lo, c_hi = (extents[..., i] for i in range(4))
+        t, o = frame.texel[:, None], frame.origin[:, None, :]
+        box = torch.stack([o[..., 0] + (c_lo - 1) * t, o[..., 0] + (c_hi + 1) * t,
+                           o[..., 1] + (r_lo - 1) * t, o[..., 1] + (r_hi + 1) * t], -1)
+        return torch.where((r_hi >= 0)[..., None], box, torch.full_like(box, float("nan")))
     out = torch.full((B, max(count, 1), 4), float("nan"), device=ids.device)
     for k in range(1, count + 1):
         own = ids == k
@@ -230,6 +238,20 @@ def _trace_dense(dirs, t_top, t_plane, *, height, frame, origin, hmax, steps, re
         t_a, f_a = torch.where(above, t_m, t_a), torch.where(above, f_m, f_a)
         t_b, f_b = torch.where(above, t_b, t_m), torch.where(above, f_b, f_m)
     return t_a + (t_b - t_a) * (f_a / (f_a - f_b).clamp(min=1e-12))
+
+
+def rotate(matrices: Tensor, vectors: Tensor) -> Tensor | None:
+    """``matrices (B, 3, 3) @ vectors`` per item, ``vectors (B, N, 3)`` or ``(N, 3)`` shared by every item,
+    in the compiled kernel (``render._mat_vec``'s sum order), or None where it does not apply."""
+    if not _native_applies(matrices, vectors) or vectors.shape[-1] != 3:
+        return None
+    B, N = matrices.shape[0], vectors.shape[-2]
+    if vectors.ndim == 3 and vectors.shape[0] != B:
+        return None
+    m, v = matrices.contiguous(), vectors.contiguous()
+    out = torch.empty(B, N, 3)
+    _heightfield_kernel.rotate(out.data_ptr(), v.data_ptr(), m.data_ptr(), B, N, 3 * N if v.ndim == 3 else 0)
+    return out
 
 
 def surface_native(t: Tensor, origin: Tensor, dirs: Tensor, slopes: Tensor, ids: Tensor, frame: GridFrame, basis: Tensor,

@@ -207,7 +207,9 @@ class TwinRenderer:
             torch.tensor([p.texel for p in plans], device=dev, dtype=torch.float32), self.grid_size)
         hmax = torch.tensor([m.hmax + 0.5 for m in maps], device=dev, dtype=torch.float32)
         ids_grid = _stack([m.ids for m in maps])[:, None]
-        dirs = _mat_vec(basis_t, self.rays[None].expand(B, -1, -1))  # (B, N, 3) plane coordinates
+        dirs = heightfield.rotate(basis_t, self.rays)  # (B, N, 3) plane coordinates
+        if dirs is None:
+            dirs = _mat_vec(basis_t, self.rays[None].expand(B, -1, -1))
         height = stack[:, :1]
         # On the CPU only the rays that can meet an object are marched (see heightfield).
         boxes = heightfield.object_boxes(ids_grid[:, 0], frame, max(len(p.objects) for p in plans)) \
