@@ -5,7 +5,7 @@
  *     I     = a[p] + s[p] * E[f, p]
  *     noisy = I + sqrt(shot) * sqrt(max(I + read^2 / shot, 0)) * z      (shot > 0)
  *           = I + read * z                                               (shot = 0)
- *     out   = clamp(rint(noisy), 0, 255) / 255
+ *     out   = clamp(rint(noisy), 0, 255) / 255      (float32 output; uint8 output: the level itself)
  *
  * in one pass per frame, with z ~ N(0, 1) drawn here: eight interleaved
  * xoshiro128+ streams per frame, seeded by splitmix64 from the frame's own seed
@@ -17,6 +17,13 @@
  * log, sin and cos are short polynomials on reduced ranges (relative error < 1e-7,
  * far below the noise they shape); only +, -, *, / and sqrt are used, without FMA
  * contraction, so the baseline and the AVX2 builds give identical bytes.
+ *
+ * patterns() computes the projected patterns E themselves (fringes.pattern_stack):
+ * each distinct pattern of a render once, from five per-pixel maps (projector
+ * column, blur, fringe phasor, Gray code of the order) and one descriptor per frame;
+ * the Gray-code stripe edges are blurred with a polynomial erf (A&S 7.1.26,
+ * absolute error < 1.5e-7) and the same polynomial exp, so the patterns match
+ * torch's to float rounding.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -30,7 +37,10 @@
 #define LANES 8
 #define BLOCK 512 /* pixels per noise block, a multiple of 2 * LANES */
 
-typedef struct {
+typedef struct Job Job;
+
+struct Job {
+    void (*per_frame)(const Job *j, int64_t item, int64_t frame); /* form_frame or pattern_frame */
     float *out;    /* frames as v / 255 (float32), or */
     uint8_t *out8; /* frames as bytes (the other is NULL) */
     const float *s, *a, *emitted;
@@ -45,7 +55,7 @@ typedef struct {
     const int32_t *gray_code;                 /* (B, P) */
     const float *descriptors;              /* (F, 4): kind, then its parameters (see pattern_block) */
     float period, gamma;
-} Job;
+};
 
 enum { PATTERN_PHASE_SHIFT = 0, PATTERN_GRAY = 1, PATTERN_COMPLEMENTARY = 2, PATTERN_CONSTANT = 3 };
 
@@ -240,9 +250,9 @@ CLONES static void form_frame(const Job *j, int64_t item, int64_t frame) {
     }
 }
 
-static void form_range(const void *job, int64_t start, int64_t stop) {
-    const Job *j = (const Job *)job; /* flat (item, frame) range */
-    for (int64_t g = start; g < stop; ++g) form_frame(j, g / j->frames, g % j->frames);
+static void frame_range(const void *job, int64_t start, int64_t stop) {
+    const Job *j = (const Job *)job; /* flat (item, frame) range, each frame by the job's per_frame */
+    for (int64_t g = start; g < stop; ++g) j->per_frame(j, g / j->frames, g % j->frames);
 }
 
 static int parse_seeds(PyObject *seeds, Job *j, int64_t batch, uint64_t **values);
@@ -271,7 +281,8 @@ static PyObject *form_frames(PyObject *self, PyObject *args) {
     j.out_item_stride = out_stride, j.emitted_item_stride = emitted_stride;
 
     Py_BEGIN_ALLOW_THREADS
-    parallel_for(form_range, &j, (int64_t)batch * frames, threads, 1);
+    j.per_frame = form_frame;
+    parallel_for(frame_range, &j, (int64_t)batch * frames, threads, 1);
     Py_END_ALLOW_THREADS
     PyMem_Free(seed_values);
     Py_RETURN_NONE;
@@ -295,11 +306,6 @@ static int parse_seeds(PyObject *seeds, Job *j, int64_t batch, uint64_t **values
     }
     j->seeds = *values;
     return 1;
-}
-
-static void pattern_range(const void *job, int64_t start, int64_t stop) {
-    const Job *j = (const Job *)job; /* flat (item, frame) range */
-    for (int64_t g = start; g < stop; ++g) pattern_frame(j, g / j->frames, g % j->frames);
 }
 
 static PyObject *patterns(PyObject *self, PyObject *args) {
@@ -332,7 +338,8 @@ static PyObject *patterns(PyObject *self, PyObject *args) {
     j.x = as_pointer(x), j.inv_blur = as_pointer(inv_blur), j.c = as_pointer(c), j.s_phasor = as_pointer(s_phasor);
     j.gray_code = as_pointer(gray_code), j.descriptors = desc, j.batch = batch, j.frames = frames, j.pixels = pixels;
     Py_BEGIN_ALLOW_THREADS
-    parallel_for(pattern_range, &j, (int64_t)batch * frames, threads, 1);
+    j.per_frame = pattern_frame;
+    parallel_for(frame_range, &j, (int64_t)batch * frames, threads, 1);
     Py_END_ALLOW_THREADS
     PyMem_Free(desc);
     Py_RETURN_NONE;
