@@ -17,7 +17,10 @@ is faster than compacting.
 On the CPU (float32) both run in a compiled kernel (``_heightfield_kernel.c``,
 optional, built at install): the same samples, brackets and culling, one ray at
 a time, stopping at the first hit; the torch code below is the reference and
-the GPU path (``native_available``, ``set_native_rays``).
+the GPU path (``native_available``, ``set_native_rays``). The same switch
+covers the kernel's small passes: ``rotate`` (rays into plane coordinates),
+``object_boxes`` and ``surface_native`` (hit points, normals and object ids of
+``TwinRenderer.geometry``).
 
 Shapes: maps ``(B, C, G, G)``; rays ``(B, N, 3)``; per-scene values ``(B,)``;
 object boxes ``(B, M, 4)`` as ``x_lo, x_hi, y_lo, y_hi`` (NaN rows unused).

@@ -15,6 +15,11 @@ metal) and diffuse (matte-coated objects, same background).
 ``TwinRenderer.render(scenes)`` returns the batched sample dict of
 docs/CONTRACTS.md (``shiny/<seq>``, ``diffuse/<seq>``, ``bracket/*``,
 ``truth/*``, ``npr``, ``family``, ``index``).
+
+On the CPU the per-pixel work runs in compiled kernels where they are built
+(docs/simulate.md, "Compiled CPU stages"): ray casting and the hit surface
+(``heightfield``), shading (``shading``), the patterns and image formation
+(``sensor``). The torch code here is their reference and the GPU path.
 """
 
 from __future__ import annotations
