@@ -28,11 +28,11 @@ object boxes ``(B, M, 4)`` as ``x_lo, x_hi, y_lo, y_hi`` (NaN rows unused).
 
 from __future__ import annotations
 
-import os
-
 import torch
 import torch.nn.functional as F
 from torch import Tensor
+
+from src.structured_light.native import NativeSwitch
 
 __all__ = ["GridFrame", "native_available", "object_boxes", "sample_maps", "segment_hits_boxes", "set_native_rays",
            "rotate", "shadow", "surface_native", "trace"]
@@ -41,21 +41,19 @@ try:  # the optional compiled ray caster (setup.py); the torch functions below a
     from . import _heightfield_kernel
 except ImportError:  # pragma: no cover - built by `pip install -e .` where a C compiler exists
     _heightfield_kernel = None
-_native_enabled = os.environ.get("SHINYSCAN_NATIVE_RAYS", "1") != "0"
+_switch = NativeSwitch(_heightfield_kernel, "SHINYSCAN_NATIVE_RAYS")
 
 
 def native_available() -> bool:
     """Whether CPU float32 ray casting runs in the compiled kernel (``_heightfield_kernel.c``):
     each ray marches only until its first hit. Off with ``set_native_rays(False)`` or
     ``SHINYSCAN_NATIVE_RAYS=0``."""
-    return _heightfield_kernel is not None and _native_enabled
+    return _switch.available()
 
 
 def set_native_rays(enabled: bool) -> bool:
     """Switch the compiled ray caster on or off; returns the previous setting."""
-    global _native_enabled
-    previous, _native_enabled = _native_enabled, bool(enabled)
-    return previous
+    return _switch.set(enabled)
 
 
 def _native_applies(height: Tensor, *tensors: Tensor | None) -> bool:

@@ -18,12 +18,13 @@ passes over memory.
 from __future__ import annotations
 
 import math
-import os
 from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor
+
+from src.structured_light.native import NativeSwitch
 
 from .config import CameraConfig
 
@@ -37,7 +38,7 @@ try:  # the optional compiled image-formation stage (setup.py); the torch functi
     from . import _sensor_kernel
 except ImportError:  # pragma: no cover - built by `pip install -e .` where a C compiler exists
     _sensor_kernel = None
-_native_enabled = os.environ.get("SHINYSCAN_NATIVE_SENSOR", "1") != "0"
+_switch = NativeSwitch(_sensor_kernel, "SHINYSCAN_NATIVE_SENSOR")
 
 
 def native_available() -> bool:
@@ -45,14 +46,12 @@ def native_available() -> bool:
     built at install time and not switched off (``set_native_sensor(False)`` or
     ``SHINYSCAN_NATIVE_SENSOR=0``). Its noise comes from its own generator, so a sample's
     bytes differ between the two stages (each is deterministic)."""
-    return _sensor_kernel is not None and _native_enabled
+    return _switch.available()
 
 
 def set_native_sensor(enabled: bool) -> bool:
     """Switch the compiled image-formation stage on or off; returns the previous setting."""
-    global _native_enabled
-    previous, _native_enabled = _native_enabled, bool(enabled)
-    return previous
+    return _switch.set(enabled)
 
 
 def _frame_layout_ok(t: Tensor, dtypes: tuple[torch.dtype, ...] = (torch.float32,)) -> bool:

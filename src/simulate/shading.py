@@ -10,12 +10,11 @@ or ``SHINYSCAN_NATIVE_SHADING=0``.
 
 from __future__ import annotations
 
-import os
-
 import torch
 from torch import Tensor
 
 from src.structured_light.geometry import Rig
+from src.structured_light.native import NativeSwitch
 
 __all__ = ["native_available", "native_applies", "set_native_shading", "shade_native"]
 
@@ -23,19 +22,17 @@ try:  # optional (setup.py); built by `pip install -e .` where a C compiler exis
     from . import _shading_kernel
 except ImportError:  # pragma: no cover
     _shading_kernel = None
-_native_enabled = os.environ.get("SHINYSCAN_NATIVE_SHADING", "1") != "0"
+_switch = NativeSwitch(_shading_kernel, "SHINYSCAN_NATIVE_SHADING")
 
 
 def native_available() -> bool:
     """Whether CPU renders shade in the compiled kernel: built and not switched off."""
-    return _shading_kernel is not None and _native_enabled
+    return _switch.available()
 
 
 def set_native_shading(enabled: bool) -> bool:
     """Switch the compiled shading stage on or off; returns the previous setting."""
-    global _native_enabled
-    previous, _native_enabled = _native_enabled, bool(enabled)
-    return previous
+    return _switch.set(enabled)
 
 
 def native_applies(*tensors: Tensor) -> bool:

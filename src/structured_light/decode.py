@@ -18,13 +18,13 @@ from __future__ import annotations
 
 import functools
 import math
-import os
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import torch
 from torch import Tensor
 
+from .native import NativeSwitch
 from .patterns import check_gray_capacity
 
 try:  # the optional compiled decoder (setup.py); the torch path below is the reference
@@ -818,7 +818,7 @@ def _decode_maps(inputs: dict, options: dict, period: float, saturation_aware: b
 
 
 # ----------------------------------------------------------------------------- compiled CPU path
-_native_enabled = os.environ.get("SHINYSCAN_NATIVE_DECODE", "1") != "0"
+_switch = NativeSwitch(_decode_kernel, "SHINYSCAN_NATIVE_DECODE")
 _NATIVE_MODES = {"background": 0, "inverse": 1, "white_black": 2}
 
 
@@ -826,14 +826,12 @@ def native_available() -> bool:
     """Whether ``decode_sequence`` uses the compiled CPU decoder for 8-bit scans: built at
     install time (``setup.py``; optional) and not switched off (``set_native_decode(False)``
     or the environment variable ``SHINYSCAN_NATIVE_DECODE=0``)."""
-    return _decode_kernel is not None and _native_enabled
+    return _switch.available()
 
 
 def set_native_decode(enabled: bool) -> bool:
     """Switch the compiled CPU decoder on or off (for comparisons); returns the previous setting."""
-    global _native_enabled
-    previous, _native_enabled = _native_enabled, bool(enabled)
-    return previous
+    return _switch.set(enabled)
 
 
 def _native_applies(inputs: dict, options: dict) -> bool:
