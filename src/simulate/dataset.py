@@ -25,8 +25,9 @@ import torch
 from torch.utils.data import Dataset, get_worker_info
 
 from .config import SimConfig
-from .render import TwinRenderer, share_together
+from .render import TwinRenderer
 from .seeding import SceneIndex, SplitError
+from .shared import share_together
 
 __all__ = ["SyntheticFringeDataset"]
 

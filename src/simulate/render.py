@@ -31,7 +31,6 @@ from typing import Collection, NamedTuple, Sequence
 
 import torch
 from torch import Tensor
-from torch.utils.data import get_worker_info
 
 from src.structured_light.decode import phase_usable
 from src.structured_light.geometry import camera_rays, project
@@ -44,10 +43,11 @@ from .reflectance import lobe_terms
 from .rig import build_rig, projector_centre
 from .scenes import CHANNELS, ScenePlan, SceneMaps, build_maps, plan_scene
 from .seeding import sample_generator, sample_seed
+from .shared import frame_buffer
 from .sensor import (emission, exposure_terms, expose_into, finish, form_frames_native, gaussian_blur, native_available,
                      pattern_pixels, patterns_native, split_black)
 
-__all__ = ["Geometry", "Shading", "TwinRenderer", "share_together"]
+__all__ = ["Geometry", "Shading", "TwinRenderer"]
 
 _CH = {name: i for i, name in enumerate(CHANNELS)}
 _FG_HEIGHT = 0.05  # mm: hits lower than this are the plane, whatever texel is nearest
@@ -83,46 +83,6 @@ def _stack(tensors: list[Tensor]) -> Tensor:
 
 def _normalize(v: Tensor) -> Tensor:
     return v / torch.sqrt(v[..., 0] ** 2 + v[..., 1] ** 2 + v[..., 2] ** 2).clamp(min=1e-12)[..., None]
-
-
-def _frame_buffer(shape: tuple[int, ...], device: torch.device, dtype: torch.dtype = torch.float32) -> Tensor:
-    """The frame buffer of a render (``shape``, ``dtype``): in shared memory inside a DataLoader worker.
-
-    A worker's sample crosses to the main process through shared memory: a buffer
-    allocated there is sent as it is, where an ordinary one would be copied into a
-    fresh shared segment first (some 20 MB and 5000 page faults per 256x256 sample,
-    a quarter of the worker's time on a small VM).
-    """
-    if device.type != "cpu" or get_worker_info() is None:
-        return torch.empty(shape, device=device, dtype=dtype)
-    new_shared = getattr(torch.UntypedStorage, "_new_shared", None)
-    if new_shared is None:  # pragma: no cover - older torch
-        return torch.empty(shape, dtype=dtype).share_memory_()
-    return torch.empty(0, dtype=dtype).set_(new_shared(math.prod(shape) * dtype.itemsize), 0, shape)
-
-
-def share_together(tensors: dict[str, Tensor]) -> dict[str, Tensor]:
-    """The CPU tensors of ``tensors`` that are not in shared memory yet, copied into one shared block.
-
-    Each shared storage costs a DataLoader handover a file descriptor and a socket
-    round trip in both processes; a sample's truth maps and labels are a dozen
-    small storages, so one block instead saves a few ms per sample on a small CPU.
-    Other values come back unchanged (views into one storage each).
-    """
-    small = {k: v for k, v in tensors.items() if isinstance(v, Tensor) and v.device.type == "cpu"
-             and not v.is_shared() and v.numel() > 0}
-    if not small or getattr(torch.UntypedStorage, "_new_shared", None) is None:
-        return tensors
-    offsets, total = {}, 0
-    for key, value in small.items():
-        offsets[key] = total
-        total += -(-value.numel() * value.element_size() // 64) * 64  # 64-byte aligned starts
-    block = torch.UntypedStorage._new_shared(total)
-    out = dict(tensors)
-    for key, value in small.items():
-        view = torch.empty(0, dtype=value.dtype).set_(block, offsets[key] // value.element_size(), value.shape)
-        out[key] = view.copy_(value)
-    return out
 
 
 class FrameGroup(NamedTuple):
@@ -398,7 +358,7 @@ class TwinRenderer:
             emitted = {name: emission(p, cam) for name, p in patterns.items()}
         frame_count = sum(g.frames for g in groups)
         bytes_out = frames_dtype == torch.uint8
-        buffer = _frame_buffer((B, frame_count, H, W), dev, torch.uint8 if bytes_out and fused else torch.float32)
+        buffer = frame_buffer((B, frame_count, H, W), dev, torch.uint8 if bytes_out and fused else torch.float32)
         k = cam.sensitivity * cam.gain * cam.exposure
         terms = {"shiny": exposure_terms(*split_black(shading.shiny, shading.shiny_ambient, cam), k, cam),
                  "diffuse": exposure_terms(*split_black(shading.diffuse, shading.diffuse_ambient, cam), k, cam)}
@@ -437,7 +397,7 @@ class TwinRenderer:
                 finish(out, z, cam.gain, cam, sd_buf[:, :n])
             start += group.frames
         if bytes_out and buffer.dtype != torch.uint8:  # the torch stage: k / 255 back to k, exactly
-            float_buffer, buffer = buffer, _frame_buffer(buffer.shape, dev, torch.uint8)
+            float_buffer, buffer = buffer, frame_buffer(buffer.shape, dev, torch.uint8)
             torch.mul(float_buffer, 255.0, out=float_buffer).round_()
             buffer.copy_(float_buffer)
         return self._name_frames(buffer, groups, bracket_full)
