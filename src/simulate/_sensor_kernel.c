@@ -53,7 +53,7 @@ struct Job {
      * phasor (c, s) and the Gray code of the fringe order; per frame a descriptor */
     const float *x, *inv_blur, *c, *s_phasor; /* (B, P) each */
     const int32_t *gray_code;                 /* (B, P) */
-    const float *descriptors;              /* (F, 4): kind, then its parameters (see pattern_block) */
+    const float *descriptors;              /* (F, 4): kind, then its parameters (see pattern_frame) */
     float period, gamma;
 };
 
@@ -125,11 +125,10 @@ static inline __attribute__((always_inline)) float edge_distance(float x, float 
 
 CLONES static void pattern_frame(const Job *j, int64_t item, int64_t frame) {
     /* fringes.pattern_stack for one frame, then sensor.emission (gamma), into out[item, frame]. */
-    const int64_t first = 0, n = j->pixels;
-    float *e = j->out + item * j->out_item_stride + frame * j->pixels;
+    const int64_t n = j->pixels, at = item * n;
+    float *e = j->out + item * j->out_item_stride + frame * n;
     const float *d = j->descriptors + 4 * frame;
     const int kind = (int)d[0];
-    const int64_t at = item * j->pixels + first;
     const float *x = j->x + at, *inv_blur = j->inv_blur + at;
     if (kind == PATTERN_PHASE_SHIFT) { /* 0.5 + c cos(delta) - s sin(delta): p = (cos delta, -sin delta) */
         const float *c = j->c + at, *s = j->s_phasor + at, cd = d[1], msd = d[2];

@@ -125,7 +125,7 @@ def _shift_terms(steps: tuple[int, ...], dtype: torch.dtype) -> tuple[Tensor, Te
     return torch.cos(delta).to(dtype), torch.sin(delta).to(dtype)
 
 
-# Frame descriptors of the compiled pattern stage (sensor.form_pattern_frames_native), 4 floats a frame.
+# Frame descriptors of the compiled pattern stage (sensor.patterns_native), 4 floats a frame.
 PHASE_SHIFT, GRAY, COMPLEMENTARY, CONSTANT = 0.0, 1.0, 2.0, 3.0
 
 
