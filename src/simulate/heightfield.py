@@ -56,13 +56,6 @@ def set_native_rays(enabled: bool) -> bool:
     return _switch.set(enabled)
 
 
-def _native_applies(height: Tensor, *tensors: Tensor | None) -> bool:
-    return native_available() and all(
-        t is None or (t.device.type == "cpu" and t.dtype == torch.float32 and t.numel() > 0
-                      and not (t.requires_grad and torch.is_grad_enabled()))
-        for t in (height, *tensors))
-
-
 def _native_common(height: Tensor, frame: "GridFrame", hmax: Tensor, boxes: Tensor | None) -> tuple[list, list]:
     """Per-scene arguments of both kernel calls, and the tensors that must outlive the call."""
     G = height.shape[-1]
@@ -129,7 +122,7 @@ def object_boxes(ids: Tensor, frame: GridFrame, count: int) -> Tensor:
     One texel of margin; objects that cover no texel get NaN boxes (never hit).
     """
     B, G, _ = ids.shape
-    if _native_applies(ids) and count > 0 and ids.stride()[1:] == (G, 1):
+    if _switch.takes(ids) and count > 0 and ids.stride()[1:] == (G, 1):
         extents = torch.empty(B, count, 4)  # rows lo hi, columns lo hi; G, -G, G, -G where absent
         _heightfield_kernel.id_extents(extents.data_ptr(), ids.data_ptr(), B, G, count, ids.stride(0))
         r_lo, r_hi, c_lo, c_hi = (extents[..., i] for i in range(4))
@@ -194,7 +187,7 @@ def trace(height: Tensor, frame: GridFrame, origin: Tensor, dirs: Tensor, hmax: 
         steps: uniform samples across the slab; refine: regula-falsi iterations.
         boxes: (B, M, 4) object boxes to cull against (None: march every ray).
     """
-    if _native_applies(height, origin, dirs, hmax, boxes):
+    if _switch.takes(height, origin, dirs, hmax, boxes):
         head, keep = _native_common(height, frame, hmax, boxes)
         origin_c, dirs_c = origin.contiguous(), dirs.contiguous()
         t = torch.empty(dirs.shape[:2], dtype=torch.float32)
@@ -244,7 +237,7 @@ def _trace_dense(dirs, t_top, t_plane, *, height, frame, origin, hmax, steps, re
 def rotate(matrices: Tensor, vectors: Tensor) -> Tensor | None:
     """``matrices (B, 3, 3) @ vectors`` per item, ``vectors (B, N, 3)`` or ``(N, 3)`` shared by every item,
     in the compiled kernel (``render._mat_vec``'s sum order), or None where it does not apply."""
-    if not _native_applies(matrices, vectors) or vectors.shape[-1] != 3:
+    if not _switch.takes(matrices, vectors) or vectors.shape[-1] != 3:
         return None
     B, N = matrices.shape[0], vectors.shape[-2]
     if vectors.ndim == 3 and vectors.shape[0] != B:
@@ -266,7 +259,7 @@ def surface_native(t: Tensor, origin: Tensor, dirs: Tensor, slopes: Tensor, ids:
     ``(B, N, 3)`` in the camera frame, ``ids (B, N)`` long (0 below ``foreground_height``): bilinear
     slopes and nearest ids as ``sample_maps`` (border padding), to float rounding.
     """
-    if not _native_applies(slopes, t, origin, dirs, ids, basis, plane_origin):
+    if not _switch.takes(slopes, t, origin, dirs, ids, basis, plane_origin):
         return None
     B, N = t.shape
     G = slopes.shape[-1]
@@ -294,7 +287,7 @@ def shadow(height: Tensor, frame: GridFrame, points: Tensor, light: Tensor, hmax
     facing the light does not shadow itself through interpolation error.
     ``boxes`` as in :func:`trace`.
     """
-    if _native_applies(height, points, light, hmax, boxes, frame.texel):
+    if _switch.takes(height, points, light, hmax, boxes, frame.texel):
         head, keep = _native_common(height, frame, hmax, boxes)
         points_c, light_c, texel = points.contiguous(), light.contiguous(), frame.texel.contiguous()
         out = torch.empty(points.shape[:2], dtype=torch.bool)

@@ -37,9 +37,7 @@ def set_native_shading(enabled: bool) -> bool:
 
 def native_applies(*tensors: Tensor) -> bool:
     """The kernel takes float32 CPU tensors that need no gradient, with at least one pixel."""
-    return native_available() and all(
-        t.device.type == "cpu" and (not t.is_floating_point() or t.dtype == torch.float32) and t.numel() > 0
-        and not (t.requires_grad and torch.is_grad_enabled()) for t in tensors)
+    return _switch.takes(*tensors)
 
 
 def shade_native(points: Tensor, normals: Tensor, plane_xy: Tensor, ids: Tensor, shadowed: Tensor, materials: Tensor,

@@ -10,6 +10,8 @@ from __future__ import annotations
 import os
 from types import ModuleType
 
+import torch
+
 __all__ = ["NativeSwitch"]
 
 
@@ -33,3 +35,11 @@ class NativeSwitch:
         """Switch the kernel on or off; returns the previous setting."""
         previous, self.enabled = self.enabled, bool(enabled)
         return previous
+
+    def takes(self, *tensors: torch.Tensor | None) -> bool:
+        """Available, and every tensor (None: absent, skipped) float32 on the CPU, non-empty (an
+        empty tensor has no buffer address to pass) and needing no gradient."""
+        return self.available() and all(
+            t is None or (t.device.type == "cpu" and t.dtype == torch.float32 and t.numel() > 0
+                          and not (t.requires_grad and torch.is_grad_enabled()))
+            for t in tensors)
