@@ -30,7 +30,7 @@ setup(
             [source],
             extra_compile_args=compile_args,
             extra_link_args=[] if sys.platform == "win32" else ["-pthread"],
-            depends=["src/structured_light/_parallel.h"],  # shared by every kernel
+            depends=["src/structured_light/_parallel.h", "src/simulate/_border_sampling.h"],  # shared headers
             optional=True,
         )
         for name, source in KERNELS.items()

@@ -18,6 +18,7 @@
 #include <string.h>
 
 #include "../structured_light/_parallel.h"
+#include "_border_sampling.h"
 
 #define TILE 8
 
@@ -42,12 +43,6 @@ typedef struct {
     int tiles;
 } Job;
 
-
-static inline int floor_int(float x) {
-    /* floor for |x| < 2^31 without a libm call (the baseline x86-64 build has no roundss). */
-    int i = (int)x;
-    return i - ((float)i > x);
-}
 
 static inline float linspace_at(int i, int count, float step) {
     /* torch.linspace(0, 1, count)[i] on the CPU: start + i step for the first half, end - (count - 1 - i) step after. */
@@ -346,13 +341,6 @@ typedef struct {
     int64_t batch, rays;
 } SurfaceJob;
 
-static inline float border_index(float g, int size) {
-    /* grid_sample's unnormalised coordinate (align_corners=True), clipped to the border. */
-    float i = ((g + 1.0f) / 2.0f) * (float)(size - 1);
-    const float top = (float)(size - 1);
-    return i < 0.0f ? 0.0f : (i > top ? top : i); /* NaN stays NaN */
-}
-
 static void surface_point(const SurfaceJob *j, int64_t b, int64_t n) {
     const int64_t at = b * j->rays + n;
     const float *o = j->origin + 3 * b, *d = j->dirs + 3 * at, t = j->t[at];
@@ -363,20 +351,8 @@ static void surface_point(const SurfaceJob *j, int64_t b, int64_t n) {
     const float iy = border_index(hit[1] * j->scale[b] + j->shift[2 * b + 1], g);
     float sx = 0.0f, sy = 0.0f, id = 0.0f;
     if (ix == ix && iy == iy) {
-        /* bilinear slopes (heightfield.sample_maps, border padding) */
-        int x0 = floor_int(ix), y0 = floor_int(iy), x1 = x0 + 1, y1 = y0 + 1;
-        float fx0 = (float)x0, fy0 = (float)y0;
-        float wx1 = ix - fx0, wx0 = (fx0 + 1.0f) - ix, wy1 = iy - fy0, wy0 = (fy0 + 1.0f) - iy;
-        int inx1 = x1 <= g - 1, iny1 = y1 <= g - 1;
-        const float *m = j->slopes + b * j->slopes_stride;
-        float v[2];
-        for (int c = 0; c < 2; ++c, m += (int64_t)g * g) {
-            float acc = m[(int64_t)y0 * g + x0] * (wx0 * wy0);
-            if (inx1) acc += m[(int64_t)y0 * g + x1] * (wx1 * wy0);
-            if (iny1) acc += m[(int64_t)y1 * g + x0] * (wx0 * wy1);
-            if (inx1 && iny1) acc += m[(int64_t)y1 * g + x1] * (wx1 * wy1);
-            v[c] = acc;
-        }
+        float v[2]; /* bilinear slopes (heightfield.sample_maps, border padding) */
+        border_bilinear(j->slopes + b * j->slopes_stride, g, ix, iy, 2, v);
         sx = v[0], sy = v[1];
         /* nearest object id (mode="nearest" rounds half to even, like nearbyint) */
         const int64_t nx = (int64_t)rintf(ix), ny = (int64_t)rintf(iy);

@@ -23,6 +23,7 @@
 #include <string.h>
 
 #include "../structured_light/_parallel.h"
+#include "_border_sampling.h"
 
 #define MATERIALS 6 /* albedo, specular, roughness, f0, coating, background (scenes.CHANNELS[3:]) */
 #define PI_F 3.14159265358979f
@@ -44,36 +45,16 @@ typedef struct {
     int64_t batch, pixels;
 } Job;
 
-static inline int floor_int(float x) {
-    int i = (int)x;
-    return i - ((float)i > x);
-}
-
 static inline __attribute__((always_inline)) void materials_at(const Job *j, int64_t b, float px, float py, float out[MATERIALS]) {
-    /* grid_sample(maps, mode="bilinear", padding_mode="border", align_corners=True): clip, then blend. */
+    /* grid_sample(maps, mode="bilinear", padding_mode="border", align_corners=True); NaN: zeros. */
     const int g = j->grid;
-    const float gx = px * j->scale[b] + j->shift[2 * b], gy = py * j->scale[b] + j->shift[2 * b + 1];
-    float ix = ((gx + 1.0f) / 2.0f) * (float)(g - 1), iy = ((gy + 1.0f) / 2.0f) * (float)(g - 1);
+    const float ix = border_index(px * j->scale[b] + j->shift[2 * b], g);
+    const float iy = border_index(py * j->scale[b] + j->shift[2 * b + 1], g);
     if (ix != ix || iy != iy) {
         for (int c = 0; c < MATERIALS; ++c) out[c] = 0.0f;
         return;
     }
-    const float top = (float)(g - 1);
-    ix = ix < 0.0f ? 0.0f : (ix > top ? top : ix);
-    iy = iy < 0.0f ? 0.0f : (iy > top ? top : iy);
-    int x0 = floor_int(ix), y0 = floor_int(iy), x1 = x0 + 1, y1 = y0 + 1;
-    float fx0 = (float)x0, fy0 = (float)y0;
-    float wx1 = ix - fx0, wx0 = (fx0 + 1.0f) - ix, wy1 = iy - fy0, wy0 = (fy0 + 1.0f) - iy;
-    int inx1 = x1 <= g - 1, iny1 = y1 <= g - 1;
-    const float *m = j->maps + b * j->maps_stride;
-    const int64_t plane = (int64_t)g * g;
-    for (int c = 0; c < MATERIALS; ++c, m += plane) {
-        float v = m[(int64_t)y0 * g + x0] * (wx0 * wy0);
-        if (inx1) v += m[(int64_t)y0 * g + x1] * (wx1 * wy0);
-        if (iny1) v += m[(int64_t)y1 * g + x0] * (wx0 * wy1);
-        if (inx1 && iny1) v += m[(int64_t)y1 * g + x1] * (wx1 * wy1);
-        out[c] = v;
-    }
+    border_bilinear(j->maps + b * j->maps_stride, g, ix, iy, MATERIALS, out);
 }
 
 #define BLOCK 256 /* pixels per pass: every stage below is a plain loop over a block, so GCC vectorises it */
