@@ -41,6 +41,9 @@ typedef struct {
     /* per scene: an upper bound of the bilinear height over each TILE x TILE block of cells */
     float *bound;
     int tiles;
+    /* per scene: the heights with a border of zeros, (G + 2) x (G + 2), so that a lookup reads its
+     * four corners without testing each against the grid (grid_sample's zero padding) */
+    float *padded;
 } Job;
 
 
@@ -49,21 +52,40 @@ static inline float linspace_at(int i, int count, float step) {
     return i < count / 2 ? step * (float)i : 1.0f - step * (float)(count - 1 - i);
 }
 
-static inline float height_at(const float *h, int g, float gx, float gy) {
-    /* grid_sample(..., mode="bilinear", padding_mode="zeros", align_corners=True) of one channel. */
+static inline float height_at(const float *padded, int g, float gx, float gy) {
+    /* grid_sample(..., mode="bilinear", padding_mode="zeros", align_corners=True) of one channel, from
+     * the zero-bordered copy: a corner outside the grid reads a border zero and adds +0 where
+     * grid_sample skips it, so the sum is the same. */
     float ix = ((gx + 1.0f) / 2.0f) * (float)(g - 1);
     float iy = ((gy + 1.0f) / 2.0f) * (float)(g - 1);
     if (!(ix >= -1.0f && ix < (float)g && iy >= -1.0f && iy < (float)g)) return 0.0f; /* all corners outside; NaN too */
-    int x0 = floor_int(ix), y0 = floor_int(iy), x1 = x0 + 1, y1 = y0 + 1;
+    int x0 = floor_int(ix), y0 = floor_int(iy);
     float fx0 = (float)x0, fy0 = (float)y0;
     float wx1 = ix - fx0, wx0 = (fx0 + 1.0f) - ix, wy1 = iy - fy0, wy0 = (fy0 + 1.0f) - iy;
-    int inx0 = x0 >= 0, inx1 = x1 <= g - 1, iny0 = y0 >= 0, iny1 = y1 <= g - 1;
+    const int64_t w = g + 2;
+    const float *row0 = padded + (int64_t)(y0 + 1) * w + (x0 + 1), *row1 = row0 + w;
     float out = 0.0f;
-    if (inx0 && iny0) out += h[(int64_t)y0 * g + x0] * (wx0 * wy0);
-    if (inx1 && iny0) out += h[(int64_t)y0 * g + x1] * (wx1 * wy0);
-    if (inx0 && iny1) out += h[(int64_t)y1 * g + x0] * (wx0 * wy1);
-    if (inx1 && iny1) out += h[(int64_t)y1 * g + x1] * (wx1 * wy1);
+    out += row0[0] * (wx0 * wy0);
+    out += row0[1] * (wx1 * wy0);
+    out += row1[0] * (wx0 * wy1);
+    out += row1[1] * (wx1 * wy1);
     return out;
+}
+
+static void build_padded(Job *j) {
+    const int g = j->grid;
+    const int64_t w = g + 2;
+    for (int64_t b = 0; b < j->batch; ++b) {
+        const float *h = j->height + b * j->height_stride;
+        float *p = j->padded + b * w * w;
+        memset(p, 0, sizeof(float) * (size_t)w);
+        for (int y = 0; y < g; ++y) {
+            float *row = p + (int64_t)(y + 1) * w;
+            row[0] = 0.0f, row[g + 1] = 0.0f;
+            memcpy(row + 1, h + (int64_t)y * g, sizeof(float) * (size_t)g);
+        }
+        memset(p + (int64_t)(g + 1) * w, 0, sizeof(float) * (size_t)w);
+    }
 }
 
 static void build_bounds(Job *j) {
@@ -100,6 +122,35 @@ static inline float ray_bound(const Job *j, int64_t b, float ix, float iy) {
     return j->bound[(b * j->tiles + ty) * j->tiles + tx];
 }
 
+static inline float tile_exit(const Job *j, float ix, float iy, float step_x, float step_y, float k) {
+    /* The sample at k lies at texel position (ix, iy), moving (step_x, step_y) per unit of k. Up to
+     * the k returned the ray stays (exactly, with half a texel to spare for rounding) where the bound
+     * of this sample's tile holds, so every sample in between can be judged by that one bound.
+     * -1 where the tile is at the grid's edge (no run: the samples are judged one by one). */
+    const float top = (float)(j->grid - 1);
+    if (!(ix >= 0.0f && iy >= 0.0f && ix <= top && iy <= top)) return -1.0f;
+    /* ray_bound's tile T holds positions [TILE T - 1, TILE T + TILE - 1); its bound holds on
+     * [TILE T - 2, TILE T + TILE) */
+    const float tx = (float)((floor_int(ix) + 1) / TILE * TILE), ty = (float)((floor_int(iy) + 1) / TILE * TILE);
+    float end = INFINITY;
+    if (step_x > 0.0f) end = fminf(end, k + ((tx + (float)TILE - 0.5f) - ix) / step_x);
+    if (step_x < 0.0f) end = fminf(end, k + ((tx - 1.5f) - ix) / step_x);
+    if (step_y > 0.0f) end = fminf(end, k + ((ty + (float)TILE - 0.5f) - iy) / step_y);
+    if (step_y < 0.0f) end = fminf(end, k + ((ty - 1.5f) - iy) / step_y);
+    return end;
+}
+
+static inline int last_sample_before(float k_end, int i, int last, int count, float step) {
+    /* The highest sample index in [i, last] whose k (linspace_at) is <= k_end (i when none is). */
+    if (!(k_end >= 0.0f)) return i;
+    float guess = k_end * (float)(count - 1);
+    int n = guess >= (float)last ? last : (int)guess;
+    n = n < i ? i : n;
+    while (n > i && linspace_at(n, count, step) > k_end) --n;
+    while (n < last && linspace_at(n + 1, count, step) <= k_end) ++n;
+    return n;
+}
+
 static int segment_meets_a_box(const Job *j, int64_t b, float ax, float ay, float bx, float by) {
     if (!j->boxes) return 1;
     float lox = ax < bx ? ax : bx, hix = ax < bx ? bx : ax, loy = ay < by ? ay : by, hiy = ay < by ? by : ay;
@@ -118,7 +169,7 @@ static void trace_ray(const Job *j, int64_t b, int64_t n) {
         *t_out = t_plane;
         return;
     }
-    const float *h = j->height + b * j->height_stride;
+    const float *h = j->padded + b * (int64_t)(j->grid + 2) * (j->grid + 2);
     const float scale = j->scale[b], sx = j->shift[2 * b], sy = j->shift[2 * b + 1];
     const float g0x = sx + o[0] * scale, g0y = sy + o[1] * scale;
     const float gdx = d[0] * scale, gdy = d[1] * scale;
@@ -133,9 +184,16 @@ static void trace_ray(const Job *j, int64_t b, int64_t n) {
     for (int i = 0; i <= steps; ++i) {
         float k = linspace_at(i, steps + 1, step);
         float z = hmax * (1.0f - k);
-        if (i < steps && z > ray_bound(j, b, tex_x + step_x * k, tex_y + step_y * k)) {
-            known = 0, k_prev = k; /* f = z - height > 0 for sure: no lookup */
-            continue;
+        if (i < steps) {
+            const float ix = tex_x + step_x * k, iy = tex_y + step_y * k, bound = ray_bound(j, b, ix, iy);
+            if (z > bound) { /* f = z - height > 0 for sure: no lookup, here and on along this tile while z > bound */
+                int last = last_sample_before(fminf(tile_exit(j, ix, iy, step_x, step_y, k), 1.0f - bound / hmax), i,
+                                              steps - 1, steps + 1, step);
+                while (last > i && !(hmax * (1.0f - linspace_at(last, steps + 1, step)) > bound)) --last;
+                i = last;
+                known = 0, k_prev = linspace_at(i, steps + 1, step);
+                continue;
+            }
         }
         float gx = startx + deltax * k, gy = starty + deltay * k;
         float f = z - height_at(h, j->grid, gx, gy);
@@ -174,7 +232,7 @@ static void shadow_ray(const Job *j, int64_t b, int64_t n) {
     uint8_t *out = j->shadow_out + b * j->rays + n;
     *out = 0;
     if (!(s_top > 0.0f) || !segment_meets_a_box(j, b, p[0], p[1], p[0] + s_top * lx, p[1] + s_top * ly)) return;
-    const float *h = j->height + b * j->height_stride;
+    const float *h = j->padded + b * (int64_t)(j->grid + 2) * (j->grid + 2);
     const float scale = j->scale[b], sx = j->shift[2 * b], sy = j->shift[2 * b + 1], texel = j->texel[b];
     float lxy = sqrtf(lx * lx + ly * ly);
     lxy = lxy > 1e-9f ? lxy : 1e-9f;
@@ -191,7 +249,11 @@ static void shadow_ray(const Job *j, int64_t b, int64_t n) {
     for (int i = 0; i < steps; ++i) {
         float k = linspace_at(i, steps, step);
         float z = z0 + dz * k + bias;
-        if (z >= ray_bound(j, b, tex_x + step_x * k, tex_y + step_y * k)) continue; /* not under the surface */
+        const float ix = tex_x + step_x * k, iy = tex_y + step_y * k, bound = ray_bound(j, b, ix, iy);
+        if (z >= bound) { /* not under the surface; z only rises, so neither is the rest of this tile */
+            if (dz > 0.0f) i = last_sample_before(tile_exit(j, ix, iy, step_x, step_y, k), i, steps - 1, steps, step);
+            continue;
+        }
         float gx = startx + deltax * k, gy = starty + deltay * k;
         if (z < height_at(h, j->grid, gx, gy)) {
             *out = 1;
@@ -214,6 +276,17 @@ static void run(const Job *j, range_fn fn, int threads) {
     int64_t total = j->batch * j->rays;
     if (total < (int64_t)threads * 4096) threads = 1; /* a thread costs more than a few thousand rays */
     parallel_for(fn, j, total, threads, 1);
+}
+
+static int alloc_scratch(Job *j) {
+    /* the tile bounds and the zero-bordered heights of every scene (the caller frees both) */
+    const size_t scenes = (size_t)(j->batch > 0 ? j->batch : 1), w = (size_t)j->grid + 2;
+    j->bound = PyMem_Malloc(sizeof(float) * scenes * (size_t)j->tiles * (size_t)j->tiles);
+    j->padded = PyMem_Malloc(sizeof(float) * scenes * w * w);
+    if (j->bound && j->padded) return 1;
+    PyMem_Free(j->bound), PyMem_Free(j->padded);
+    j->bound = NULL, j->padded = NULL;
+    return 0;
 }
 
 static int parse_common(PyObject *args, Job *j, Py_ssize_t *a, Py_ssize_t *b, Py_ssize_t *c, Py_ssize_t *out, int *threads) {
@@ -240,13 +313,14 @@ static PyObject *trace(PyObject *self, PyObject *args) {
     if (!parse_common(args, &j, &origin, &dirs, &unused, &out, &threads)) return NULL;
     j.origin = as_pointer(origin), j.dirs = as_pointer(dirs), j.t_out = as_pointer(out);
     j.tiles = j.grid / TILE + 1; /* shifted cells 0..G */
-    j.bound = PyMem_Malloc(sizeof(float) * (size_t)(j.batch > 0 ? j.batch : 1) * (size_t)j.tiles * (size_t)j.tiles);
-    if (!j.bound) return PyErr_NoMemory();
+    if (!alloc_scratch(&j)) return PyErr_NoMemory();
     Py_BEGIN_ALLOW_THREADS
     build_bounds(&j);
+    build_padded(&j);
     run(&j, trace_range, threads);
     Py_END_ALLOW_THREADS
     PyMem_Free(j.bound);
+    PyMem_Free(j.padded);
     Py_RETURN_NONE;
 }
 
@@ -259,13 +333,14 @@ static PyObject *shadow(PyObject *self, PyObject *args) {
     if (!parse_common(args, &j, &points, &light, &texel, &out, &threads)) return NULL;
     j.points = as_pointer(points), j.light = as_pointer(light), j.texel = as_pointer(texel), j.shadow_out = as_pointer(out);
     j.tiles = j.grid / TILE + 1; /* shifted cells 0..G */
-    j.bound = PyMem_Malloc(sizeof(float) * (size_t)(j.batch > 0 ? j.batch : 1) * (size_t)j.tiles * (size_t)j.tiles);
-    if (!j.bound) return PyErr_NoMemory();
+    if (!alloc_scratch(&j)) return PyErr_NoMemory();
     Py_BEGIN_ALLOW_THREADS
     build_bounds(&j);
+    build_padded(&j);
     run(&j, shadow_range, threads);
     Py_END_ALLOW_THREADS
     PyMem_Free(j.bound);
+    PyMem_Free(j.padded);
     Py_RETURN_NONE;
 }
 
