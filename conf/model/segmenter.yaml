@@ -15,6 +15,7 @@ optimizer:
   _target_: torch.optim.Adam
   _partial_: true
   lr: 1.0e-3
+  fused: true
 scheduler: null
 net:
   _target_: src.models.components.unet.UNet

@@ -136,12 +136,12 @@ def _call_config(config: Any, name: str, *args: Any) -> Any:
 
 
 def configure_optimizers(module, optimizer: Any, scheduler: Any, parameters=None):
-    """Adam(lr=1e-4) (paper 4.2) unless ``optimizer`` (a partial config or callable) is given; optional scheduler.
+    """Adam(lr=1e-4, fused) (paper 4.2) unless ``optimizer`` (a partial config or callable) is given; optional scheduler.
 
     A scheduler config may carry Lightning's ``interval`` and ``monitor`` keys.
     """
     parameters = list(module.parameters() if parameters is None else parameters)
-    opt = torch.optim.Adam(parameters, lr=1e-4) if optimizer is None else _call_config(optimizer, "optimizer", parameters)
+    opt = torch.optim.Adam(parameters, lr=1e-4, fused=True) if optimizer is None else _call_config(optimizer, "optimizer", parameters)
     if scheduler is None:
         return opt
     interval, monitor = "epoch", None

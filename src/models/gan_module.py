@@ -101,7 +101,7 @@ class GANModule(RestorationModule):
             scheduler.step()
 
     def configure_optimizers(self):
-        default = {"_target_": "torch.optim.Adam", "lr": 2e-4, "betas": [0.5, 0.999]}
+        default = {"_target_": "torch.optim.Adam", "lr": 2e-4, "betas": [0.5, 0.999], "fused": True}
         optimizer = self.optimizer_config if self.optimizer_config is not None else default
         gen = configure_optimizers(self, optimizer, self.scheduler_config, self.net.parameters())
         disc = configure_optimizers(self, optimizer, self.scheduler_config, self.discriminator.parameters())

@@ -360,10 +360,11 @@ class TwinRenderer:
         bytes_out = frames_dtype == torch.uint8
         buffer = frame_buffer((B, frame_count, H, W), dev, torch.uint8 if bytes_out and fused else torch.float32)
         k = cam.sensitivity * cam.gain * cam.exposure
-        terms = {"shiny": exposure_terms(*split_black(shading.shiny, shading.shiny_ambient, cam), k, cam),
+        shiny = split_black(shading.shiny, shading.shiny_ambient, cam)
+        terms = {"shiny": exposure_terms(*shiny, k, cam),
                  "diffuse": exposure_terms(*split_black(shading.diffuse, shading.diffuse_ambient, cam), k, cam)}
         for e, t in enumerate(cam.bracket):
-            terms[e] = exposure_terms(*split_black(shading.shiny, shading.shiny_ambient, cam), k * t, cam)
+            terms[e] = exposure_terms(*shiny, k * t, cam)
         # Exposure, noise and quantisation chunk by chunk: ~1 MB of frames at a
         # time stays in cache through all the passes (on the CPU the memory
         # traffic, not the arithmetic, is what this stage costs). The chunk
