@@ -3,7 +3,8 @@
 Each is a plain C extension (no torch headers, seconds to compile). They are
 optional: without a C compiler the install still succeeds and the torch code takes
 over (``structured_light.decode.native_available``, ``simulate.sensor.native_available``,
-``simulate.heightfield.native_available``, ``simulate.shading.native_available``).
+``simulate.heightfield.native_available``, ``simulate.shading.native_available``,
+``simulate.shapes.native_available``).
 """
 import sys
 
@@ -21,6 +22,7 @@ KERNELS = {
     "src.simulate._sensor_kernel": "src/simulate/_sensor_kernel.c",  # digital twin: exposure, noise, quantisation
     "src.simulate._heightfield_kernel": "src/simulate/_heightfield_kernel.c",  # digital twin: height-field ray casting
     "src.simulate._shading_kernel": "src/simulate/_shading_kernel.c",  # digital twin: materials, GGX, projector coordinate
+    "src.simulate._shapes_kernel": "src/simulate/_shapes_kernel.c",  # digital twin: the object families' height fields
 }
 
 setup(

@@ -13,7 +13,7 @@ import math
 import pytest
 import torch
 
-from src.simulate import fringes, heightfield, sensor, shading
+from src.simulate import fringes, heightfield, sensor, shading, shapes
 from src.simulate.config import SimConfig
 from src.simulate.dataset import SyntheticFringeDataset
 from src.simulate.scenes import build_maps
@@ -147,7 +147,7 @@ def _render(size=(56, 72), n=3, **switches):
 def test_noise_free_renders_agree_with_every_compiled_stage_off():
     native = _render()
     reference = _render(images=(sensor.set_native_sensor, False), shade=(shading.set_native_shading, False),
-                        rays=(heightfield.set_native_rays, False))
+                        rays=(heightfield.set_native_rays, False), objects=(shapes.set_native_shapes, False))
     differing = total = 0
     for a, b in zip(native, reference):
         for key, value in b.items():
@@ -202,11 +202,12 @@ def test_the_render_stream_names_every_stage_that_decides_the_bytes():
 
     scenes = SyntheticScenes(n=4, size=(32, 32), cache="none")
     compiled, key = scenes.renderer.noise_stream, scenes.fingerprint(None)
-    assert compiled == "compiled-xoshiro128+-box-muller-v2/rays-compiled/shading-compiled"
-    previous = shading.set_native_shading(False)
-    try:
-        assert scenes.renderer.noise_stream.endswith("shading-torch")
-        assert scenes.fingerprint(None) != key  # a disk cache rendered by other code is not reused
-    finally:
-        shading.set_native_shading(previous)
+    assert compiled == "compiled-xoshiro128+-box-muller-v2/rays-compiled/shading-compiled/shapes-compiled"
+    for switch, name in ((shading.set_native_shading, "shading-torch"), (shapes.set_native_shapes, "shapes-torch")):
+        previous = switch(False)
+        try:
+            assert name in scenes.renderer.noise_stream
+            assert scenes.fingerprint(None) != key  # a disk cache rendered by other code is not reused
+        finally:
+            switch(previous)
     assert scenes.fingerprint(None) == key

@@ -35,7 +35,7 @@ from torch import Tensor
 from src.structured_light.decode import phase_usable
 from src.structured_light.geometry import camera_rays, project
 
-from . import heightfield, shading
+from . import heightfield, shading, shapes
 from .config import SimConfig
 from .draw import Draw
 from .fringes import FrameLayout, blur_contrast, blur_sigma, frame_descriptors, fringe_phasor, pattern_stack
@@ -288,15 +288,17 @@ class TwinRenderer:
         same stream (shard manifests and the training data cache record it).
 
         It names the sensor noise generator and patterns (the compiled image stage or torch),
-        and whether the compiled ray caster and shading ran: each agrees with its torch
-        reference to float rounding, which moves a few bytes by one grey level.
+        and whether the compiled ray caster, shading and object maps (shapes, textures)
+        ran: each agrees with its torch reference to float rounding, which moves a few
+        bytes by one grey level.
         """
         if self.device.type != "cpu":
             return f"torch-{self.device.type}"
         images = "compiled-xoshiro128+-box-muller-v2" if self._fused_images() else "torch-cpu"
         rays = "rays-compiled" if heightfield.native_available() else "rays-torch"
         shade = "shading-compiled" if shading.native_available() else "shading-torch"
-        return f"{images}/{rays}/{shade}"
+        objects = "shapes-compiled" if shapes.native_available() else "shapes-torch"
+        return f"{images}/{rays}/{shade}/{objects}"
 
     def frame_groups(self, keys: Collection[str] | None = None, bracket_full: bool = False) -> list[FrameGroup]:
         """The capture groups to render, in buffer order (all of them when ``keys`` is None).

@@ -25,7 +25,8 @@ from torch import Tensor
 
 from .config import SimConfig
 from .draw import Draw
-from .shapes import FAMILIES
+from . import shapes
+from .shapes import FAMILIES, surface
 from .textures import machining_marks, scratch_map, value_noise
 
 __all__ = ["CHANNELS", "ObjectPlan", "SceneMaps", "ScenePlan", "build_maps", "plan_scene", "plane_basis"]
@@ -194,8 +195,10 @@ def build_maps(plan: ScenePlan, d: Draw, config: SimConfig, device="cpu", mesh_o
     X, Y = grid_coordinates(plan, device)
     maps = torch.zeros(len(CHANNELS), G, G, device=device)
     ids = torch.zeros(G, G, device=device)
-    bump_x = torch.zeros(G, G, device=device)
-    bump_y = torch.zeros(G, G, device=device)
+    native = shapes.native_takes(maps)  # one compiled pass per object paints it (else the torch ops below)
+    if not native:  # the compiled pass keeps the machining-mark bumps in the slope channels
+        bump_x = torch.zeros(G, G, device=device)
+        bump_y = torch.zeros(G, G, device=device)
     bg = plan.background
     maps[CHANNELS.index("background")] = bg["albedo"] * (1 + 0.15 * value_noise(d, (G, G), (4, 9), device)[0])
     var = config.material.variation
@@ -209,13 +212,16 @@ def build_maps(plan: ScenePlan, d: Draw, config: SimConfig, device="cpu", mesh_o
         if mesh_objects:
             height, field = torch.full_like(xl, 1e-3), None  # paint the whole window
         else:
-            height, field = FAMILIES[obj.family].surface(xl, yl, obj.params)
-        win = maps[:, rows, cols]
-        own = (height > win[0]) & (height > 0)
+            height, field = surface(obj.family, xl, yl, obj.params)
         shape = tuple(height.shape)
         m = obj.material
         scratches = scratch_map(d, shape, m["scratches"], device)
         tex = value_noise(d, shape, device=device, channels=4)
+        if native:
+            _paint_native(maps, ids, rows, cols, height, field, tex, scratches, m, var, plan.texel, k, not mesh_objects)
+            continue
+        win = maps[:, rows, cols]
+        own = (height > win[0]) & (height > 0)
         albedo = m["albedo"] * (1 + var * tex[0]) * (1 + 0.8 * scratches)
         rough = (m["roughness"] * (1 + var * tex[1]) * (1 + 1.5 * scratches)).clamp(0.03, 1.0)
         spec = m["specular"] * (1 + 0.5 * var * tex[2]) * (1 - 0.3 * scratches)
@@ -232,10 +238,28 @@ def build_maps(plan: ScenePlan, d: Draw, config: SimConfig, device="cpu", mesh_o
             sx, sy = machining_marks(field, m["marks"]["spacing"], m["marks"]["slope"], plan.texel)
             bump_x[rows, cols] = torch.where(own, sx, bump_x[rows, cols])
             bump_y[rows, cols] = torch.where(own, sy, bump_y[rows, cols])
-    gy, gx = torch.gradient(maps[0], spacing=plan.texel)
-    maps[1] = gx + bump_x
-    maps[2] = gy + bump_y
+    if native:
+        shapes.kernel().slopes(maps.data_ptr(), G, plan.texel)
+    else:
+        gy, gx = torch.gradient(maps[0], spacing=plan.texel)
+        maps[1] = gx + bump_x
+        maps[2] = gy + bump_y
     return SceneMaps(maps, ids, float(maps[0].max()))
+
+
+def _paint_native(maps: Tensor, ids: Tensor, rows: slice, cols: slice, height: Tensor,
+                  field: Tensor | None, tex: Tensor, scratches: Tensor, material: dict, variation: float, texel: float,
+                  k: int, paint_height: bool) -> None:
+    """The torch painting of :func:`build_maps` for one object, in one compiled pass over its window."""
+    marks = material["marks"] if field is not None else None
+    height, tex, scratches = height.contiguous(), tex.contiguous(), scratches.contiguous()
+    field = field.contiguous() if marks is not None else None
+    shapes.kernel().paint(maps.data_ptr(), ids.data_ptr(), maps.shape[-1],
+                          rows.start, cols.start, rows.stop - rows.start, cols.stop - cols.start, height.data_ptr(),
+                          0 if field is None else field.data_ptr(), tex.data_ptr(), scratches.data_ptr(),
+                          material["albedo"], material["roughness"], material["specular"], material["f0"],
+                          material["coating"], variation, marks["spacing"] if marks else 1.0,
+                          marks["slope"] if marks else 0.0, texel, float(k), int(paint_height))
 
 
 def _window(plan: ScenePlan, obj: ObjectPlan) -> tuple[slice, slice]:

@@ -21,6 +21,12 @@ A family has ``draw(d, size, height) -> params`` (plain floats from
 :class:`Draw`), ``extent(params) -> (half_x, half_y)`` and
 ``surface(x, y, params) -> (height, marks)`` where ``marks`` is the scalar
 field whose level lines the machining marks follow (None: no marks).
+
+:func:`surface` evaluates a family on the CPU in the compiled kernel
+(``_shapes_kernel.c``: one pass over the window instead of a torch op per
+feature), the torch code elsewhere and as the reference; heights agree to float
+rounding (``tests/test_simulate_shapes_kernel.py``). Off with
+``set_native_shapes(False)`` or ``SHINYSCAN_NATIVE_SHAPES=0``.
 """
 
 from __future__ import annotations
@@ -31,9 +37,17 @@ from typing import Callable, NamedTuple
 import torch
 from torch import Tensor
 
+from src.structured_light.native import NativeSwitch
+
 from .draw import Draw
 
-__all__ = ["FAMILIES", "Family"]
+try:  # optional (setup.py); built by `pip install -e .` where a C compiler exists
+    from . import _shapes_kernel
+except ImportError:  # pragma: no cover
+    _shapes_kernel = None
+_switch = NativeSwitch(_shapes_kernel, "SHINYSCAN_NATIVE_SHAPES")
+
+__all__ = ["FAMILIES", "Family", "native_available", "native_takes", "set_native_shapes", "surface"]
 
 
 class Family(NamedTuple):
@@ -391,3 +405,79 @@ FAMILIES: dict[str, Family] = {
     "machined": Family(_machined_draw, _machined_extent, _machined_surface),
     "freeform": Family(_freeform_draw, _freeform_extent, _freeform_surface),
 }
+
+
+# ----------------------------------------------------------------------------- compiled CPU pass
+
+
+def native_available() -> bool:
+    """Whether CPU renders evaluate the families in the compiled kernel: built and not switched off."""
+    return _switch.available()
+
+
+def set_native_shapes(enabled: bool) -> bool:
+    """Switch the compiled family surfaces (and the texture and painting passes of
+    ``scenes.build_maps``) on or off; returns the previous setting."""
+    return _switch.set(enabled)
+
+
+def native_takes(*tensors: Tensor | None) -> bool:
+    """The compiled passes are on and take these tensors (float32 CPU, no gradient, non-empty)."""
+    return _switch.takes(*tensors)
+
+
+def kernel():
+    """The compiled module (``_shapes_kernel``), for scenes and textures; check :func:`native_takes` first."""
+    return _shapes_kernel
+
+
+# Kernel family codes (``_shapes_kernel.c``) and the flat parameter layout each one reads.
+_BLADE, _CASSETTE, _SPUR, _SHAFT, _DISC, _BLOCK, _FREEFORM = range(7)
+_BLADE_KEYS = ("span", "chord", "taper", "twist0", "twist", "camber", "thickness", "bow", "root_length", "root_width",
+               "root_height", "serration", "max_height")
+
+
+def _pack(family: str, p: dict) -> tuple[int, list[float]]:
+    """``(kernel family code, flat parameters)`` of one object."""
+    if family == "blade":
+        return _BLADE, [p[k] for k in _BLADE_KEYS]
+    if family == "gear" and p["kind"] == "cassette":
+        discs = [v for n, ph in zip(p["teeth"], p["phases"]) for v in (n, ph)]
+        return _CASSETTE, [p["radius"], p["depth"], p["disc"], p["pitch"], p["bore"], p["splines"], len(p["teeth"]), *discs]
+    if family == "gear":
+        return _SPUR, [p["radius"], p["depth"], p["teeth"][0], p["phases"][0], p["thick"], p["hub"], p["hub_height"],
+                       p["bore"], float(p["keyway"]), p["holes"], p["web"], p["hole_phase"], p["bevel"]]
+    if family == "machined" and p["kind"] == "shaft":
+        edges = [-p["half"], *p["cuts"], p["half"]]
+        segments = [v for r, lo, hi in zip(p["radii"], edges[:-1], edges[1:]) for v in (r, lo, hi)]
+        return _SHAFT, [p["half"], p["chamfer"], len(p["radii"]), *segments]
+    if family == "machined" and p["kind"] == "disc":
+        return _DISC, [p["half"], p["height"], p["chamfer"], p["bore"], p["counterbore"], p["boss"], p["boss_radius"],
+                       p["bolts"], p["bolt_radius"], p["bolt_size"], p["bolt_phase"]]
+    if family == "machined":
+        step = p["step"] is not None
+        pocket = p["pocket"] if p["pocket"] is not None else (0.0,) * 5
+        holes = [v for h in p["holes"] for v in (h["x"], h["y"], h["r"], h["kind"], h["depth"])]
+        return _BLOCK, [p["half"], p["half_y"], p["height"], p["corner"], p["chamfer"], float(step),
+                        p["step"] if step else 0.0, p["step_height"], float(p["pocket"] is not None), *pocket,
+                        float(p["marks"] == "arcs"), p["marks_angle"], *p["arc_centre"], len(p["holes"]), *holes]
+    if family == "freeform":
+        lobes = [v for lobe in p["lobes"] for v in (lobe["x"], lobe["y"], lobe["a"], lobe["b"], lobe["h"], lobe["p"],
+                                                      lobe["q"], lobe["angle"])]
+        bumps = [v for bump in p["bumps"] for v in bump]
+        return _FREEFORM, [len(p["lobes"]), len(p["bumps"]), max(lobe["h"] for lobe in p["lobes"]), *lobes, *bumps]
+    raise ValueError(f"shapes: no compiled surface for family {family!r}")
+
+
+def surface(family: str, x: Tensor, y: Tensor, params: dict) -> tuple[Tensor, Tensor | None]:
+    """``FAMILIES[family].surface(x, y, params)``: heights ``(h, w)`` at object coordinates ``x, y``
+    ``(h, w)`` and the machining-mark field (None: the family has none); the compiled pass on the CPU."""
+    if not _switch.takes(x, y) or family not in FAMILIES:
+        return FAMILIES[family].surface(x, y, params)
+    code, flat = _pack(family, params)
+    xc, yc = x.contiguous(), y.contiguous()
+    packed = torch.tensor(flat, dtype=torch.float64)
+    height, field = torch.empty_like(xc), torch.empty_like(xc)
+    _shapes_kernel.surface(code, packed.data_ptr(), packed.numel(), xc.data_ptr(), yc.data_ptr(), xc.numel(),
+                           height.data_ptr(), field.data_ptr())
+    return height, (None if code in (_BLADE, _FREEFORM) else field)

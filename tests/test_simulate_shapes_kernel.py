@@ -1,0 +1,124 @@
+"""The compiled object maps (``src/simulate/_shapes_kernel.c``) against the torch code of shapes, textures and scenes.
+
+The kernel evaluates every family's height field in one pass per window and
+paints the object's materials, id and machining marks in another; libm's
+transcendental functions stand in for torch's, so heights, textures and maps
+must agree with the torch reference to float rounding, on objects the kernel was
+not written against (fresh parameter draws of every family and kind).
+"""
+from __future__ import annotations
+
+import copy
+import math
+
+import pytest
+import torch
+
+from src.simulate import scenes, shapes, textures
+from src.simulate.config import SimConfig
+from src.simulate.dataset import SyntheticFringeDataset
+from src.simulate.draw import Draw
+from src.simulate.shapes import FAMILIES
+
+
+@pytest.fixture
+def torch_shapes():
+    def run(fn, *args, **kwargs):
+        previous = shapes.set_native_shapes(False)
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            shapes.set_native_shapes(previous)
+    return run
+
+
+def test_the_install_built_the_kernel():
+    assert shapes.native_available(), (
+        "src/simulate/_shapes_kernel.c was not compiled: run `pip install -e .` with a C compiler "
+        "(or set SHINYSCAN_NATIVE_SHAPES=0 to test the torch object maps only)")
+
+
+def _objects(per_kind: int = 6, seed: int = 11):
+    """``per_kind`` fresh parameter draws of every family kind (blade, cassette, spur, shaft, disc, block, freeform)."""
+    d = Draw(torch.Generator().manual_seed(seed))
+    found: dict[str, list] = {}
+    kinds = {"blade": [""], "gear": ["cassette", "spur"], "machined": ["shaft", "disc", "block"], "freeform": [""]}
+    while any(len(found.get(f"{f}/{k}", [])) < per_kind for f, ks in kinds.items() for k in ks):
+        for family in kinds:
+            params = FAMILIES[family].draw(d, d.uniform(20.0, 60.0), d.uniform(4.0, 15.0))
+            found.setdefault(f"{family}/{params.get('kind', '')}", []).append((family, params, d.angle()))
+    return [o for group in found.values() for o in group[:per_kind]]
+
+
+def _window_coordinates(family: str, params: dict, yaw: float, texel: float = 0.2):
+    """Object coordinates of a square window around the object, rotated by ``yaw`` (as build_maps does)."""
+    half = math.hypot(*FAMILIES[family].extent(params)) * 1.05 + 2 * texel
+    steps = torch.arange(int(2 * half / texel) + 1, dtype=torch.float32) * texel - half
+    wy, wx = torch.meshgrid(steps, steps, indexing="ij")
+    c, s = math.cos(yaw), math.sin(yaw)
+    return c * wx + s * wy, -s * wx + c * wy
+
+
+def test_compiled_surfaces_equal_the_torch_families(torch_shapes):
+    for family, params, yaw in _objects():
+        x, y = _window_coordinates(family, params, yaw)
+        reference, ref_field = torch_shapes(shapes.surface, family, x, y, params)
+        height, field = shapes.surface(family, x, y, params)
+        name = f"{family}/{params.get('kind', '')}"
+        assert height.shape == reference.shape and height.dtype == torch.float32
+        tol = 2e-4 * max(1.0, float(reference.max()))  # libm vs torch transcendental functions
+        off = (height - reference).abs() > tol
+        # a texel on a feature's exact edge (a hole, a tooth flank) may fall on the other side
+        assert float(off.float().mean()) <= 1e-3, f"{name}: {int(off.sum())} texels differ"
+        assert float(((height > 0) != (reference > 0)).float().mean()) <= 1e-3, name
+        assert (ref_field is None) == (field is None), name
+        if field is not None:
+            assert (field - ref_field).abs().max() < 1e-4 * max(1.0, float(ref_field.abs().max())), name
+
+
+def test_compiled_object_maps_equal_the_torch_ones(torch_shapes):
+    config = SimConfig()
+    for mesh_objects in (False, True):
+        ds = SyntheticFringeDataset("test", seed=9, size=(96, 112), n=60)
+        r = ds.renderer
+        for i in range(10):
+            plan, d = r.plan(9, ds.index.scene("test", i))
+            reference = torch_shapes(scenes.build_maps, plan, copy.deepcopy(d), config, mesh_objects=mesh_objects)
+            maps = scenes.build_maps(plan, copy.deepcopy(d), config, mesh_objects=mesh_objects)
+            assert torch.equal(maps.ids, reference.ids), i
+            for c, name in enumerate(scenes.CHANNELS):
+                tol = 1e-3 * max(1.0, float(reference.maps[c].abs().max()))
+                off = (maps.maps[c] - reference.maps[c]).abs() > tol
+                assert float(off.float().mean()) <= 1e-3, f"scene {i} channel {name}: {int(off.sum())} texels differ"
+            assert maps.hmax == pytest.approx(reference.hmax, rel=1e-4, abs=1e-5)
+
+
+def test_compiled_textures_equal_the_torch_ones(torch_shapes):
+    for shape, channels, count in (((37, 53), 4, 5), ((384, 384), 1, 0), ((1, 9), 2, 3)):
+        noise = textures.value_noise(Draw(torch.Generator().manual_seed(3)), shape, channels=channels)
+        reference = torch_shapes(textures.value_noise, Draw(torch.Generator().manual_seed(3)), shape, channels=channels)
+        assert noise.shape == reference.shape == (channels, *shape)
+        assert (noise - reference).abs().max() < 1e-5
+        scratches = textures.scratch_map(Draw(torch.Generator().manual_seed(4)), shape, count)
+        ref_scratches = torch_shapes(textures.scratch_map, Draw(torch.Generator().manual_seed(4)), shape, count)
+        assert torch.equal(scratches, ref_scratches)
+        assert int(scratches.sum()) > 0 or count == 0
+
+
+def test_outside_the_kernel_takes_the_torch_path():
+    x = torch.zeros(4, 4, requires_grad=True)
+    params = FAMILIES["freeform"].draw(Draw(torch.Generator().manual_seed(1)), 30.0, 8.0)
+    with torch.enable_grad():
+        height, _ = shapes.surface("freeform", x, torch.zeros(4, 4), params)
+    assert height.requires_grad  # the torch code ran (the kernel cannot take gradients)
+    assert not shapes.native_takes(torch.zeros(3, dtype=torch.float64))
+
+
+def test_bad_calls_are_refused():
+    kernel = shapes.kernel()
+    with pytest.raises(ValueError, match="bad family"):
+        kernel.surface(99, 1, 1, 1, 1, 1, 1, 1)
+    with pytest.raises(ValueError, match="bad window"):
+        kernel.paint(1, 1, 8, 4, 4, 6, 6, 1, 0, 1, 1, *[0.5] * 10, 1)  # window past the 8 x 8 grid
+    with pytest.raises(ValueError, match="no compiled surface"):
+        shapes._pack("teapot", {})
