@@ -122,3 +122,35 @@ def test_bad_calls_are_refused():
         kernel.paint(1, 1, 8, 4, 4, 6, 6, 1, 0, 1, 1, *[0.5] * 10, 1)  # window past the 8 x 8 grid
     with pytest.raises(ValueError, match="no compiled surface"):
         shapes._pack("teapot", {})
+
+
+# ----------------------------------------------------------------------------- heap reuse (heap.py)
+
+def test_renders_reuse_freed_memory_instead_of_faulting_it_in_again():
+    import resource
+    import sys
+
+    from src.simulate.heap import retain_freed_memory
+
+    if not sys.platform.startswith("linux"):
+        pytest.skip("glibc malloc tuning is Linux-only")
+    ds = SyntheticFringeDataset("train", seed=2, size=(128, 128), n=6, frames_dtype=torch.uint8)
+    assert retain_freed_memory()  # the renderer switched it on (glibc)
+    for i in range(2):  # warm-up: the heap grows to a render's peak once
+        ds[i]
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for i in range(2, 6):
+        ds[i]
+    faults = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / 4
+    # without reuse every scene faults its temporaries in anew: about 1160 pages at 128 x 128
+    assert faults < 300, f"{faults:.0f} page faults per scene"
+
+
+def test_heap_reuse_can_be_switched_off():
+    import subprocess
+    import sys
+
+    code = "from src.simulate.heap import retain_freed_memory; print(retain_freed_memory())"
+    env = {**__import__("os").environ, "SHINYSCAN_RETAIN_HEAP": "0"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"

@@ -38,6 +38,7 @@ from src.structured_light.geometry import camera_rays, project
 from . import heightfield, shading, shapes
 from .config import SimConfig
 from .draw import Draw
+from .heap import retain_freed_memory
 from .fringes import FrameLayout, blur_contrast, blur_sigma, frame_descriptors, fringe_phasor, pattern_stack
 from .reflectance import lobe_terms
 from .rig import build_rig, projector_centre
@@ -132,6 +133,8 @@ class TwinRenderer:
         self.config = config
         self.size = (int(size[0]), int(size[1]))
         self.device = torch.device(device)
+        if self.device.type == "cpu":
+            retain_freed_memory()  # a quarter of a CPU scene's cost was page faults of its temporaries (heap.py)
         self.rig = build_rig(config.rig, self.size)
         rays = camera_rays(self.rig.camera)  # (H, W, 3), z = 1, float64
         rays = rays / rays.norm(dim=-1, keepdim=True)
