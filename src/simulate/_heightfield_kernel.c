@@ -160,14 +160,26 @@ static int segment_meets_a_box(const Job *j, int64_t b, float ax, float ay, floa
     return 0;
 }
 
-static void trace_ray(const Job *j, int64_t b, int64_t n) {
+typedef struct {
+    /* a marched ray's bracket of the hit, t_a above the surface (f_a > 0) and t_b below, and what
+     * its refinement needs */
+    float t_a, f_a, t_b, f_b, oz, dz, g0x, g0y, gdx, gdy;
+    const float *h;
+    float *t_out;
+} Bracket;
+
+#define REFINE_BLOCK 32 /* rays refined side by side: their lookups overlap instead of waiting in turn */
+
+static int march_ray(const Job *j, int64_t b, int64_t n, Bracket *out) {
+    /* The uniform marching of one camera ray; 0 when the ray is done (it misses every box: t is the
+     * plane's), 1 with the bracket in `out` to refine. */
     const float *o = j->origin + b * 3, *d = j->dirs + (b * j->rays + n) * 3;
     const float oz = o[2], dz = d[2], hmax = j->hmax[b];
     const float t_top = (hmax - oz) / dz, t_plane = -oz / dz;
     float *t_out = j->t_out + b * j->rays + n;
     if (!segment_meets_a_box(j, b, o[0] + t_top * d[0], o[1] + t_top * d[1], o[0] + t_plane * d[0], o[1] + t_plane * d[1])) {
         *t_out = t_plane;
-        return;
+        return 0;
     }
     const float *h = j->padded + b * (int64_t)(j->grid + 2) * (j->grid + 2);
     const float scale = j->scale[b], sx = j->shift[2 * b], sy = j->shift[2 * b + 1];
@@ -212,16 +224,27 @@ static void trace_ray(const Job *j, int64_t b, int64_t n) {
         }
         f_prev = f, k_prev = k, known = 1;
     }
-    float t_a = t_top + span * k_a, t_b = t_top + span * k_b;
-    for (int r = 0; r < j->refine; ++r) {
-        float denom = f_a - f_b;
-        float t_m = t_a + (t_b - t_a) * (f_a / (denom > 1e-12f ? denom : 1e-12f));
-        float f_m = oz + t_m * dz - height_at(h, j->grid, g0x + t_m * gdx, g0y + t_m * gdy);
-        if (f_m > 0.0f) t_a = t_m, f_a = f_m;
-        else t_b = t_m, f_b = f_m;
+    *out = (Bracket){t_top + span * k_a, f_a, t_top + span * k_b, f_b, oz, dz, g0x, g0y, gdx, gdy, h, t_out};
+    return 1;
+}
+
+static void refine_brackets(const Job *j, Bracket *rays, int count) {
+    /* Regula falsi on `count` brackets, one iteration of all of them at a time (each ray's arithmetic
+     * is the same as refining it alone). */
+    for (int r = 0; r < j->refine; ++r)
+        for (int q = 0; q < count; ++q) {
+            Bracket *x = rays + q;
+            float denom = x->f_a - x->f_b;
+            float t_m = x->t_a + (x->t_b - x->t_a) * (x->f_a / (denom > 1e-12f ? denom : 1e-12f));
+            float f_m = x->oz + t_m * x->dz - height_at(x->h, j->grid, x->g0x + t_m * x->gdx, x->g0y + t_m * x->gdy);
+            if (f_m > 0.0f) x->t_a = t_m, x->f_a = f_m;
+            else x->t_b = t_m, x->f_b = f_m;
+        }
+    for (int q = 0; q < count; ++q) {
+        const Bracket *x = rays + q;
+        float denom = x->f_a - x->f_b;
+        *x->t_out = x->t_a + (x->t_b - x->t_a) * (x->f_a / (denom > 1e-12f ? denom : 1e-12f));
     }
-    float denom = f_a - f_b;
-    *t_out = t_a + (t_b - t_a) * (f_a / (denom > 1e-12f ? denom : 1e-12f));
 }
 
 static void shadow_ray(const Job *j, int64_t b, int64_t n) {
@@ -264,7 +287,13 @@ static void shadow_ray(const Job *j, int64_t b, int64_t n) {
 
 static void trace_range(const void *job, int64_t start, int64_t stop) {
     const Job *j = (const Job *)job;
-    for (int64_t g = start; g < stop; ++g) trace_ray(j, g / j->rays, g % j->rays);
+    Bracket block[REFINE_BLOCK];
+    int count = 0;
+    for (int64_t g = start; g < stop; ++g) {
+        count += march_ray(j, g / j->rays, g % j->rays, block + count);
+        if (count == REFINE_BLOCK) refine_brackets(j, block, count), count = 0;
+    }
+    refine_brackets(j, block, count);
 }
 
 static void shadow_range(const void *job, int64_t start, int64_t stop) {
