@@ -7,7 +7,9 @@ Every scene is rendered completely: both twins, every sequence (3-, 4-,
 frames each) and the exposure bracket (ps4 + gray at 2 more exposures), plus
 truth and the NPR mask. Rows:
 
-- ``torch 1 thread``: one process, ``torch.set_num_threads(1)``;
+- ``torch 1 thread``: one process, ``torch.set_num_threads(1)``, with its page
+  faults per scene; the same in a fresh process with ``SHINYSCAN_RETAIN_HEAP=0``
+  (freed memory handed back to the OS, ``src/simulate/heap.py``);
 - ``torch 2 workers``: a ``DataLoader`` with 2 worker processes of 1 thread
   each (how training consumes it: the 2-core figure), with float32 frames
   (the default) and with uint8 frames (``frames_dtype=torch.uint8``: a quarter
@@ -21,8 +23,9 @@ truth and the NPR mask. Rows:
   (``src/simulate/reference.py``) on the same shading maps, against the
   compiled stage (``src/simulate/_sensor_kernel.c``, what CPU renders use) and
   the torch stage (GPU renders, installs without a C compiler), all 1 thread;
-  likewise the compiled ray caster (``_heightfield_kernel.c``) and shading
-  (``_shading_kernel.c``) against the torch ones;
+  likewise the compiled object maps (``_shapes_kernel.c``), ray caster
+  (``_heightfield_kernel.c``) and shading (``_shading_kernel.c``) against the
+  torch ones;
 - GPU (when CUDA is available): batches of 32 scenes;
 - training: the default training step (``conf/train.yaml``:
   ``RestorationModule.training_step`` with its net, loss and phase decoding,
@@ -69,16 +72,35 @@ def _rate(fn, count: int, repeats: int = 3) -> float:
     return statistics.median(rates)
 
 
-def render_rate_single(size: int, scenes: int, threads: int) -> float:
+def render_rate_single(size: int, scenes: int, threads: int, faults: dict | None = None) -> float:
+    """Scenes/s in this process; ``faults``: gets ``per_scene``, the page faults of one scene (all timings)."""
+    import resource
+
     from src.simulate.dataset import SyntheticFringeDataset
 
     old = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
         ds = SyntheticFringeDataset("train", seed=0, size=(size, size), n=10_000)
-        return _rate(lambda: [ds[i] for i in range(scenes)], scenes)
+        ds[scenes]  # warm-up outside the count
+        before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+        rate = _rate(lambda: [ds[i] for i in range(scenes)], scenes)
+        if faults is not None:
+            faults["per_scene"] = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / (4 * scenes)
+        return rate
     finally:
         torch.set_num_threads(old)
+
+
+def render_rate_fresh_process(size: int, scenes: int, env: dict[str, str]) -> dict:
+    """``render_rate_single`` (1 thread) in a new interpreter with ``env`` added: settings read once per process."""
+    import subprocess
+
+    code = (f"import json, sys; sys.path.insert(0, {str(ROOT / 'benchmarks')!r}); import simulate as b; f = {{}}; "
+            f"r = b.render_rate_single({size}, {scenes}, 1, f); print(json.dumps({{'rate': r, 'faults': f['per_scene']}}))")
+    out = subprocess.run([sys.executable, "-c", code], env={**os.environ, **env}, capture_output=True, text=True,
+                         check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def _worker_init(_):
@@ -112,7 +134,7 @@ def stages(size: int, scenes: int) -> dict:
     The same scenes as the rate rows (training split, indices 0..scenes-1; scene
     cost varies with the objects, so a few scenes are not representative).
     """
-    from src.simulate import heightfield, sensor, shading
+    from src.simulate import heightfield, sensor, shading, shapes
     from src.simulate.dataset import SyntheticFringeDataset
     from src.simulate.reference import form_images_numpy
     from src.simulate.scenes import build_maps
@@ -133,7 +155,7 @@ def stages(size: int, scenes: int) -> dict:
         ds = SyntheticFringeDataset("train", seed=0, size=(size, size), n=scenes)
         r = ds.renderer
         keys = ("plan_maps", "ray_cast", "shading", "images", "numpy_images", "torch_images", "torch_ray_cast",
-                "torch_shading")
+                "torch_shading", "torch_plan_maps")
         acc = dict.fromkeys(keys, 0.0)
         numpy_scenes = 0
         for i in range(scenes + 1):
@@ -160,15 +182,18 @@ def stages(size: int, scenes: int) -> dict:
             t7 = time.process_time()
             off(shading.set_native_shading)(lambda: r.shade([plan], maps, geo))  # the torch shading
             t8 = time.process_time()
+            off(shapes.set_native_shapes)(lambda: build_maps(*r.plan(0, scene), r.config))  # the torch object maps
+            t9 = time.process_time()
             if i == 0:
                 continue  # warm-up
-            for key, dt in zip(keys, (t1 - t, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, t7 - t6, t8 - t7)):
+            for key, dt in zip(keys, (t1 - t, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, t7 - t6, t8 - t7, t9 - t8)):
                 acc[key] += dt
         out = {k: 1e3 * v / scenes for k, v in acc.items() if k != "numpy_images"}
         out["numpy_images"] = 1e3 * acc["numpy_images"] / max(numpy_scenes, 1)
         out["images_kernel"] = sensor.native_available()
         out["rays_kernel"] = heightfield.native_available()
         out["shading_kernel"] = shading.native_available()
+        out["shapes_kernel"] = shapes.native_available()
         return out
     finally:
         torch.set_num_threads(old)
@@ -290,8 +315,15 @@ def main() -> None:
     res: dict = {"machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} logical CPUs, "
                             f"torch {torch.__version__}", "size": args.size, "scenes": args.scenes}
     print(f"machine: {res['machine']}; load average {os.getloadavg()[0]:.1f}")
-    res["torch_1_thread"] = render_rate_single(args.size, args.scenes, 1)
-    print(f"torch 1 thread   {res['torch_1_thread']:6.1f} scenes/s at {args.size}^2")
+    faults: dict = {}
+    res["torch_1_thread"] = render_rate_single(args.size, args.scenes, 1, faults)
+    res["page_faults_per_scene"] = faults["per_scene"]
+    print(f"torch 1 thread   {res['torch_1_thread']:6.1f} scenes/s at {args.size}^2 "
+          f"({faults['per_scene']:.0f} page faults per scene)")
+    res["torch_1_thread_heap_returned"] = render_rate_fresh_process(args.size, args.scenes, {"SHINYSCAN_RETAIN_HEAP": "0"})
+    off = res["torch_1_thread_heap_returned"]
+    print(f"torch 1 thread   {off['rate']:6.1f} scenes/s at {args.size}^2 with SHINYSCAN_RETAIN_HEAP=0 "
+          f"({off['faults']:.0f} page faults per scene; heap reuse {res['torch_1_thread'] / off['rate']:.2f}x)")
     res["torch_2_workers"] = render_rate_workers(args.size, args.scenes, 2)
     print(f"torch 2 workers  {res['torch_2_workers']:6.1f} scenes/s at {args.size}^2 (float32 frames)")
     res["torch_2_workers_uint8"] = render_rate_workers(args.size, args.scenes, 2, torch.uint8)
@@ -308,6 +340,9 @@ def main() -> None:
     print(f"image stage ({stage}) {st['images']:.1f} ms; torch stage {st['torch_images']:.1f} ms "
           f"({st['torch_images'] / st['images']:.1f}x); numpy reference {st['numpy_images']:.1f} ms "
           f"({st['numpy_images'] / st['images']:.1f}x)")
+    maps_kind = "compiled kernel" if st["shapes_kernel"] else "torch, kernel not built"
+    print(f"plan + object maps ({maps_kind}) {st['plan_maps']:.1f} ms; torch {st['torch_plan_maps']:.1f} ms "
+          f"({st['torch_plan_maps'] / st['plan_maps']:.1f}x)")
     rays = "compiled kernel" if st["rays_kernel"] else "torch, kernel not built"
     print(f"ray casting + surface ({rays}) {st['ray_cast']:.1f} ms; torch {st['torch_ray_cast']:.1f} ms "
           f"({st['torch_ray_cast'] / st['ray_cast']:.1f}x)")
