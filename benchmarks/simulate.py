@@ -8,8 +8,9 @@ frames each) and the exposure bracket (ps4 + gray at 2 more exposures), plus
 truth and the NPR mask. Rows:
 
 - ``torch 1 thread``: one process, ``torch.set_num_threads(1)``, with its page
-  faults per scene; the same in a fresh process with ``SHINYSCAN_RETAIN_HEAP=0``
-  (freed memory handed back to the OS, ``src/simulate/heap.py``);
+  faults per scene; then uint8 frames in two fresh processes, with and without
+  ``SHINYSCAN_RETAIN_HEAP=0`` (freed memory handed back to the OS,
+  ``src/simulate/heap.py``);
 - ``torch 2 workers``: a ``DataLoader`` with 2 worker processes of 1 thread
   each (how training consumes it: the 2-core figure), with float32 frames
   (the default) and with uint8 frames (``frames_dtype=torch.uint8``: a quarter
@@ -72,7 +73,8 @@ def _rate(fn, count: int, repeats: int = 3) -> float:
     return statistics.median(rates)
 
 
-def render_rate_single(size: int, scenes: int, threads: int, faults: dict | None = None) -> float:
+def render_rate_single(size: int, scenes: int, threads: int, faults: dict | None = None,
+                       frames_dtype: torch.dtype = torch.float32) -> float:
     """Scenes/s in this process; ``faults``: gets ``per_scene``, the page faults of one scene (all timings)."""
     import resource
 
@@ -81,10 +83,14 @@ def render_rate_single(size: int, scenes: int, threads: int, faults: dict | None
     old = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
-        ds = SyntheticFringeDataset("train", seed=0, size=(size, size), n=10_000)
+        ds = SyntheticFringeDataset("train", seed=0, size=(size, size), n=10_000, frames_dtype=frames_dtype)
         ds[scenes]  # warm-up outside the count
         before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-        rate = _rate(lambda: [ds[i] for i in range(scenes)], scenes)
+        def render_all():  # each sample dropped before the next, as a training loop consumes them
+            for i in range(scenes):
+                ds[i]
+
+        rate = _rate(render_all, scenes)
         if faults is not None:
             faults["per_scene"] = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / (4 * scenes)
         return rate
@@ -93,11 +99,13 @@ def render_rate_single(size: int, scenes: int, threads: int, faults: dict | None
 
 
 def render_rate_fresh_process(size: int, scenes: int, env: dict[str, str]) -> dict:
-    """``render_rate_single`` (1 thread) in a new interpreter with ``env`` added: settings read once per process."""
+    """``render_rate_single`` (1 thread, uint8 frames) in a new interpreter with ``env`` added (settings
+    read once per process)."""
     import subprocess
 
-    code = (f"import json, sys; sys.path.insert(0, {str(ROOT / 'benchmarks')!r}); import simulate as b; f = {{}}; "
-            f"r = b.render_rate_single({size}, {scenes}, 1, f); print(json.dumps({{'rate': r, 'faults': f['per_scene']}}))")
+    code = (f"import json, sys, torch; sys.path.insert(0, {str(ROOT / 'benchmarks')!r}); import simulate as b; "
+            f"f = {{}}; r = b.render_rate_single({size}, {scenes}, 1, f, torch.uint8); "
+            f"print(json.dumps({{'rate': r, 'faults': f['per_scene']}}))")
     out = subprocess.run([sys.executable, "-c", code], env={**os.environ, **env}, capture_output=True, text=True,
                          check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -320,10 +328,12 @@ def main() -> None:
     res["page_faults_per_scene"] = faults["per_scene"]
     print(f"torch 1 thread   {res['torch_1_thread']:6.1f} scenes/s at {args.size}^2 "
           f"({faults['per_scene']:.0f} page faults per scene)")
-    res["torch_1_thread_heap_returned"] = render_rate_fresh_process(args.size, args.scenes, {"SHINYSCAN_RETAIN_HEAP": "0"})
-    off = res["torch_1_thread_heap_returned"]
-    print(f"torch 1 thread   {off['rate']:6.1f} scenes/s at {args.size}^2 with SHINYSCAN_RETAIN_HEAP=0 "
-          f"({off['faults']:.0f} page faults per scene; heap reuse {res['torch_1_thread'] / off['rate']:.2f}x)")
+    on = res["torch_1_thread_uint8"] = render_rate_fresh_process(args.size, args.scenes, {})
+    off = res["torch_1_thread_uint8_heap_returned"] = render_rate_fresh_process(
+        args.size, args.scenes, {"SHINYSCAN_RETAIN_HEAP": "0"})
+    print(f"torch 1 thread   {on['rate']:6.1f} scenes/s at {args.size}^2, uint8 frames ({on['faults']:.0f} page faults "
+          f"per scene); {off['rate']:.1f} with SHINYSCAN_RETAIN_HEAP=0 ({off['faults']:.0f}): heap reuse "
+          f"{on['rate'] / off['rate']:.2f}x")
     res["torch_2_workers"] = render_rate_workers(args.size, args.scenes, 2)
     print(f"torch 2 workers  {res['torch_2_workers']:6.1f} scenes/s at {args.size}^2 (float32 frames)")
     res["torch_2_workers_uint8"] = render_rate_workers(args.size, args.scenes, 2, torch.uint8)

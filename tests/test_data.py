@@ -1,4 +1,5 @@
 """Scene split, paired crops/flips and worker seeding."""
+import pytest
 import torch
 
 from src.data.split import split_by_scene, split_counts
@@ -90,3 +91,21 @@ def test_seed_worker_reseeds_the_view_per_worker():
     first = batches()
     assert len(first) == 2 and not torch.equal(first[0], first[1])
     assert all(torch.equal(a, b) for a, b in zip(first, batches()))
+
+
+def test_scene_subsets_render_only_their_keys_with_the_same_bytes():
+    from src.data.synthetic import SyntheticScenes
+
+    keys = ["shiny/ps3", "diffuse/ps3", "npr", "truth/mask"]
+    full = SyntheticScenes(n=3, size=(40, 48), seed=7, cache="memory").subset([0, 2], None)
+    for cache in ("memory", "none"):
+        scenes = SyntheticScenes(n=3, size=(40, 48), seed=7, cache=cache)
+        keyed = scenes.subset([0, 2], keys)
+        frames = scenes.renderer.frame_groups(keys)  # ps3 of both twins, and ps4 for the NPR mask
+        assert sorted(g.key for g in frames) == ["diffuse/ps3", "shiny/ps3", "shiny/ps4"]
+        for mine, reference in zip(keyed, full):
+            assert sorted(mine) == sorted(keys)
+            for key in keys:
+                assert torch.equal(mine[key], reference[key]), (cache, key)
+    with pytest.raises(KeyError, match="shiny/ps5"):
+        SyntheticScenes(n=2, size=(16, 16), cache="memory").subset([0], ["shiny/ps5"])

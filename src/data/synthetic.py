@@ -35,7 +35,7 @@ class LazySubset(Sequence):
         return len(self.indices)
 
     def __getitem__(self, i):  # type: ignore[override]
-        return select_keys(self.source[self.indices[i]], self.keys)
+        return self.source._render([self.indices[i]], self.keys)[0]
 
 
 class SyntheticScenes:
@@ -92,7 +92,8 @@ class SyntheticScenes:
             chunk = [int(i) for i in indices[start : start + self.render_batch]]
             if any(not 0 <= i < self.n for i in chunk):
                 raise IndexError(f"scene index out of range 0..{self.n - 1}: {chunk}")
-            batch = self.renderer.render(self.seed, chunk, noise=self.noise)
+            # only the captures `keys` asks for are rendered (the same bytes as in a full render)
+            batch = self.renderer.render(self.seed, chunk, noise=self.noise, keys=keys)
             batch["index"] = torch.tensor(chunk)
             for b in range(len(chunk)):
                 # clone: a view would keep the whole batch tensor alive
