@@ -154,3 +154,13 @@ def test_heap_reuse_can_be_switched_off():
     env = {**__import__("os").environ, "SHINYSCAN_RETAIN_HEAP": "0"}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_objects_past_the_kernels_tables_take_the_torch_path(torch_shapes):
+    d = Draw(torch.Generator().manual_seed(5))
+    params = FAMILIES["freeform"].draw(d, 30.0, 8.0)
+    params["lobes"] = params["lobes"] * 17  # 17+ lobes: more than the kernel's table holds
+    x, y = _window_coordinates("freeform", params, 0.3)
+    assert not shapes._fits_the_kernel("freeform", params)
+    height, _ = shapes.surface("freeform", x, y, params)
+    assert torch.equal(height, torch_shapes(shapes.surface, "freeform", x, y, params)[0])

@@ -8,8 +8,10 @@
  * its own vectorised ones), so heights agree with the torch reference to float rounding,
  * and a texel on a feature's exact edge may fall on the other side (tests).
  *
- * The parameters arrive as one flat double array per object; shapes.py's
- * ``_pack_<family>`` writes the layout each ``<family>_texel`` below reads.
+ * The parameters arrive as one flat double array per object; shapes.py's ``_pack``
+ * writes the layout each family function below reads. An object has at most
+ * MAX_FEATURES tooth discs, holes or bolt holes and MAX_LOBES lobes (``_pack`` sends
+ * larger ones to the torch code; the families draw at most 9 and 3).
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -23,6 +25,8 @@
 static inline void *as_pointer(intptr_t address) { return (void *)address; }
 
 enum { BLADE = 0, CASSETTE = 1, SPUR = 2, SHAFT = 3, DISC = 4, BLOCK = 5, FREEFORM = 6 };
+#define MAX_FEATURES 64 /* shapes._MAX_FEATURES */
+#define MAX_LOBES 16    /* shapes._MAX_LOBES */
 
 static inline float clampf(float v, float lo, float hi) { return v < lo ? lo : (v > hi ? hi : v); }
 static inline float maxf(float a, float b) { return a > b ? a : b; } /* torch.maximum without NaN */
@@ -66,8 +70,8 @@ static void cassette(const double *p, const float *x, const float *y, int64_t n,
     const double radius = p[0], depth = p[1], disc = p[2], pitch = p[3], bore = p[4], splines = p[5];
     const int discs = (int)p[6];
     const double *d = p + 7, teeth0 = d[0];
-    float disc_radius[64];
-    for (int k = 0; k < discs && k < 64; ++k) disc_radius[k] = (float)(radius * d[2 * k] / teeth0);
+    float disc_radius[MAX_FEATURES];
+    for (int k = 0; k < discs && k < MAX_FEATURES; ++k) disc_radius[k] = (float)(radius * d[2 * k] / teeth0);
     for (int64_t i = 0; i < n; ++i) {
         const float r = sqrtf(x[i] * x[i] + y[i] * y[i]);
         field[i] = r;
@@ -76,7 +80,7 @@ static void cassette(const double *p, const float *x, const float *y, int64_t n,
         if (!(discs > 0 && r < disc_radius[0])) continue;
         const float phi = atan2f(y[i], x[i]), turns = phi / 6.28318530717958647692f;
         float v = 0.0f;
-        for (int k = 0; k < discs && k < 64; ++k) {
+        for (int k = 0; k < discs && k < MAX_FEATURES; ++k) {
             if (!(r < disc_radius[k])) continue;
             const double teeth = d[2 * k], phase = d[2 * k + 1];
             const float outline = disc_radius[k] - (float)depth * (1.0f - tooth_profile(turns, (float)teeth, (float)phase));
@@ -104,12 +108,12 @@ static void spur(const double *p, const float *x, const float *y, int64_t n, flo
     const double web_lo = hub * 1.15, web_hi = (radius - depth) * 0.85;
     const int webbed = web < 1.0 && web_hi > web_lo;
     double rc = (web_lo + web_hi) / 2, rh = 0.0;
-    float hole_x[64], hole_y[64];
+    float hole_x[MAX_FEATURES], hole_y[MAX_FEATURES];
     if (hole_count) {
         double a = (web_hi - web_lo) * 0.35, b = rc * M_PI / hole_count * 0.6;
         rh = a < b ? a : b;
     }
-    for (int j = 0; j < hole_count && j < 64; ++j) {
+    for (int j = 0; j < hole_count && j < MAX_FEATURES; ++j) {
         const double a = hole_phase + 2 * M_PI * j / hole_count;
         hole_x[j] = (float)(rc * cos(a)), hole_y[j] = (float)(rc * sin(a));
     }
@@ -127,7 +131,7 @@ static void spur(const double *p, const float *x, const float *y, int64_t n, flo
         const float edge = 1.0f - (float)bevel * (1.0f - chamfer(inside, (float)(0.6 * depth)));
         float v = inside > 0.0f ? (float)thick * edge : 0.0f;
         if (webbed && r > (float)web_lo && r < (float)web_hi) v = v * (float)web;
-        for (int j = 0; j < hole_count && j < 64; ++j) {
+        for (int j = 0; j < hole_count && j < MAX_FEATURES; ++j) {
             const float dx = xi - hole_x[j], dy = yi - hole_y[j];
             if (sqrtf(dx * dx + dy * dy) < (float)rh) v = 0.0f;
         }
@@ -164,8 +168,8 @@ static void disc_part(const double *p, const float *x, const float *y, int64_t n
     const double half = p[0], height = p[1], cham = p[2], bore = p[3], counterbore = p[4], boss = p[5], boss_radius = p[6];
     const int bolts = (int)p[7];
     const double bolt_radius = p[8], bolt_size = p[9], bolt_phase = p[10];
-    float bolt_x[64], bolt_y[64];
-    for (int j = 0; j < bolts && j < 64; ++j) {
+    float bolt_x[MAX_FEATURES], bolt_y[MAX_FEATURES];
+    for (int j = 0; j < bolts && j < MAX_FEATURES; ++j) {
         const double a = bolt_phase + 2 * M_PI * j / bolts;
         bolt_x[j] = (float)(bolt_radius * cos(a)), bolt_y[j] = (float)(bolt_radius * sin(a));
     }
@@ -177,7 +181,7 @@ static void disc_part(const double *p, const float *x, const float *y, int64_t n
                             * chamfer((float)boss_radius - r, (float)(cham + 0.5));
             v = maxf(v, b);
         }
-        for (int j = 0; j < bolts && j < 64; ++j) {
+        for (int j = 0; j < bolts && j < MAX_FEATURES; ++j) {
             const float dx = xi - bolt_x[j], dy = yi - bolt_y[j];
             if (sqrtf(dx * dx + dy * dy) < (float)bolt_size) v = 0.0f;
         }
@@ -238,12 +242,12 @@ static void freeform(const double *p, const float *x, const float *y, int64_t n,
     const int lobes = (int)p[0], bumps = (int)p[1];
     const double fade = 0.25 * p[2];
     const double *lp = p + 3, *bp = p + 3 + 8 * lobes;
-    float cosines[16], sines[16];
-    for (int k = 0; k < lobes && k < 16; ++k) cosines[k] = (float)cos(lp[8 * k + 7]), sines[k] = (float)sin(lp[8 * k + 7]);
+    float cosines[MAX_LOBES], sines[MAX_LOBES];
+    for (int k = 0; k < lobes && k < MAX_LOBES; ++k) cosines[k] = (float)cos(lp[8 * k + 7]), sines[k] = (float)sin(lp[8 * k + 7]);
     for (int64_t i = 0; i < n; ++i) {
         const float xi = x[i], yi = y[i];
         float v = 0.0f;
-        for (int k = 0; k < lobes && k < 16; ++k) {
+        for (int k = 0; k < lobes && k < MAX_LOBES; ++k) {
             const double *l = lp + 8 * k;
             const float c = cosines[k], s = sines[k];
             const float dx = xi - (float)l[0], dy = yi - (float)l[1];

@@ -437,6 +437,20 @@ _BLADE_KEYS = ("span", "chord", "taper", "twist0", "twist", "camber", "thickness
                "root_height", "serration", "max_height")
 
 
+_MAX_FEATURES, _MAX_LOBES = 64, 16  # the kernel's fixed tables (_shapes_kernel.c)
+
+
+def _fits_the_kernel(family: str, p: dict) -> bool:
+    """Whether the object's feature counts fit the kernel's tables (else the torch code evaluates it)."""
+    if family == "gear":  # tooth discs; a spur gear's lightening holes
+        return len(p["teeth"]) <= _MAX_FEATURES and p.get("holes", 0) <= _MAX_FEATURES
+    if family == "machined" and p["kind"] == "disc":  # bolt holes (a block's holes and a shaft's segments: no table)
+        return p["bolts"] <= _MAX_FEATURES
+    if family == "freeform":
+        return len(p["lobes"]) <= _MAX_LOBES
+    return True
+
+
 def _pack(family: str, p: dict) -> tuple[int, list[float]]:
     """``(kernel family code, flat parameters)`` of one object."""
     if family == "blade":
@@ -472,7 +486,7 @@ def _pack(family: str, p: dict) -> tuple[int, list[float]]:
 def surface(family: str, x: Tensor, y: Tensor, params: dict) -> tuple[Tensor, Tensor | None]:
     """``FAMILIES[family].surface(x, y, params)``: heights ``(h, w)`` at object coordinates ``x, y``
     ``(h, w)`` and the machining-mark field (None: the family has none); the compiled pass on the CPU."""
-    if not _switch.takes(x, y) or family not in FAMILIES:
+    if not _switch.takes(x, y) or family not in FAMILIES or not _fits_the_kernel(family, params):
         return FAMILIES[family].surface(x, y, params)
     code, flat = _pack(family, params)
     xc, yc = x.contiguous(), y.contiguous()
