@@ -6,6 +6,7 @@ float outputs agree to a few ulp (the kernel's atan2 is a polynomial).
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import pytest
@@ -13,18 +14,13 @@ import torch
 
 from src.structured_light import decode as D
 from src.structured_light import decode_sequence, gray_code_intensity, complementary_intensity, phase_shift_intensity
+from tests._switches import with_kernel_off
 
 
 @pytest.fixture
 def torch_path():
-    """Run a block with the compiled decoder off, whatever the test does."""
-    def run(*args, **kwargs):
-        previous = D.set_native_decode(False)
-        try:
-            return decode_sequence(*args, **kwargs)
-        finally:
-            D.set_native_decode(previous)
-    return run
+    """``decode_sequence`` with the compiled decoder off."""
+    return functools.partial(with_kernel_off, D.set_native_decode, decode_sequence)
 
 
 def test_the_install_built_the_kernel():

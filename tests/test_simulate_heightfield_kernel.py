@@ -8,6 +8,7 @@ checked against the torch code of ``TwinRenderer.geometry`` the same way.
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import pytest
@@ -17,17 +18,12 @@ from src.simulate import heightfield
 from src.simulate.dataset import SyntheticFringeDataset
 from src.simulate.heightfield import GridFrame, object_boxes, shadow, trace
 from src.simulate.scenes import build_maps
+from tests._switches import with_kernel_off
 
 
 @pytest.fixture
 def torch_rays():
-    def run(fn, *args, **kwargs):
-        previous = heightfield.set_native_rays(False)
-        try:
-            return fn(*args, **kwargs)
-        finally:
-            heightfield.set_native_rays(previous)
-    return run
+    return functools.partial(with_kernel_off, heightfield.set_native_rays)
 
 
 def test_the_install_built_the_kernel():

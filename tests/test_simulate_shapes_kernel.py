@@ -9,6 +9,7 @@ not written against (fresh parameter draws of every family and kind).
 from __future__ import annotations
 
 import copy
+import functools
 import math
 
 import pytest
@@ -19,17 +20,12 @@ from src.simulate.config import SimConfig
 from src.simulate.dataset import SyntheticFringeDataset
 from src.simulate.draw import Draw
 from src.simulate.shapes import FAMILIES
+from tests._switches import with_kernel_off
 
 
 @pytest.fixture
 def torch_shapes():
-    def run(fn, *args, **kwargs):
-        previous = shapes.set_native_shapes(False)
-        try:
-            return fn(*args, **kwargs)
-        finally:
-            shapes.set_native_shapes(previous)
-    return run
+    return functools.partial(with_kernel_off, shapes.set_native_shapes)
 
 
 def test_the_install_built_the_kernel():
