@@ -21,6 +21,7 @@ evaluate:
   device: null
   tile: 256
   overlap: 32
+  self_ensemble: true          # as the main job's test: the mean over the 4 mirror images (false: one pass)
   validity: modulation         # modulation (paper eq. 16-17: B >= 1.5 makes a point) | modulation_unsaturated (also drop clipped pixels)
   decode:                      # one decode for every method, network and classic alike
     min_modulation: 1.5

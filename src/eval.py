@@ -37,6 +37,7 @@ def _restorer(ckpt: str | None, cfg: DictConfig, module=None):
 
     device = cfg.get("device") or ("cuda" if torch.cuda.is_available() else "cpu")
     tile, overlap = int(cfg.get("tile", 256)), int(cfg.get("overlap", 32))
+    ensemble = bool(cfg.get("self_ensemble", False))
     if ckpt is not None:
         from src.models.restorer import _load_checkpoint, build_net
 
@@ -44,11 +45,11 @@ def _restorer(ckpt: str | None, cfg: DictConfig, module=None):
         hp = dict(checkpoint["hyper_parameters"])
         if hp.get("model_kind") == "gan":  # the restorer takes restoration kinds only; a GAN's generator restores too
             net = build_net(Path(ckpt), hp, checkpoint["state_dict"])
-            return FringeRestorer(net, hp, Path(ckpt), torch.device(device), tile=tile, overlap=overlap)
-        return FringeRestorer.from_checkpoint(ckpt, device=device, tile=tile, overlap=overlap)
+            return FringeRestorer(net, hp, Path(ckpt), torch.device(device), tile=tile, overlap=overlap, self_ensemble=ensemble)
+        return FringeRestorer.from_checkpoint(ckpt, device=device, tile=tile, overlap=overlap, self_ensemble=ensemble)
     if module is not None and getattr(module, "model_kind", None) in ("restoration", "gan"):
         return FringeRestorer(module.net.eval(), dict(module.hparams), Path("<in-memory model>"), torch.device(device),
-                              tile=tile, overlap=overlap)
+                              tile=tile, overlap=overlap, self_ensemble=ensemble)
     return None
 
 
@@ -89,7 +90,8 @@ def evaluate_pipeline(cfg: DictConfig, datamodule, ckpt: str | None, loggers: li
     seconds = time.perf_counter() - started
     summary = summarize(records)
     by_family = summarize(records, by="family")
-    print_summary(summary, f"{title}: {len(scenes)} scenes ({seconds:.0f} s)")
+    ensemble = ", model: mean of 4 mirror images" if restorer is not None and restorer.self_ensemble else ""
+    print_summary(summary, f"{title}: {len(scenes)} scenes ({seconds:.0f} s){ensemble}")
     written = write_results(output_dir, records, summary, by_family, kept, methods, source)
     from src.train import log_artifact, log_metrics
 

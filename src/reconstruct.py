@@ -220,14 +220,14 @@ def _gray_rule(cfg: DictConfig, restorer) -> dict:
     return {"min_gray_contrast": float(contrast), "order_repair": bool(repair)}
 
 
-def _load_restorer(ckpt: str, device: str | None, confidence_floor: float | None = None):
+def _load_restorer(ckpt: str, device: str | None, confidence_floor: float | None = None, self_ensemble: bool = False):
     """The checkpoint's ``FringeRestorer`` (with ``confidence_floor`` overriding its gate); errors name the file."""
     try:
         from src.models.restorer import CheckpointError, FringeRestorer
     except ImportError as err:
         raise ReconstructError(f"ckpt={ckpt}: the restorer (src.models.restorer) is not available: {err}") from None
     try:
-        restorer = FringeRestorer.from_checkpoint(ckpt, device=device)
+        restorer = FringeRestorer.from_checkpoint(ckpt, device=device, self_ensemble=bool(self_ensemble))
         if confidence_floor is not None:
             restorer.confidence_floor = float(confidence_floor)
         return restorer
@@ -296,7 +296,8 @@ def reconstruct(cfg: DictConfig, stages: _Stages | None = None) -> Reconstructio
     stages = stages or _Stages(False)
     with stages.stage("read"):
         scan = read_scan(Path(str(_option(cfg, "scan"))))
-        restorer = None if cfg.ckpt is None else _load_restorer(str(cfg.ckpt), cfg.device, cfg.get("confidence_floor"))
+        restorer = None if cfg.ckpt is None else _load_restorer(str(cfg.ckpt), cfg.device, cfg.get("confidence_floor"),
+                                                                       bool(cfg.get("self_ensemble", False)))
         # with a model, default to the sequence it was trained to restore when the scan has it
         wanted = cfg.sequence
         if wanted is None and restorer is not None and restorer.sequence in scan.phase_shift:
@@ -343,6 +344,7 @@ def reconstruct(cfg: DictConfig, stages: _Stages | None = None) -> Reconstructio
     summary = _summary(scan, cfg, sequence, level, capture, result, made_np, exposure_info, gray_rule)
     if restorer is not None:
         summary["options"]["confidence_floor"] = restorer.confidence_floor
+        summary["options"]["self_ensemble"] = restorer.self_ensemble
     reference = _reference(scan, sequence, capture, cfg, level)
     if reference is not None:
         summary["evaluation"] = {"reference": reference[2], **evaluate(phase_np, made_np, reference[0], reference[1])}

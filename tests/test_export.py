@@ -43,6 +43,22 @@ def test_export_matches_pytorch(tmp_path, fmt, use_dc):
     assert meta["sequence"] == "ps4" and str(meta["tile"]) == "64" and str(meta["frames"]) == "1"
 
 
+@pytest.mark.parametrize("fmt", ["onnx", "torchscript"])
+def test_export_of_the_kernel_filtered_fringe_head(tmp_path, fmt):
+    """The main job's head (``output: fringe``, ``kernel_size``: per-pixel kernels over shifted slices)."""
+    ckpt = make_checkpoint(tmp_path / "k.ckpt", sequence="ps3", frames="N", randomize=True, seed=5,
+                           output="fringe", kernel_size=5, confidence_floor=0.3)
+    report = export(ckpt, fmt, tile=64)
+    assert report["max_abs_error"] <= TOL
+    net = FringeRestorer.from_checkpoint(ckpt, device="cpu").net
+    x = torch.rand(2, 3, 64, 64, generator=torch.Generator().manual_seed(12)) * 0.6 + 0.2
+    x[..., 20:40, 10:30] = 1.0
+    with torch.no_grad():
+        ref = net(x)
+        got = run_exported(tmp_path / ("k.onnx" if fmt == "onnx" else "k.ts.pt"), fmt, x)
+    assert (got - ref).abs().max() <= TOL
+
+
 def test_exported_onnx_restores_full_frames_by_tiles(tmp_path):
     """Deployment path without PyTorch nets: the ONNX model under the same tiling
     reproduces FringeRestorer.restore on an image larger than the tile."""

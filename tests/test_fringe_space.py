@@ -8,7 +8,16 @@ import pytest
 import torch
 
 from src.models.components.blocks import RestorationOutput
-from src.models.components.fringe_space import FRINGE_AMPLITUDE, gate_by_amplitude, harmonic, ideal_fringes, normalised_channels, project_to_fringes
+from src.models.components.fringe_space import (
+    FRINGE_AMPLITUDE,
+    filter_harmonic,
+    gate_by_amplitude,
+    harmonic,
+    ideal_fringes,
+    neighbourhood,
+    normalised_channels,
+    project_to_fringes,
+)
 from src.models.components.mafusionnet import MAFusionNet
 from src.structured_light.decode import modulation, phase_usable, wrapped_phase
 from src.utils.callbacks import BudgetCosineLR
@@ -81,6 +90,54 @@ def test_confidence_floor_gates_only_in_eval_mode():
     a_eval = amplitudes()
     # (batch norm changes the features between modes, so compare distributions, not pixels)
     assert ((a_eval < 1e-6) | (a_eval >= 0.5 * FRINGE_AMPLITUDE - 1e-6)).all()
+
+
+def test_neighbourhood_lists_each_pixels_neighbours_zero_outside():
+    x = torch.arange(12.0).view(1, 1, 3, 4)
+    near = neighbourhood(x, 3)
+    assert near.shape == (1, 9, 3, 4)
+    assert torch.equal(near[:, 4], x[:, 0])                      # centre
+    assert near[0, :, 1, 1].tolist() == [0, 1, 2, 4, 5, 6, 8, 9, 10]
+    assert near[0, :, 0, 0].tolist() == [0, 0, 0, 0, 0, 1, 0, 4, 5]
+    with pytest.raises(ValueError, match="odd square"):
+        filter_harmonic(x, x, torch.ones(1, 4, 3, 4))
+
+
+def test_filter_harmonic_averages_with_per_pixel_kernels():
+    b_cos, b_sin = torch.rand(2, 1, 1, 6, 7)
+    box = torch.full((1, 9, 6, 7), 1 / 9)
+    f_cos, _ = filter_harmonic(b_cos, b_sin, box)
+    assert torch.allclose(f_cos[0, 0, 2, 3], b_cos[0, 0, 1:4, 2:5].mean())
+    centre = torch.zeros(1, 9, 6, 7)
+    centre[:, 4] = 1
+    assert torch.equal(filter_harmonic(b_cos, b_sin, centre)[1], b_sin)
+
+
+def test_kernel_head_starts_near_the_capture_phase_and_learns_to_average_noise():
+    smooth_phase = torch.linspace(0, 6, 16, dtype=torch.float64).view(1, 1, 16).expand(1, 16, 16)
+    delta = torch.arange(3, dtype=torch.float64).view(1, 3, 1, 1) * 2 * math.pi / 3
+    clean = (0.3 + 0.03 * torch.cos(smooth_phase[:, None] + delta)).float()
+    noisy = clean + 0.004 * torch.randn(clean.shape, generator=torch.Generator().manual_seed(0))
+    head = RestorationOutput(4, 3, "fringe", kernel_size=5)
+    features = torch.randn(1, 4, 16, 16)
+
+    def error(out):
+        err = torch.remainder(wrapped_phase(out)[0] - smooth_phase[0].float() + math.pi, 2 * math.pi) - math.pi
+        return err[2:-2, 2:-2].abs().mean()
+
+    with torch.no_grad():
+        start, capture = error(head(features, noisy)), error(noisy)
+    assert abs(start - capture) < 0.25 * capture        # near the identity at initialisation
+    optimiser = torch.optim.Adam(head.kernel_head.parameters(), lr=0.05)
+    target = ideal_fringes(clean, torch.ones(1, 16, 16, dtype=torch.bool))
+    for _ in range(150):
+        optimiser.zero_grad()
+        ((head(features, noisy) - target) ** 2).mean().backward()
+        optimiser.step()
+    with torch.no_grad():
+        assert error(head(features, noisy)) < 0.7 * capture   # the kernels average the noise down
+    with pytest.raises(ValueError, match="kernel_size"):
+        RestorationOutput(4, 3, "residual", kernel_size=5)
 
 
 def test_fringe_head_needs_a_whole_stack():

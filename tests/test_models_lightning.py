@@ -243,7 +243,8 @@ def test_overfit_restores_saturated_pixels_better_than_identity():
     with initialize_config_dir(config_dir=CONF, version_base="1.3"):
         cfg = compose(overrides=["+model=mafusionnet_tiny"])
     # the tiny preset's net body, with the paper's residual head (one frame per call)
-    net = hydra.utils.instantiate(cfg.model.net, channels=1, phase_input="never", output="residual", confidence_floor=0.0)
+    net = hydra.utils.instantiate(cfg.model.net, channels=1, phase_input="never", output="residual", confidence_floor=0.0,
+                                  kernel_size=0)
     loss_fn = FringeLoss()
     optimizer = torch.optim.Adam(net.parameters(), lr=1e-3)
 

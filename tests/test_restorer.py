@@ -26,7 +26,7 @@ def make_checkpoint(path, *, sequence="ps4", frames=1, kind="restoration", rando
     net = build_net(cfg, "train_only")
     if randomize:
         for name, p in net.named_parameters():
-            if "output.head" in name or "offset_mask" in name:
+            if "output.head" in name or "output.kernel_head" in name or "offset_mask" in name:
                 torch.nn.init.normal_(p, std=0.05)
     hp = checkpoint_hparams(kind, cfg, sequence, steps, per_call, 8, "train_only", 64, period=period)
     state = {f"net.{k}": v for k, v in net.state_dict().items()}
@@ -156,3 +156,25 @@ def test_camera_size_restoration_has_no_seams(tmp_path):
     assert border_step(naive) > 10 * max(border_step(window), 1e-4), (border_step(naive), border_step(window))
     # away from the window's own edges, tiled stays close to whole-image restoration
     assert (window - whole)[:, 32:-32, 32:-32].abs().max() < 0.02
+
+
+def test_self_ensemble_is_the_mirror_mean_and_gates_the_mean(tmp_path):
+    """``self_ensemble``: the mean of the four mirrored passes, mirror-equivariant as a whole, and a
+    fringe head's confidence gate applied to that mean rather than to each pass."""
+    from src.models.components.fringe_space import gate_by_amplitude
+
+    path = make_checkpoint(tmp_path / "f.ckpt", sequence="ps3", frames="N", randomize=True, seed=7,
+                           output="fringe", kernel_size=5, confidence_floor=0.3)
+    frames = fringes(3, 64, 64, saturate=1.8)
+    plain = FringeRestorer.from_checkpoint(path, device="cpu", tile=64)
+    ensemble = FringeRestorer.from_checkpoint(path, device="cpu", tile=64, self_ensemble=True)
+    restored, _ = ensemble.restore(frames)
+    plain.confidence_floor = 0.0
+    passes = [torch.flip(plain.restore(torch.flip(frames, d) if d else frames)[0], d) if d else plain.restore(frames)[0]
+              for d in ([], [-1], [-2], [-2, -1])]
+    mean = torch.stack(passes).mean(0)
+    assert torch.allclose(restored, gate_by_amplitude(mean[None], 0.3)[0].clamp(0, 1), atol=1e-5)
+    assert not torch.allclose(restored, passes[0], atol=1e-3)          # the mirrors do differ
+    mirrored, _ = ensemble.restore(torch.flip(frames, [-1]))
+    assert torch.allclose(torch.flip(mirrored, [-1]), restored, atol=1e-5)
+    assert ensemble.confidence_floor == 0.3                              # the gate is back after the passes

@@ -21,5 +21,6 @@ net:
   reflection_aware: true
   phase_dropout: 0.5
   output: residual            # residual: clamp(input + correction) | sigmoid
+  kernel_size: 0              # output fringe only: K > 0 filters the capture's phase by a predicted K x K kernel per pixel
   normalised_input: false     # also feed E_s the amplitude-normalised fringes + log modulation (needs frames: N)
   dc_impl: auto               # auto: torchvision on CUDA, grid_sample form on CPU (same numbers)

@@ -23,3 +23,6 @@ net:
   decoder_depth: 2              # 3-min main-job fits: 2 -> 79.4 % accurate coverage, 1 -> 77.6 %
   output: fringe
   confidence_floor: 0.3         # eval: restored pixels below 30 % of the ideal amplitude make no point
+  kernel_size: 7                # the capture's phase filtered by a predicted 7x7 kernel per pixel before the correction
+                                # (not in the paper; blocks.RestorationOutput). 1000-step A/B: 0 -> 78.2 %, 5 -> 82.4 %,
+                                # 7 -> 83.8 %, 9 -> 82.7 %, 11 -> 82.7 % accurate coverage; +7 % step time

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import torch
 
+from .components.fringe_space import gate_by_amplitude
 from .tiling import tiled_apply
 
 # a GAN checkpoint keeps its generator, a restoration net, under the same net.* keys
@@ -95,6 +96,9 @@ def fringe_confidence(captured: torch.Tensor, restored: torch.Tensor, noise_floo
 class FringeRestorer:
     """A loaded restoration model ready for full-frame inference.
 
+    ``self_ensemble``: restore each tile as the mean over its four mirror images
+    (``_ensemble_forward``; 4x the inference time).
+
     Attributes: ``sequence`` (e.g. ``"ps4"``), ``steps``, ``bit_depth`` (of the
     training captures), ``frames`` (1: each frame restored on its own, N: the
     whole sequence as channels), ``phase_input``, ``crop_size``, ``tile``,
@@ -102,8 +106,10 @@ class FringeRestorer:
     """
 
     def __init__(self, net: torch.nn.Module, hparams: dict, path: Path, device: torch.device,
-                 tile: int = 256, overlap: int = 32, amp: bool = True, noise_floor: float = 2.0 / 255.0):
+                 tile: int = 256, overlap: int = 32, amp: bool = True, noise_floor: float = 2.0 / 255.0,
+                 self_ensemble: bool = False):
         self.net = net.to(device)
+        self.self_ensemble = bool(self_ensemble)
         self.hparams = hparams
         self.path = path
         self.device = device
@@ -146,7 +152,7 @@ class FringeRestorer:
 
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike, device: str | torch.device | None = None,
-                        tile: int = 256, overlap: int = 32, amp: bool = True) -> "FringeRestorer":
+                        tile: int = 256, overlap: int = 32, amp: bool = True, self_ensemble: bool = False) -> "FringeRestorer":
         """Load a restoration checkpoint; ``CheckpointError`` for a missing file,
         a checkpoint of another model kind, or weights that do not fit the net."""
         path = Path(path)
@@ -159,7 +165,7 @@ class FringeRestorer:
         if device is None:
             device = "cuda" if torch.cuda.is_available() else "cpu"
         net = build_net(path, hp, ckpt["state_dict"])
-        return cls(net, hp, path, torch.device(device), tile=tile, overlap=overlap, amp=amp)
+        return cls(net, hp, path, torch.device(device), tile=tile, overlap=overlap, amp=amp, self_ensemble=self_ensemble)
 
     def check_scan(self, sequence_name: str, steps: int, bit_depth: int, period: float | None = None) -> None:
         """Raise ``CheckpointError`` unless a scan sequence matches the training data."""
@@ -198,6 +204,27 @@ class FringeRestorer:
             out = self.net(fringe, phase) if phase is not None else self.net(fringe)
         return out.float()
 
+    def _ensemble_forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``_forward``, or with ``self_ensemble`` the mean of the net's outputs on the tile and its three
+        mirror images, each mirrored back (geometric self-ensemble, as EDSR+): the nets are trained on
+        mirrored crops, and a mirror keeps every pixel's phase. A fringe head's confidence gate
+        applies once, to the mean (its amplitude), not to each pass."""
+        if not self.self_ensemble:
+            return self._forward(x)
+        head = getattr(self.net, "output", None)
+        floor = self.confidence_floor
+        if floor:
+            head.confidence_floor = 0.0
+        try:
+            passes = [self._forward(x)]
+            for dims in ([-1], [-2], [-2, -1]):
+                passes.append(torch.flip(self._forward(torch.flip(x, dims)), dims))
+        finally:
+            if floor:
+                head.confidence_floor = floor
+        mean = torch.stack(passes).mean(0)
+        return gate_by_amplitude(mean, floor) if floor else mean
+
     @torch.no_grad()
     def restore(self, frames: torch.Tensor, phase: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """`(N, H, W)` float in [0, 1] -> (restored `(N, H, W)` float32 in [0, 1],
@@ -214,7 +241,7 @@ class FringeRestorer:
             raise ValueError("restore: frames must be float intensities in [0, 1] of full scale")
         captured = frames.to(self.device, torch.float32)
         x = self._net_input(captured, phase)
-        out = tiled_apply(self._forward, x, tile=self.tile, overlap=self.overlap, multiple=self.size_multiple)
+        out = tiled_apply(self._ensemble_forward, x, tile=self.tile, overlap=self.overlap, multiple=self.size_multiple)
         restored = (out[:, 0] if self.frames == 1 else out[0]).clamp(0.0, 1.0)
         confidence = fringe_confidence(captured, restored, self.noise_floor)
         return restored.cpu(), confidence.cpu()

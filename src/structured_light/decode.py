@@ -302,7 +302,7 @@ def valid_mask(
     """
     valid = torch.isfinite(modulation) & (modulation >= min_modulation / full_scale)
     if saturated is not None:
-        valid &= ~saturated
+        valid = valid & ~saturated  # not in place: ONNX export has no in-place `and` (the fringe head calls this)
     return valid
 
 

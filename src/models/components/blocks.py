@@ -6,7 +6,15 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from src.models.components.fringe_space import gate_by_amplitude, ideal_fringes, project_to_fringes
+from src.models.components.fringe_space import (
+    FRINGE_AMPLITUDE,
+    filter_harmonic,
+    from_harmonic,
+    gate_by_amplitude,
+    harmonic,
+    ideal_fringes,
+    project_to_fringes,
+)
 from src.structured_light.decode import phase_usable
 
 
@@ -64,6 +72,19 @@ class RestorationOutput(nn.Module):
     fringe) where it is saturated; the head is zero-initialised, so an untrained
     net returns its input outside the saturated pixels and learning starts from
     the identity. ``mode="sigmoid"``: ``sigmoid(head)``, no shortcut.
+    ``mode="fringe"``: ideal fringes (``components.fringe_space``): ``base`` is the
+    capture's own phase at the ideal amplitude where it is usable (flat where
+    clipped), the head's correction is added and the sum projected onto an
+    exact N-step sinusoid.
+
+    ``kernel_size`` K > 0 (fringe mode only): the base is first filtered with a
+    K x K kernel per pixel that the net predicts (softmax weights over the
+    neighbours' unit phasors, a kernel-prediction network as in burst
+    denoising), so at low modulation the net averages the capture's phase over
+    the neighbours it judges to share it instead of regressing the correction.
+    The kernel starts near the identity (centre logit ``identity_logit``: 94 %
+    of a 5 x 5 kernel's weight on the centre), so an untrained head returns
+    about the capture's phase.
 
     Shapes: features ``(B, F, H, W)``, fringe ``(B, C, H, W)`` -> ``(B, C, H, W)``.
     """
@@ -71,7 +92,7 @@ class RestorationOutput(nn.Module):
     MODES = ("residual", "sigmoid", "fringe")
 
     def __init__(self, in_channels: int, channels: int, mode: str = "residual", saturation_level: float = 254.0 / 255.0, fill: float = 0.5,
-                 confidence_floor: float = 0.0) -> None:
+                 confidence_floor: float = 0.0, kernel_size: int = 0, identity_logit: float = 6.0) -> None:
         super().__init__()
         if mode not in self.MODES:
             raise ValueError(f"RestorationOutput: mode must be one of {self.MODES}, got {mode!r}")
@@ -82,18 +103,38 @@ class RestorationOutput(nn.Module):
         if mode == "fringe" and channels < 3:
             raise ValueError(f"RestorationOutput: mode 'fringe' needs a whole N-step stack per call (channels >= 3), got {channels}; "
                              "set the model's frames to N")
+        if kernel_size and (mode != "fringe" or kernel_size < 3 or kernel_size % 2 == 0):
+            raise ValueError(f"RestorationOutput: kernel_size must be 0 or an odd size >= 3 with mode 'fringe', got {kernel_size} ({mode!r})")
         self.head = nn.Conv2d(in_channels, channels, 3, padding=1)
         if mode in ("residual", "fringe"):
             nn.init.zeros_(self.head.weight)
             nn.init.zeros_(self.head.bias)
+        self.kernel_size = int(kernel_size)
+        self.kernel_head = nn.Conv2d(in_channels, self.kernel_size**2, 3, padding=1) if self.kernel_size else None
+        if self.kernel_head is not None:
+            nn.init.zeros_(self.kernel_head.weight)
+            with torch.no_grad():
+                self.kernel_head.bias.zero_()
+                self.kernel_head.bias[self.kernel_size**2 // 2] = identity_logit
+
+    def _fringe_base(self, features: torch.Tensor, fringe: torch.Tensor) -> torch.Tensor:
+        """The capture's usable phase as ideal fringes ``(B, N, H, W)``, kernel-filtered when ``kernel_size``."""
+        usable = phase_usable(fringe, saturation_level=self.saturation_level)
+        if self.kernel_head is None:
+            return ideal_fringes(fringe, usable)
+        b_cos, b_sin = harmonic(fringe)
+        gain = usable.unsqueeze(1).to(fringe.dtype) * FRINGE_AMPLITUDE / torch.sqrt(b_cos * b_cos + b_sin * b_sin).clamp_min(1e-12)
+        weights = torch.softmax(self.kernel_head(features), dim=1)
+        # Not scaled back to the ideal amplitude: neighbours that disagree shrink the sum, and that is the
+        # base's confidence (what the eval gate reads).
+        return from_harmonic(*filter_harmonic(b_cos * gain, b_sin * gain, weights), fringe.shape[1])
 
     def forward(self, features: torch.Tensor, fringe: torch.Tensor) -> torch.Tensor:
         delta = self.head(features)
         if self.mode == "sigmoid":
             return torch.sigmoid(delta)
         if self.mode == "fringe":
-            base = ideal_fringes(fringe, phase_usable(fringe, saturation_level=self.saturation_level))
-            restored = project_to_fringes(base + delta)
+            restored = project_to_fringes(self._fringe_base(features, fringe) + delta)
             if self.confidence_floor > 0 and not self.training:
                 restored = gate_by_amplitude(restored, self.confidence_floor)
             return clamp_unit(restored)

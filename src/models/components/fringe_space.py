@@ -54,6 +54,25 @@ def project_to_fringes(frames: Tensor) -> Tensor:
     return from_harmonic(*harmonic(frames), frames.shape[1])
 
 
+def neighbourhood(x: Tensor, size: int) -> Tensor:
+    """The ``size x size`` neighbours of every pixel, zero outside the image: ``(B, 1, H, W) -> (B, size*size, H, W)``
+    (row-major offsets, centre at ``size*size // 2``). Shifted slices rather than ``unfold``, so it exports to ONNX."""
+    radius = size // 2
+    padded = torch.nn.functional.pad(x, (radius, radius, radius, radius))
+    height, width = x.shape[-2:]
+    return torch.cat([padded[..., dy : dy + height, dx : dx + width] for dy in range(size) for dx in range(size)], dim=1)
+
+
+def filter_harmonic(b_cos: Tensor, b_sin: Tensor, weights: Tensor) -> tuple[Tensor, Tensor]:
+    """Per-pixel weighted sums of the neighbours' harmonic terms: ``(B, 1, H, W)`` terms and ``(B, K*K, H, W)``
+    weights (one kernel per pixel, ``neighbourhood`` order) -> the filtered ``(b cos, b sin)``, each ``(B, 1, H, W)``."""
+    size = math.isqrt(weights.shape[1])
+    if size * size != weights.shape[1] or size % 2 == 0:
+        raise ValueError(f"filter_harmonic: weights need an odd square number of channels (K*K), got {weights.shape[1]}")
+    return ((neighbourhood(b_cos, size) * weights).sum(1, keepdim=True),
+            (neighbourhood(b_sin, size) * weights).sum(1, keepdim=True))
+
+
 def gate_by_amplitude(frames: Tensor, floor: float, amplitude: float = FRINGE_AMPLITUDE) -> Tensor:
     """Ideal fringes ``(B, N, H, W)`` flattened to 0.5 where their amplitude is below ``floor * amplitude``."""
     b_cos, b_sin = harmonic(frames)

@@ -95,6 +95,9 @@ class MAFusionNet(nn.Module):
             ``fringe`` (ideal fringes, a whole N-step stack per call; ``components.fringe_space``).
         confidence_floor: ``fringe`` output only: in eval mode, restored pixels whose
             amplitude is below this share of the ideal one make no point.
+        kernel_size: ``fringe`` output only: K > 0 filters the capture's phase with a K x K kernel per
+            pixel predicted by the net before the correction (``RestorationOutput``); 0 = off (the paper).
+            ``kernel_identity_logit``: the centre logit the kernels start from (6: 94 % of a 5x5 on the centre).
         normalised_input: also feed E_s the capture's amplitude-normalised fringes and
             its log modulation (``fringe_space.normalised_channels``), so a fringe of a few
             grey levels in the dark looks like a bright one (needs ``channels >= 3``).
@@ -127,6 +130,8 @@ class MAFusionNet(nn.Module):
         dc_impl: str = "auto",
         confidence_floor: float = 0.0,
         normalised_input: bool = False,
+        kernel_size: int = 0,
+        kernel_identity_logit: float = 6.0,
     ) -> None:
         super().__init__()
         widths, depths, heads, sr_ratios = list(widths), list(depths), list(heads), list(sr_ratios)
@@ -178,7 +183,8 @@ class MAFusionNet(nn.Module):
         for level in reversed(range(5)):
             self.decoder.append(DecoderLevel(current, skip_widths[level], out_widths[level], decoder_depth, reflection_aware))
             current = out_widths[level]
-        self.output = RestorationOutput(stem_width, channels, output, saturation_level, confidence_floor=confidence_floor)
+        self.output = RestorationOutput(stem_width, channels, output, saturation_level, confidence_floor=confidence_floor,
+                                        kernel_size=kernel_size, identity_logit=kernel_identity_logit)
 
     def _phase_features(self, phase: torch.Tensor | None, like: torch.Tensor) -> torch.Tensor | None:
         """Phase branch features ``(B, pw, H, W)`` (padded like ``like``), zeros when unused; None for ``never``."""
