@@ -13,6 +13,8 @@ order_repair: null       # with min_gray_contrast: unreliable pixels take their 
 saturation_level: null   # fraction of full scale counted as saturated; null: (full - 1) / full, i.e. 254/255 for 8 bit
 fuse_exposures: null     # per-pixel multi-exposure fusion (ME baseline); null: on when the scan has exposures and no ckpt
 reference_min_modulation: 10.0  # scans without truth: ps12 pixels with B >= this (grey levels) are the coverage reference
+depth: auto              # auto: depth.npy + points.ply when the scan has a calibration; true: require one (an error
+                         # before anything is decoded when it has none); false: phase only, even when calibrated
 ckpt: null               # restoration checkpoint: restore the sequence's frames before decoding
 confidence_floor: null   # fringe-head nets: restored pixels below this share of the ideal amplitude make no point
                          # (higher: fewer, surer points); null: the checkpoint's own (main job: 0.3)

@@ -96,6 +96,8 @@ def _check_options(cfg: DictConfig) -> None:
     mod = cfg.min_modulation
     if isinstance(mod, bool) or not isinstance(mod, (int, float)) or not math.isfinite(mod) or mod < 0:
         raise ReconstructError(f"min_modulation: expected a grey level >= 0, got {mod!r}")
+    if cfg.get("depth", "auto") not in ("auto", True, False):
+        raise ReconstructError(f"depth: expected auto, true or false, got {cfg.depth!r}")
     level = cfg.saturation_level
     if level is not None and (isinstance(level, bool) or not isinstance(level, (int, float)) or not 0 < level <= 1):
         raise ReconstructError(f"saturation_level: expected a fraction of full scale in (0, 1], got {level!r}")
@@ -296,6 +298,10 @@ def reconstruct(cfg: DictConfig, stages: _Stages | None = None) -> Reconstructio
     stages = stages or _Stages(False)
     with stages.stage("read"):
         scan = read_scan(Path(str(_option(cfg, "scan"))))
+        if cfg.get("depth", "auto") is True and scan.calibration is None:
+            raise ReconstructError(f"depth=true: {Path(str(scan.path)) / 'scan.yaml'} names no calibration, so there is no depth to "
+                                   "triangulate. Calibrate the rig (python -m src.calibrate capture=DIR out=DIR), add "
+                                   "`calibration: calibration.yaml` to scan.yaml, or pass depth=auto for phase only")
         restorer = None if cfg.ckpt is None else _load_restorer(str(cfg.ckpt), cfg.device, cfg.get("confidence_floor"),
                                                                        bool(cfg.get("self_ensemble", False)))
         # with a model, default to the sequence it was trained to restore when the scan has it
@@ -329,7 +335,7 @@ def reconstruct(cfg: DictConfig, stages: _Stages | None = None) -> Reconstructio
     depth = points = intensity = None
     made = torch.isfinite(phase)
     with stages.stage("triangulate"):
-        if scan.calibration is not None:
+        if scan.calibration is not None and cfg.get("depth", "auto") is not False:
             from src.structured_light.geometry import depth_map, projector_coordinate, triangulate
 
             xyz = triangulate(scan.calibration, projector_coordinate(phase, scan.sequences[sequence].period)[None],

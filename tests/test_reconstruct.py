@@ -207,6 +207,24 @@ def test_calibration_that_contradicts_the_images_is_refused(tmp_path: Path) -> N
     assert not (tmp_path / "out").exists()
 
 
+def test_depth_option_needs_a_calibration_when_asked_for(tmp_path: Path) -> None:
+    write_scan(tmp_path / "scan", render_example(64, 48, sequences=("ps4",)))
+    meta = tmp_path / "scan" / "scan.yaml"
+    reconstruct(tmp_path / "scan", tmp_path / "depth", depth=True)
+    assert (tmp_path / "depth" / "depth.npy").exists()
+    phase_only = reconstruct(tmp_path / "scan", tmp_path / "phase_only", depth=False)
+    assert not (tmp_path / "phase_only" / "depth.npy").exists() and (tmp_path / "phase_only" / "phase.npy").exists()
+    assert phase_only["calibrated"] is True
+    meta.write_text("".join(line for line in meta.read_text().splitlines(keepends=True) if not line.startswith("calibration:")))
+    with pytest.raises(ReconstructError, match=r"depth=true: .*scan\.yaml names no calibration.*src\.calibrate"):
+        reconstruct(tmp_path / "scan", tmp_path / "out", depth=True)
+    assert not (tmp_path / "out").exists()
+    reconstruct(tmp_path / "scan", tmp_path / "auto")                 # auto: phase only, no error
+    assert not (tmp_path / "auto" / "depth.npy").exists()
+    with pytest.raises(ReconstructError, match="depth: expected auto, true or false"):
+        reconstruct(tmp_path / "scan", tmp_path / "bad", depth="yes")
+
+
 def test_command_line(tmp_path: Path) -> None:
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     cmd = [sys.executable, "-m", "src.reconstruct", f"scan={EXAMPLE_HDR}", f"out={tmp_path / 'out'}"]
