@@ -22,7 +22,7 @@ model and size, batch 1, eval mode, no grad:
 
 With a GPU the table adds CUDA latency (fp32 and fp16 autocast) and peak
 ``max_memory_allocated`` at the camera's 1624x1240 (padded to 1632x1248 inside
-the nets). It also times the tiny preset's forward+backward at batch 8 x 1 x
+the nets). It also times the tiny preset's forward+backward at batch 8 x 3 x
 128 x 128 (the training helper's CPU job), when ``mafusionnet_tiny`` is listed. Ratios are against
 ``dcmcnet`` (the paper goal: ``mafusionnet_paper`` <= 2x) and
 ``mafusionnet_paper`` (``mafusionnet_lite`` <= 0.5x latency).
@@ -60,13 +60,14 @@ GPU_SIZE = (1240, 1624)  # (H, W) of the paper's camera
 
 
 def build_net(name: str):
-    """The net of ``conf/model/<name>.yaml`` with one input frame (segmenter: the 3 frames it sees)."""
+    """The net of ``conf/model/<name>.yaml`` with one input frame (segmenter, and the ``fringe`` head of the
+    tiny preset, which restores whole stacks: the 3 frames they see)."""
     import hydra
     from hydra import compose, initialize_config_dir
 
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         cfg = compose(overrides=[f"+model={name}"])
-    channels = 3 if name == "segmenter" else 1
+    channels = 3 if name == "segmenter" or cfg.model.net.get("output") == "fringe" else 1
     return hydra.utils.instantiate(cfg.model.net, channels=channels, _convert_="all").eval(), channels
 
 
@@ -149,8 +150,9 @@ def interleaved_latency(names: list[str], sizes: list[int], rounds: int, threads
                 out[name][f"cpu_ms_{size}"] = 1e3 * min(times[name])
                 out[name][f"cpu_median_ms_{size}"] = 1e3 * statistics.median(times[name])
     if "mafusionnet_tiny" in nets:
-        train = nets["mafusionnet_tiny"][0].train()
-        x = torch.rand(8, 1, 128, 128)
+        train, tiny_channels = nets["mafusionnet_tiny"]
+        train = train.train()
+        x = torch.rand(8, tiny_channels, 128, 128)
 
         def step():
             train.zero_grad(set_to_none=True)
@@ -228,7 +230,7 @@ def main() -> None:
     print(table(rows, args.sizes))
     tiny = next((r for r in rows if "train_tiny_ms" in r), None)
     if tiny:
-        print(f"\nmafusionnet_tiny forward+backward, batch 8 x 1 x 128 x 128: {tiny['train_tiny_ms']:.0f} ms")
+        print(f"\nmafusionnet_tiny forward+backward, batch 8 x 3 x 128 x 128 (a 3-step stack per call): {tiny['train_tiny_ms']:.0f} ms")
     print(f"\ntotal {time.perf_counter() - started:.0f} s")
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
