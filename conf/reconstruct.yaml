@@ -18,8 +18,8 @@ depth: auto              # auto: depth.npy + points.ply when the scan has a cali
 ckpt: null               # restoration checkpoint: restore the sequence's frames before decoding
 confidence_floor: null   # fringe-head nets: restored pixels below this share of the ideal amplitude make no point
                          # (higher: fewer, surer points); null: the checkpoint's own (main job: 0.3)
-self_ensemble: false     # ckpt: restore each tile as the mean over its 4 mirror images (4x the inference time;
-                         # the main job's test uses it: docs/training.md)
+self_ensemble: true      # ckpt: restore each tile as the mean over its 4 mirror images, as the main job's test and
+                         # src.eval do (4x the inference time; false: one pass). Lowers the phase MAE 5-7 % (docs/deploy.md)
 device: null             # torch device for ckpt inference; null: the restorer's choice
 overwrite: false         # replace a non-empty out (the old result stays until the new one is complete)
 progress: auto           # rich progress on stderr: auto (when stderr is a terminal), true, false
