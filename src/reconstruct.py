@@ -229,7 +229,7 @@ def _load_restorer(ckpt: str, device: str | None, confidence_floor: float | None
     except ImportError as err:
         raise ReconstructError(f"ckpt={ckpt}: the restorer (src.models.restorer) is not available: {err}") from None
     try:
-        restorer = FringeRestorer.from_checkpoint(ckpt, device=device, self_ensemble=bool(self_ensemble))
+        restorer = FringeRestorer.from_checkpoint(ckpt, device=device, self_ensemble=self_ensemble)
         if confidence_floor is not None:
             restorer.confidence_floor = float(confidence_floor)
         return restorer
@@ -298,7 +298,8 @@ def reconstruct(cfg: DictConfig, stages: _Stages | None = None) -> Reconstructio
     stages = stages or _Stages(False)
     with stages.stage("read"):
         scan = read_scan(Path(str(_option(cfg, "scan"))))
-        if cfg.get("depth", "auto") is True and scan.calibration is None:
+        wants_depth = cfg.get("depth", "auto")
+        if wants_depth is True and scan.calibration is None:
             raise ReconstructError(f"depth=true: {Path(str(scan.path)) / 'scan.yaml'} names no calibration, so there is no depth to "
                                    "triangulate. Calibrate the rig (python -m src.calibrate capture=DIR out=DIR), add "
                                    "`calibration: calibration.yaml` to scan.yaml, or pass depth=auto for phase only")
@@ -335,7 +336,7 @@ def reconstruct(cfg: DictConfig, stages: _Stages | None = None) -> Reconstructio
     depth = points = intensity = None
     made = torch.isfinite(phase)
     with stages.stage("triangulate"):
-        if scan.calibration is not None and cfg.get("depth", "auto") is not False:
+        if scan.calibration is not None and wants_depth is not False:
             from src.structured_light.geometry import depth_map, projector_coordinate, triangulate
 
             xyz = triangulate(scan.calibration, projector_coordinate(phase, scan.sequences[sequence].period)[None],

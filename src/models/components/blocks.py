@@ -7,12 +7,11 @@ import torch.nn.functional as F
 from torch import nn
 
 from src.models.components.fringe_space import (
-    FRINGE_AMPLITUDE,
     filter_harmonic,
     from_harmonic,
     gate_by_amplitude,
-    harmonic,
     ideal_fringes,
+    ideal_harmonic,
     project_to_fringes,
 )
 from src.structured_light.decode import phase_usable
@@ -122,12 +121,10 @@ class RestorationOutput(nn.Module):
         usable = phase_usable(fringe, saturation_level=self.saturation_level)
         if self.kernel_head is None:
             return ideal_fringes(fringe, usable)
-        b_cos, b_sin = harmonic(fringe)
-        gain = usable.unsqueeze(1).to(fringe.dtype) * FRINGE_AMPLITUDE / torch.sqrt(b_cos * b_cos + b_sin * b_sin).clamp_min(1e-12)
         weights = torch.softmax(self.kernel_head(features), dim=1)
         # Not scaled back to the ideal amplitude: neighbours that disagree shrink the sum, and that is the
         # base's confidence (what the eval gate reads).
-        return from_harmonic(*filter_harmonic(b_cos * gain, b_sin * gain, weights), fringe.shape[1])
+        return from_harmonic(*filter_harmonic(*ideal_harmonic(fringe, usable), weights), fringe.shape[1])
 
     def forward(self, features: torch.Tensor, fringe: torch.Tensor) -> torch.Tensor:
         delta = self.head(features)

@@ -80,12 +80,18 @@ def gate_by_amplitude(frames: Tensor, floor: float, amplitude: float = FRINGE_AM
     return from_harmonic(b_cos * keep, b_sin * keep, frames.shape[1])
 
 
-def ideal_fringes(frames: Tensor, keep: Tensor, amplitude: float = FRINGE_AMPLITUDE) -> Tensor:
-    """Ideal fringes with the phase of ``frames`` and amplitude ``amplitude`` where ``keep (B, H, W)``, flat 0.5 elsewhere."""
+def ideal_harmonic(frames: Tensor, keep: Tensor, amplitude: float = FRINGE_AMPLITUDE) -> tuple[Tensor, Tensor]:
+    """The harmonic terms of ``frames`` scaled to amplitude ``amplitude`` where ``keep (B, H, W)``, zero elsewhere;
+    each ``(B, 1, H, W)``."""
     b_cos, b_sin = harmonic(frames)
     norm = torch.sqrt(b_cos * b_cos + b_sin * b_sin).clamp_min(1e-12)
     gain = keep.unsqueeze(1).to(frames.dtype) * (amplitude / norm)
-    return from_harmonic(b_cos * gain, b_sin * gain, frames.shape[1])
+    return b_cos * gain, b_sin * gain
+
+
+def ideal_fringes(frames: Tensor, keep: Tensor, amplitude: float = FRINGE_AMPLITUDE) -> Tensor:
+    """Ideal fringes with the phase of ``frames`` and amplitude ``amplitude`` where ``keep (B, H, W)``, flat 0.5 elsewhere."""
+    return from_harmonic(*ideal_harmonic(frames, keep, amplitude), frames.shape[1])
 
 
 def normalised_channels(frames: Tensor, full_scale: float = 255.0) -> Tensor:
