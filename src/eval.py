@@ -38,6 +38,7 @@ def _restorer(ckpt: str | None, cfg: DictConfig, module=None):
     device = cfg.get("device") or ("cuda" if torch.cuda.is_available() else "cpu")
     tile, overlap = int(cfg.get("tile", 256)), int(cfg.get("overlap", 32))
     ensemble = bool(cfg.get("self_ensemble", False))
+    views = {"self_ensemble": ensemble, "order_ensemble": bool(cfg.get("order_ensemble", False))}
     if ckpt is not None:
         from src.models.restorer import _load_checkpoint, build_net
 
@@ -45,11 +46,11 @@ def _restorer(ckpt: str | None, cfg: DictConfig, module=None):
         hp = dict(checkpoint["hyper_parameters"])
         if hp.get("model_kind") == "gan":  # the restorer takes restoration kinds only; a GAN's generator restores too
             net = build_net(Path(ckpt), hp, checkpoint["state_dict"])
-            return FringeRestorer(net, hp, Path(ckpt), torch.device(device), tile=tile, overlap=overlap, self_ensemble=ensemble)
-        return FringeRestorer.from_checkpoint(ckpt, device=device, tile=tile, overlap=overlap, self_ensemble=ensemble)
+            return FringeRestorer(net, hp, Path(ckpt), torch.device(device), tile=tile, overlap=overlap, **views)
+        return FringeRestorer.from_checkpoint(ckpt, device=device, tile=tile, overlap=overlap, **views)
     if module is not None and getattr(module, "model_kind", None) in ("restoration", "gan"):
         return FringeRestorer(module.net.eval(), dict(module.hparams), Path("<in-memory model>"), torch.device(device),
-                              tile=tile, overlap=overlap, self_ensemble=ensemble)
+                              tile=tile, overlap=overlap, **views)
     return None
 
 
@@ -90,7 +91,11 @@ def evaluate_pipeline(cfg: DictConfig, datamodule, ckpt: str | None, loggers: li
     seconds = time.perf_counter() - started
     summary = summarize(records)
     by_family = summarize(records, by="family")
-    ensemble = ", model: mean of 4 mirror images" if restorer is not None and restorer.self_ensemble else ""
+    ensemble = ""
+    if restorer is not None and (restorer.self_ensemble or len(restorer.orderings) > 1):
+        views = (["4 mirror images"] if restorer.self_ensemble else []) + \
+                ([f"{len(restorer.orderings)} frame orderings"] if len(restorer.orderings) > 1 else [])
+        ensemble = ", model: mean over " + " x ".join(views)
     print_summary(summary, f"{title}: {len(scenes)} scenes ({seconds:.0f} s){ensemble}")
     written = write_results(output_dir, records, summary, by_family, kept, methods, source)
     from src.train import log_artifact, log_metrics

@@ -222,14 +222,16 @@ def _gray_rule(cfg: DictConfig, restorer) -> dict:
     return {"min_gray_contrast": float(contrast), "order_repair": bool(repair)}
 
 
-def _load_restorer(ckpt: str, device: str | None, confidence_floor: float | None = None, self_ensemble: bool = False):
+def _load_restorer(ckpt: str, device: str | None, confidence_floor: float | None = None, self_ensemble: bool = False,
+                   order_ensemble: bool = False):
     """The checkpoint's ``FringeRestorer`` (with ``confidence_floor`` overriding its gate); errors name the file."""
     try:
         from src.models.restorer import CheckpointError, FringeRestorer
     except ImportError as err:
         raise ReconstructError(f"ckpt={ckpt}: the restorer (src.models.restorer) is not available: {err}") from None
     try:
-        restorer = FringeRestorer.from_checkpoint(ckpt, device=device, self_ensemble=self_ensemble)
+        restorer = FringeRestorer.from_checkpoint(ckpt, device=device, self_ensemble=self_ensemble,
+                                                  order_ensemble=order_ensemble)
         if confidence_floor is not None:
             restorer.confidence_floor = float(confidence_floor)
         return restorer
@@ -304,7 +306,8 @@ def reconstruct(cfg: DictConfig, stages: _Stages | None = None) -> Reconstructio
                                    "triangulate. Calibrate the rig (python -m src.calibrate capture=DIR out=DIR), add "
                                    "`calibration: calibration.yaml` to scan.yaml, or pass depth=auto for phase only")
         restorer = None if cfg.ckpt is None else _load_restorer(str(cfg.ckpt), cfg.device, cfg.get("confidence_floor"),
-                                                                       bool(cfg.get("self_ensemble", False)))
+                                                                       bool(cfg.get("self_ensemble", False)),
+                                                                       bool(cfg.get("order_ensemble", False)))
         # with a model, default to the sequence it was trained to restore when the scan has it
         wanted = cfg.sequence
         if wanted is None and restorer is not None and restorer.sequence in scan.phase_shift:
@@ -352,6 +355,7 @@ def reconstruct(cfg: DictConfig, stages: _Stages | None = None) -> Reconstructio
     if restorer is not None:
         summary["options"]["confidence_floor"] = restorer.confidence_floor
         summary["options"]["self_ensemble"] = restorer.self_ensemble
+        summary["options"]["order_ensemble"] = len(restorer.orderings) > 1
     reference = _reference(scan, sequence, capture, cfg, level)
     if reference is not None:
         summary["evaluation"] = {"reference": reference[2], **evaluate(phase_np, made_np, reference[0], reference[1])}

@@ -191,6 +191,8 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
 
     best = _best_checkpoint(trainer) or (str(ckpt) if ckpt else None)
+    if cfg.get("train", True):
+        best = validate_stopped_weights(trainer, model, datamodule) or best
     result: dict[str, Any] = {"metrics": metrics, "best_ckpt": best, "output_dir": str(output_dir), "records": []}
     if best and trainer.is_global_zero and loggers and not trainer.fast_dev_run:
         log_artifact(loggers, Path(best), "checkpoints")
@@ -214,6 +216,35 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     for lg in loggers:
         lg.finalize("success")
     return result
+
+
+def validate_stopped_weights(trainer, model, datamodule) -> str | None:
+    """A fit stopped by its time budget (``trainer.max_time``) stops between two validations, so the
+    best checkpoint on the monitored metric can be epochs older than the final weights, which the
+    budget's cosine schedule (``callbacks.budget_lr``) has annealed last. Validate the final weights
+    once; when they beat the best, save them as ``checkpoints/epoch_<E>_stop.ckpt`` and return its
+    path (None: not time-stopped, no monitor, or not better)."""
+    from lightning.pytorch.callbacks import Timer
+
+    callback = trainer.checkpoint_callback
+    timer = next((c for c in trainer.callbacks if isinstance(c, Timer)), None)
+    if (callback is None or callback.monitor is None or callback.dirpath is None or timer is None
+            or not timer._duration or trainer.fast_dev_run or trainer.global_step == 0
+            or timer.time_remaining("train") > 0):
+        return None
+    results = trainer.validate(model, datamodule=datamodule, verbose=False)
+    score = results[0].get(callback.monitor) if results else None
+    if score is None:
+        return None
+    best = callback.best_model_score
+    better = best is None or (score < float(best) if callback.mode == "min" else score > float(best))
+    log.info("time budget spent at epoch %d: final weights %s=%.5f, best checkpoint %s", trainer.current_epoch,
+             callback.monitor, score, "none" if best is None else f"{float(best):.5f}")
+    if not better:
+        return None
+    path = Path(callback.dirpath) / f"epoch_{trainer.current_epoch:03d}_stop.ckpt"
+    trainer.save_checkpoint(path)
+    return str(path)
 
 
 def _best_checkpoint(trainer) -> str | None:

@@ -45,9 +45,10 @@ def test_export_matches_pytorch(tmp_path, fmt, use_dc):
 
 @pytest.mark.parametrize("fmt", ["onnx", "torchscript"])
 def test_export_of_the_kernel_filtered_fringe_head(tmp_path, fmt):
-    """The main job's head (``output: fringe``, ``kernel_size``: per-pixel kernels over shifted slices)."""
+    """The main job's head (``output: fringe``, ``kernel_size``: per-pixel kernels over shifted slices,
+    ``kernel_compensation``: neighbours rotated by the local phase ramp, without trigonometry)."""
     ckpt = make_checkpoint(tmp_path / "k.ckpt", sequence="ps3", frames="N", randomize=True, seed=5,
-                           output="fringe", kernel_size=5, confidence_floor=0.3)
+                           output="fringe", kernel_size=5, kernel_compensation=True, confidence_floor=0.3)
     report = export(ckpt, fmt, tile=64)
     assert report["max_abs_error"] <= TOL
     net = FringeRestorer.from_checkpoint(ckpt, device="cpu").net

@@ -162,3 +162,40 @@ def test_normalised_channels_show_a_dark_fringe_like_a_bright_one():
     assert bright.shape == (frames.shape[0], 4, *frames.shape[-2:])
     torch.testing.assert_close(dim[:, :3], bright[:, :3], atol=1e-6, rtol=0)  # same phase, same ideal fringe
     assert (dim[:, 3] < bright[:, 3]).all() and (dim[:, 3] > 0).all() and (bright[:, 3] <= 1).all()
+
+
+def test_phase_ramp_compensation_makes_neighbours_agree_on_a_ramp():
+    """``compensate_phase_ramp``: on a tilted linear phase every neighbour comes out with the centre's
+    phase, so a flat 7x7 average keeps the fringe (amplitude and phase) where the plain average of the
+    neighbours blurs it; on a noisy ramp the compensated average has far less phase error than the raw
+    phasor. ``local_phase_step`` reads the ramp's step along x and y."""
+    import math
+
+    from src.models.components.fringe_space import compensate_phase_ramp, filter_harmonic, local_phase_step
+
+    y, x = torch.meshgrid(torch.arange(40.0), torch.arange(48.0), indexing="ij")
+    phi = 2 * math.pi * x / 11.0 + 0.15 * y + 0.4
+    b_cos, b_sin = (0.4 * torch.cos(phi))[None, None], (0.4 * torch.sin(phi))[None, None]
+    step_x_cos, step_x_sin, step_y_cos, step_y_sin = local_phase_step(b_cos, b_sin, 7)
+    inner = (slice(None), slice(None), slice(4, -4), slice(4, -4))
+    assert torch.allclose(torch.atan2(step_x_sin, step_x_cos)[inner], torch.full_like(phi, 2 * math.pi / 11)[None, None][inner], atol=1e-5)
+    assert torch.allclose(torch.atan2(step_y_sin, step_y_cos)[inner], torch.full_like(phi, 0.15)[None, None][inner], atol=1e-5)
+    n_cos, n_sin = compensate_phase_ramp(b_cos, b_sin, 7)
+    wrapped = torch.remainder(torch.atan2(n_sin, n_cos) - phi + math.pi, 2 * math.pi) - math.pi
+    assert wrapped[inner].abs().max() < 1e-4
+
+    def wrap(d):
+        return torch.remainder(d + math.pi, 2 * math.pi) - math.pi
+
+    flat = torch.full((1, 49, 40, 48), 1.0 / 49)
+    plain_cos, plain_sin = filter_harmonic(b_cos, b_sin, flat)
+    comp_cos, comp_sin = filter_harmonic(b_cos, b_sin, flat, compensate=True)
+    assert torch.hypot(comp_cos, comp_sin)[inner].min() > 0.399           # the fringe survives the average
+    assert torch.hypot(plain_cos, plain_sin)[inner].max() < 0.2          # averaged across the fringes, it fades
+    torch.manual_seed(0)
+    noisy_cos = b_cos + 0.15 * torch.randn_like(b_cos)
+    noisy_sin = b_sin + 0.15 * torch.randn_like(b_sin)
+    raw = wrap(torch.atan2(noisy_sin, noisy_cos) - phi)[inner].abs().mean()
+    comp_cos, comp_sin = filter_harmonic(noisy_cos, noisy_sin, flat, compensate=True)
+    averaged = wrap(torch.atan2(comp_sin, comp_cos) - phi)[inner].abs().mean()
+    assert averaged < 0.35 * raw, (float(averaged), float(raw))

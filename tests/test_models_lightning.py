@@ -264,3 +264,38 @@ def test_overfit_restores_saturated_pixels_better_than_identity():
     assert sum(losses[-5:]) / 5 < 0.5 * losses[0], losses
     assert final < 0.25 * identity, (final, identity)
     assert final < 0.5 * start, (final, start)
+
+
+def test_channels_last_and_order_augment_options_of_the_tiny_preset():
+    """``channels_last``: the same net in oneDNN's layout gives the same outputs and gradients (up to
+    rounding); ``order_augment``: each sample's input and target are reordered alike, in one of the
+    stack's N-step orderings."""
+    from src.models.components.fringe_space import stack_orderings
+
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        cfg = compose(overrides=["+model=mafusionnet_tiny", "model.crop_size=32"])
+    torch.manual_seed(0)
+    plain = hydra.utils.instantiate({**cfg.model, "channels_last": False, "period": PERIOD}, _recursive_=False)
+    fast = hydra.utils.instantiate({**cfg.model, "channels_last": True, "period": PERIOD}, _recursive_=False)
+    fast.net.load_state_dict(plain.net.state_dict())
+    for name, p in plain.net.named_parameters():      # leave the zero-initialised heads' identity start
+        if "output" in name:
+            torch.nn.init.normal_(p, std=0.05)
+    fast.net.load_state_dict(plain.net.state_dict())
+    fast.setup("fit")
+    x = toy_batch(2, 64, sequences=(3,), seed=1)["shiny/ps3"].float()
+    assert next(p for p in fast.net.parameters() if p.ndim == 4).is_contiguous(memory_format=torch.channels_last)
+    out_plain, out_fast = plain(x), fast(x)
+    assert torch.allclose(out_plain, out_fast, atol=1e-5)
+    out_plain.square().mean().backward()
+    out_fast.square().mean().backward()
+    for (name, a), b in zip(plain.net.named_parameters(), fast.net.parameters()):
+        assert torch.allclose(a.grad, b.grad, atol=1e-5, rtol=1e-3), name
+
+    target = x.flip(-1)
+    torch.manual_seed(1)
+    frames, reordered = plain._reorder(x, target)
+    orders = {tuple(o) for o in stack_orderings(3)}
+    for i in range(x.shape[0]):
+        order = next(o for o in orders if torch.equal(frames[i], x[i, list(o)]))
+        assert torch.equal(reordered[i], target[i, list(order)])

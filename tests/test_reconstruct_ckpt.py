@@ -178,6 +178,11 @@ def test_confidence_floor_overrides_the_checkpoints_gate(scans, tmp_path):
     assert summary["options"]["confidence_floor"] == pytest.approx(0.6)
     default = run(load_config(scan=str(scans[0]), out=str(tmp_path / "b"), ckpt=str(fringe), progress=False))
     assert default["options"]["confidence_floor"] == pytest.approx(0.3)
+    # the ensembles are on by default, and this stack-as-channels net has frame orderings to average
+    assert default["options"]["self_ensemble"] is True and default["options"]["order_ensemble"] is True
+    single = run(load_config(scan=str(scans[0]), out=str(tmp_path / "e"), ckpt=str(fringe), self_ensemble=False,
+                             order_ensemble=False, progress=False))
+    assert single["options"]["self_ensemble"] is False and single["options"]["order_ensemble"] is False
     residual = make_checkpoint(tmp_path / "residual.ckpt", frames="N", period=PERIOD)
     with pytest.raises(ReconstructError, match="confidence_floor applies to nets with the fringe output head"):
         run(load_config(scan=str(scans[0]), out=str(tmp_path / "c"), ckpt=str(residual), confidence_floor=0.5))

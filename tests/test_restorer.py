@@ -178,3 +178,50 @@ def test_self_ensemble_is_the_mirror_mean_and_gates_the_mean(tmp_path):
     mirrored, _ = ensemble.restore(torch.flip(frames, [-1]))
     assert torch.allclose(torch.flip(mirrored, [-1]), restored, atol=1e-5)
     assert ensemble.confidence_floor == 0.3                              # the gate is back after the passes
+
+
+def test_stack_orderings_are_phase_shift_sequences_again():
+    """Every ordering of ``stack_orderings`` turns an N-step stack of phase phi into an N-step stack of
+    phase +-phi + 2 pi k / N, as its docstring says."""
+    from src.models.components.fringe_space import stack_orderings
+    from src.structured_light.decode import wrapped_phase
+
+    frames = fringes(4, 16, 24)
+    phi = wrapped_phase(frames[None])[0]
+    orderings = stack_orderings(4)
+    assert len(orderings) == 8 and orderings[0] == [0, 1, 2, 3] and len({tuple(o) for o in orderings}) == 8
+    for k, order in enumerate(orderings):
+        shift, sign = 2 * math.pi * (k % 4) / 4, (1 if k < 4 else -1)
+        expected = sign * (phi + shift)
+        diff = torch.angle(torch.polar(torch.ones_like(phi), wrapped_phase(frames[order][None])[0] - expected))
+        assert diff.abs().max() < 1e-4, (order, float(diff.abs().max()))
+
+
+def test_order_ensemble_is_the_mean_over_orderings_and_order_equivariant(tmp_path):
+    """``order_ensemble``: the mean of the passes over the 2N frame orderings, each put back in the
+    captured order, so reordering the capture reorders the result; a frame-by-frame net is left alone."""
+    from src.models.components.fringe_space import gate_by_amplitude
+    from src.models.components.fringe_space import stack_orderings
+
+    path = make_checkpoint(tmp_path / "f.ckpt", sequence="ps3", frames="N", randomize=True, seed=3,
+                           output="fringe", kernel_size=5, confidence_floor=0.3)
+    frames = fringes(3, 64, 64, saturate=1.8)
+    plain = FringeRestorer.from_checkpoint(path, device="cpu", tile=64)
+    ensemble = FringeRestorer.from_checkpoint(path, device="cpu", tile=64, order_ensemble=True)
+    restored, _ = ensemble.restore(frames)
+    plain.confidence_floor = 0.0
+    passes = []
+    for order in stack_orderings(3):
+        out = torch.empty_like(frames)
+        out[order] = plain.restore(frames[order])[0]
+        passes.append(out)
+    mean = torch.stack(passes).mean(0)
+    assert torch.allclose(restored, gate_by_amplitude(mean[None], 0.3)[0].clamp(0, 1), atol=1e-5)
+    assert not torch.allclose(restored, passes[0], atol=1e-3)
+    shifted, _ = ensemble.restore(frames[[1, 2, 0]])
+    assert torch.allclose(shifted, restored[[1, 2, 0]], atol=1e-5)
+    both = FringeRestorer.from_checkpoint(path, device="cpu", tile=64, self_ensemble=True, order_ensemble=True)
+    assert len(both.orderings) == 6 and torch.isfinite(both.restore(frames)[0]).all()
+    per_frame = FringeRestorer.from_checkpoint(make_checkpoint(tmp_path / "p.ckpt", sequence="ps3", frames=1),
+                                               device="cpu", tile=64, order_ensemble=True)
+    assert per_frame.orderings == [None]

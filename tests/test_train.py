@@ -101,3 +101,20 @@ def test_store_and_experiment_exist_before_any_job(tmp_path):
     PrepareMLflowStore().on_multirun_start(cfg)  # what Hydra calls before launching the sweep's jobs
     experiment = MlflowClient(f"sqlite:///{tmp_path}/mlflow.db").get_experiment_by_name("shinyscan")
     assert experiment is not None and experiment.artifact_location == f"file://{tmp_path}/mlartifacts"
+
+
+def test_a_time_boxed_fit_validates_and_keeps_its_final_weights(tmp_path):
+    """A fit stopped by trainer.max_time between two validations: its final weights are validated
+    once and, better than any earlier checkpoint (here there is none), saved and tested."""
+    import torch
+
+    from src.train import train
+
+    cfg = compose_train([*TINY, "logger=none", "trainer.max_epochs=100000", "trainer.max_time=00:00:00:03",
+                         "trainer.check_val_every_n_epoch=100000", "evaluate.methods=[model,ps3]"], tmp_path)
+    result = train(cfg)
+    best = Path(result["best_ckpt"])
+    assert best.name.endswith("_stop.ckpt") and best.parent == tmp_path / "run" / "checkpoints"
+    saved = torch.load(best, map_location="cpu", weights_only=True)
+    assert best.name == f"epoch_{saved['epoch']:03d}_stop.ckpt" and saved["global_step"] > 0
+    assert result["records"], "the pipeline test ran on the stopped weights"

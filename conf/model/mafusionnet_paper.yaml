@@ -22,5 +22,6 @@ net:
   phase_dropout: 0.5
   output: residual            # residual: clamp(input + correction) | sigmoid
   kernel_size: 0              # output fringe only: K > 0 filters the capture's phase by a predicted K x K kernel per pixel
+  kernel_compensation: false  # output fringe only: rotate the neighbours by the local phase ramp before the kernel
   normalised_input: false     # also feed E_s the amplitude-normalised fringes + log modulation (needs frames: N)
   dc_impl: auto               # auto: torchvision on CUDA, grid_sample form on CPU (same numbers)

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import torch
 
-from .components.fringe_space import gate_by_amplitude
+from .components.fringe_space import gate_by_amplitude, stack_orderings
 from .tiling import tiled_apply
 
 # a GAN checkpoint keeps its generator, a restoration net, under the same net.* keys
@@ -97,7 +97,9 @@ class FringeRestorer:
     """A loaded restoration model ready for full-frame inference.
 
     ``self_ensemble``: restore each tile as the mean over its four mirror images
-    (``_ensemble_forward``; 4x the inference time).
+    (``_ensemble_forward``; 4x the inference time). ``order_ensemble``: also over
+    the ``2N`` orderings of the N-step stack that are again an N-step sequence
+    (``stack_orderings``; another 2N x) for nets that take the stack as channels.
 
     Attributes: ``sequence`` (e.g. ``"ps4"``), ``steps``, ``bit_depth`` (of the
     training captures), ``frames`` (1: each frame restored on its own, N: the
@@ -107,9 +109,10 @@ class FringeRestorer:
 
     def __init__(self, net: torch.nn.Module, hparams: dict, path: Path, device: torch.device,
                  tile: int = 256, overlap: int = 32, amp: bool = True, noise_floor: float = 2.0 / 255.0,
-                 self_ensemble: bool = False):
+                 self_ensemble: bool = False, order_ensemble: bool = False):
         self.net = net.to(device)
         self.self_ensemble = bool(self_ensemble)
+        self.order_ensemble = bool(order_ensemble)
         self.hparams = hparams
         self.path = path
         self.device = device
@@ -130,6 +133,8 @@ class FringeRestorer:
             raise CheckpointError(f"{path}: tile={tile} must be a multiple of the net's downsampling "
                                   f"multiple {self.size_multiple}")
         self.tile, self.overlap = int(tile), int(overlap)
+        # A frame-by-frame net restores every ordering alike: the order ensemble would repeat one pass.
+        self.orderings = stack_orderings(self.steps) if self.order_ensemble and self.frames == self.steps else [None]
         self.amp = bool(amp) and device.type == "cuda"
         self.noise_floor = float(noise_floor)
 
@@ -152,7 +157,8 @@ class FringeRestorer:
 
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike, device: str | torch.device | None = None,
-                        tile: int = 256, overlap: int = 32, amp: bool = True, self_ensemble: bool = False) -> "FringeRestorer":
+                        tile: int = 256, overlap: int = 32, amp: bool = True, self_ensemble: bool = False,
+                        order_ensemble: bool = False) -> "FringeRestorer":
         """Load a restoration checkpoint; ``CheckpointError`` for a missing file,
         a checkpoint of another model kind, or weights that do not fit the net."""
         path = Path(path)
@@ -165,7 +171,8 @@ class FringeRestorer:
         if device is None:
             device = "cuda" if torch.cuda.is_available() else "cpu"
         net = build_net(path, hp, ckpt["state_dict"])
-        return cls(net, hp, path, torch.device(device), tile=tile, overlap=overlap, amp=amp, self_ensemble=self_ensemble)
+        return cls(net, hp, path, torch.device(device), tile=tile, overlap=overlap, amp=amp, self_ensemble=self_ensemble,
+                   order_ensemble=order_ensemble)
 
     def check_scan(self, sequence_name: str, steps: int, bit_depth: int, period: float | None = None) -> None:
         """Raise ``CheckpointError`` unless a scan sequence matches the training data."""
@@ -205,24 +212,40 @@ class FringeRestorer:
         return out.float()
 
     def _ensemble_forward(self, x: torch.Tensor) -> torch.Tensor:
-        """``_forward``, or with ``self_ensemble`` the mean of the net's outputs on the tile and its three
-        mirror images, each mirrored back (geometric self-ensemble, as EDSR+): the nets are trained on
-        mirrored crops, and a mirror keeps every pixel's phase. A fringe head's confidence gate
-        applies once, to the mean (its amplitude), not to each pass."""
-        if not self.self_ensemble:
+        """``_forward``, or the mean of the net's outputs over the ensemble's views of the tile, each
+        mapped back, in one batched call. ``self_ensemble``: the tile and its three mirror images
+        (geometric self-ensemble, as EDSR+): the nets are trained on mirrored crops, and a mirror keeps
+        every pixel's phase. ``order_ensemble``: every ordering of ``stack_orderings``, which shifts or
+        negates the phase by a known amount; the output frames go back to the captured order, so they
+        carry the captured phase again. A fringe head's confidence gate applies once, to the mean (its
+        amplitude), not to each pass."""
+        mirrors = ([], [-1], [-2], [-2, -1]) if self.self_ensemble else ([],)
+        if len(mirrors) * len(self.orderings) == 1:
             return self._forward(x)
+        frames, extra = x[:, : self.steps], x[:, self.steps:]
+        views = []
+        for dims in mirrors:
+            for order in self.orderings:
+                view = torch.cat([frames[:, order], extra], 1) if order is not None else x
+                views.append(torch.flip(view, dims) if dims else view)
         head = getattr(self.net, "output", None)
         floor = self.confidence_floor
         if floor:
             head.confidence_floor = 0.0
         try:
-            passes = [self._forward(x)]
-            for dims in ([-1], [-2], [-2, -1]):
-                passes.append(torch.flip(self._forward(torch.flip(x, dims)), dims))
+            outs = self._forward(torch.cat(views, 0)).chunk(len(views), 0)
         finally:
             if floor:
                 head.confidence_floor = floor
-        mean = torch.stack(passes).mean(0)
+        total = torch.zeros_like(outs[0])
+        views = [(dims, order) for dims in mirrors for order in self.orderings]
+        for (dims, order), out in zip(views, outs):
+            out = torch.flip(out, dims) if dims else out
+            if order is None:
+                total += out
+            else:
+                total[:, order] += out
+        mean = total / len(views)
         return gate_by_amplitude(mean, floor) if floor else mean
 
     @torch.no_grad()

@@ -83,7 +83,9 @@ class RestorationOutput(nn.Module):
     the neighbours it judges to share it instead of regressing the correction.
     The kernel starts near the identity (centre logit ``identity_logit``: 94 %
     of a 5 x 5 kernel's weight on the centre), so an untrained head returns
-    about the capture's phase.
+    about the capture's phase. ``compensation``: the neighbours are first rotated by the local phase
+    ramp measured on the capture (``fringe_space.compensate_phase_ramp``), so on smooth surfaces they
+    all carry the centre's phase and the kernel may average across the fringes as well as along them.
 
     Shapes: features ``(B, F, H, W)``, fringe ``(B, C, H, W)`` -> ``(B, C, H, W)``.
     """
@@ -91,7 +93,8 @@ class RestorationOutput(nn.Module):
     MODES = ("residual", "sigmoid", "fringe")
 
     def __init__(self, in_channels: int, channels: int, mode: str = "residual", saturation_level: float = 254.0 / 255.0, fill: float = 0.5,
-                 confidence_floor: float = 0.0, kernel_size: int = 0, identity_logit: float = 6.0) -> None:
+                 confidence_floor: float = 0.0, kernel_size: int = 0, identity_logit: float = 6.0,
+                 compensation: bool = False) -> None:
         super().__init__()
         if mode not in self.MODES:
             raise ValueError(f"RestorationOutput: mode must be one of {self.MODES}, got {mode!r}")
@@ -109,6 +112,7 @@ class RestorationOutput(nn.Module):
             nn.init.zeros_(self.head.weight)
             nn.init.zeros_(self.head.bias)
         self.kernel_size = int(kernel_size)
+        self.compensation = bool(compensation)
         self.kernel_head = nn.Conv2d(in_channels, self.kernel_size**2, 3, padding=1) if self.kernel_size else None
         if self.kernel_head is not None:
             nn.init.zeros_(self.kernel_head.weight)
@@ -124,7 +128,7 @@ class RestorationOutput(nn.Module):
         weights = torch.softmax(self.kernel_head(features), dim=1)
         # Not scaled back to the ideal amplitude: neighbours that disagree shrink the sum, and that is the
         # base's confidence (what the eval gate reads).
-        return from_harmonic(*filter_harmonic(*ideal_harmonic(fringe, usable), weights), fringe.shape[1])
+        return from_harmonic(*filter_harmonic(*ideal_harmonic(fringe, usable), weights, self.compensation), fringe.shape[1])
 
     def forward(self, features: torch.Tensor, fringe: torch.Tensor) -> torch.Tensor:
         delta = self.head(features)

@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor
 
 from src.structured_light.decode import phase_terms
@@ -63,14 +64,62 @@ def neighbourhood(x: Tensor, size: int) -> Tensor:
     return torch.cat([padded[..., dy : dy + height, dx : dx + width] for dy in range(size) for dx in range(size)], dim=1)
 
 
-def filter_harmonic(b_cos: Tensor, b_sin: Tensor, weights: Tensor) -> tuple[Tensor, Tensor]:
+def filter_harmonic(b_cos: Tensor, b_sin: Tensor, weights: Tensor, compensate: bool = False) -> tuple[Tensor, Tensor]:
     """Per-pixel weighted sums of the neighbours' harmonic terms: ``(B, 1, H, W)`` terms and ``(B, K*K, H, W)``
-    weights (one kernel per pixel, ``neighbourhood`` order) -> the filtered ``(b cos, b sin)``, each ``(B, 1, H, W)``."""
+    weights (one kernel per pixel, ``neighbourhood`` order) -> the filtered ``(b cos, b sin)``, each ``(B, 1, H, W)``.
+    ``compensate``: the neighbours with the local phase ramp taken out (``compensate_phase_ramp``)."""
     size = math.isqrt(weights.shape[1])
     if size * size != weights.shape[1] or size % 2 == 0:
         raise ValueError(f"filter_harmonic: weights need an odd square number of channels (K*K), got {weights.shape[1]}")
-    return ((neighbourhood(b_cos, size) * weights).sum(1, keepdim=True),
-            (neighbourhood(b_sin, size) * weights).sum(1, keepdim=True))
+    if compensate:
+        n_cos, n_sin = compensate_phase_ramp(b_cos, b_sin, size)
+    else:
+        n_cos, n_sin = neighbourhood(b_cos, size), neighbourhood(b_sin, size)
+    return (n_cos * weights).sum(1, keepdim=True), (n_sin * weights).sum(1, keepdim=True)
+
+
+def local_phase_step(b_cos: Tensor, b_sin: Tensor, size: int) -> tuple[Tensor, Tensor]:
+    """The fringes' phase step per pixel along x and along y, as unit phasors ``(B, 1, H, W)`` each,
+    ``(cos, sin)`` for x then y: the angle of the amplitude-weighted sum of ``u(p + e) conj(u(p))`` over a
+    ``size x size`` window, ``u = b_cos + i b_sin``. Exact for a linear phase ramp; 1 (no step) where the
+    window has no pair of neighbouring usable pixels. No trigonometry, so it exports."""
+    pad = size // 2
+    steps = []
+    for shifted_cos, shifted_sin in ((F.pad(b_cos, (0, 1))[..., 1:], F.pad(b_sin, (0, 1))[..., 1:]),
+                                     (F.pad(b_cos, (0, 0, 0, 1))[..., 1:, :], F.pad(b_sin, (0, 0, 0, 1))[..., 1:, :])):
+        real = F.avg_pool2d(shifted_cos * b_cos + shifted_sin * b_sin, size, 1, pad, count_include_pad=True)
+        imag = F.avg_pool2d(shifted_sin * b_cos - shifted_cos * b_sin, size, 1, pad, count_include_pad=True)
+        norm = torch.sqrt(real * real + imag * imag)
+        some = norm > 1e-12
+        norm = norm.clamp_min(1e-12)
+        steps.append((torch.where(some, real / norm, torch.ones_like(real)), torch.where(some, imag / norm, torch.zeros_like(imag))))
+    return steps[0] + steps[1]
+
+
+def _powers(cos: Tensor, sin: Tensor, radius: int) -> list[tuple[Tensor, Tensor]]:
+    """``(cos, sin)`` of ``k * angle`` for ``k = -radius .. radius`` by complex products."""
+    up = [(torch.ones_like(cos), torch.zeros_like(sin))]
+    for _ in range(radius):
+        c, s = up[-1]
+        up.append((c * cos - s * sin, c * sin + s * cos))
+    return [(c, -s) for c, s in reversed(up[1:])] + up
+
+
+def compensate_phase_ramp(b_cos: Tensor, b_sin: Tensor, size: int) -> tuple[Tensor, Tensor]:
+    """The ``size x size`` neighbours of every pixel (``neighbourhood`` order) with the local phase ramp
+    taken out: neighbour ``p + (dy, dx)`` rotated by ``-(dx * step_x + dy * step_y)`` (``local_phase_step``),
+    so on a linear ramp every neighbour carries the centre's phase and an average of them does not
+    blur the fringe. ``(B, 1, H, W)`` terms -> ``(B, K*K, H, W)`` each."""
+    radius = size // 2
+    step_x_cos, step_x_sin, step_y_cos, step_y_sin = local_phase_step(b_cos, b_sin, size)
+    along_x = _powers(step_x_cos, -step_x_sin, radius)   # rotation by -dx * step_x, dx = -radius .. radius
+    along_y = _powers(step_y_cos, -step_y_sin, radius)
+    rot_cos = torch.cat([along_y[dy][0] * along_x[dx][0] - along_y[dy][1] * along_x[dx][1]
+                         for dy in range(size) for dx in range(size)], dim=1)
+    rot_sin = torch.cat([along_y[dy][0] * along_x[dx][1] + along_y[dy][1] * along_x[dx][0]
+                         for dy in range(size) for dx in range(size)], dim=1)
+    n_cos, n_sin = neighbourhood(b_cos, size), neighbourhood(b_sin, size)
+    return n_cos * rot_cos - n_sin * rot_sin, n_cos * rot_sin + n_sin * rot_cos
 
 
 def gate_by_amplitude(frames: Tensor, floor: float, amplitude: float = FRINGE_AMPLITUDE) -> Tensor:
@@ -105,3 +154,11 @@ def normalised_channels(frames: Tensor, full_scale: float = 255.0) -> Tensor:
     unit = from_harmonic(b_cos * gain, b_sin * gain, frames.shape[1])
     level = torch.log1p(amplitude * full_scale) / math.log1p(full_scale / 2)
     return torch.cat((unit, level), dim=1)
+
+
+def stack_orderings(steps: int) -> list[list[int]]:
+    """The ``2N`` orderings of an N-step stack ``I_i = A + B cos(phi + 2 pi i / N)`` that are again an
+    N-step stack: the cyclic shifts ``i -> i + k`` (phase ``phi + 2 pi k / N``) and their reversals
+    ``i -> k - i`` (phase ``-phi - 2 pi k / N``), each as the frame indices to take; the first is the identity."""
+    shifts = [[(i + k) % steps for i in range(steps)] for k in range(steps)]
+    return shifts + [[(k - i) % steps for i in range(steps)] for k in range(steps)]

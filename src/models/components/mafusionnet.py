@@ -98,6 +98,8 @@ class MAFusionNet(nn.Module):
         kernel_size: ``fringe`` output only: K > 0 filters the capture's phase with a K x K kernel per
             pixel predicted by the net before the correction (``RestorationOutput``); 0 = off (the paper).
             ``kernel_identity_logit``: the centre logit the kernels start from (6: 94 % of a 5x5 on the centre).
+            ``kernel_compensation``: the neighbours' phase is first rotated by the local phase ramp (estimated
+            from the capture, ``fringe_space.compensate_phase_ramp``), so the kernel can average across the fringes too.
         normalised_input: also feed E_s the capture's amplitude-normalised fringes and
             its log modulation (``fringe_space.normalised_channels``), so a fringe of a few
             grey levels in the dark looks like a bright one (needs ``channels >= 3``).
@@ -132,6 +134,7 @@ class MAFusionNet(nn.Module):
         normalised_input: bool = False,
         kernel_size: int = 0,
         kernel_identity_logit: float = 6.0,
+        kernel_compensation: bool = False,
     ) -> None:
         super().__init__()
         widths, depths, heads, sr_ratios = list(widths), list(depths), list(heads), list(sr_ratios)
@@ -184,7 +187,8 @@ class MAFusionNet(nn.Module):
             self.decoder.append(DecoderLevel(current, skip_widths[level], out_widths[level], decoder_depth, reflection_aware))
             current = out_widths[level]
         self.output = RestorationOutput(stem_width, channels, output, saturation_level, confidence_floor=confidence_floor,
-                                        kernel_size=kernel_size, identity_logit=kernel_identity_logit)
+                                        kernel_size=kernel_size, identity_logit=kernel_identity_logit,
+                                        compensation=kernel_compensation)
 
     def _phase_features(self, phase: torch.Tensor | None, like: torch.Tensor) -> torch.Tensor | None:
         """Phase branch features ``(B, pw, H, W)`` (padded like ``like``), zeros when unused; None for ``never``."""
