@@ -243,7 +243,7 @@ def validate_stopped_weights(trainer, model, datamodule) -> str | None:
     if not better:
         return None
     path = Path(callback.dirpath) / f"epoch_{trainer.current_epoch:03d}_stop.ckpt"
-    trainer.save_checkpoint(path)
+    trainer.save_checkpoint(path, weights_only=False)  # with the optimiser state, as the other checkpoints
     return str(path)
 
 

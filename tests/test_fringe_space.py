@@ -187,6 +187,11 @@ def test_phase_ramp_compensation_makes_neighbours_agree_on_a_ramp():
     def wrap(d):
         return torch.remainder(d + math.pi, 2 * math.pi) - math.pi
 
+    weights = torch.softmax(torch.randn(1, 49, 40, 48, generator=torch.Generator().manual_seed(2)), 1)
+    fused = filter_harmonic(b_cos, b_sin, weights, compensate=True)       # the row-wise form of the same sum
+    assert torch.allclose(fused[0], (n_cos * weights).sum(1, keepdim=True), atol=1e-6)
+    assert torch.allclose(fused[1], (n_sin * weights).sum(1, keepdim=True), atol=1e-6)
+
     flat = torch.full((1, 49, 40, 48), 1.0 / 49)
     plain_cos, plain_sin = filter_harmonic(b_cos, b_sin, flat)
     comp_cos, comp_sin = filter_harmonic(b_cos, b_sin, flat, compensate=True)

@@ -110,7 +110,9 @@ class FringeRestorer:
     def __init__(self, net: torch.nn.Module, hparams: dict, path: Path, device: torch.device,
                  tile: int = 256, overlap: int = 32, amp: bool = True, noise_floor: float = 2.0 / 255.0,
                  self_ensemble: bool = False, order_ensemble: bool = False):
-        self.net = net.to(device)
+        # A net trained channels-last (RestorationModule.channels_last) also runs faster so on the CPU.
+        self.channels_last = bool(hparams.get("channels_last", False))
+        self.net = net.to(device, memory_format=torch.channels_last) if self.channels_last else net.to(device)
         self.self_ensemble = bool(self_ensemble)
         self.order_ensemble = bool(order_ensemble)
         self.hparams = hparams
@@ -207,6 +209,8 @@ class FringeRestorer:
             fringe, phase = x[:, :-1], x[:, -1:]
         else:
             fringe, phase = x, None
+        if self.channels_last:
+            fringe = fringe.contiguous(memory_format=torch.channels_last)
         with torch.autocast("cuda", dtype=torch.float16, enabled=self.amp):
             out = self.net(fringe, phase) if phase is not None else self.net(fringe)
         return out.float()
