@@ -42,21 +42,31 @@ def _phase_tolerance(reference) -> torch.Tensor:
     return 2e-6 + 6e-5 / (reference.modulation * 255).clamp_min(1e-3)
 
 
-def _assert_same(native, reference, check_region_edges: bool = False):
-    for field in ("saturated", "valid"):
-        assert torch.equal(getattr(native, field), getattr(reference, field)), field
+def _assert_same(native, reference, check_region_edges: bool = False, min_modulation: float = 1.5):
+    assert torch.equal(native.saturated, reference.saturated), "saturated"
+    # A modulation within rounding of the threshold may fall either side of it (torch's vectorised
+    # sums round differently on CPUs whose kernels sum in another order, seen on AVX-512 Xeons).
+    borderline = (reference.modulation * 255 - min_modulation).abs() < 1e-3
+    assert torch.equal(native.valid | borderline, reference.valid | borderline), "valid"
     tolerance = _phase_tolerance(reference)
+    # A flat pixel (its sums cancel) has no phase: the kernel's exact zero against torch's rounding residue.
+    flat = reference.modulation * 255 < 1e-3
     order_differs = native.order != reference.order
     if check_region_edges:
-        # Away from N = 4 the complementary rule compares the float phase with pi/2 and 3pi/2:
-        # there, and only there, the last bits of the phase may pick the other order.
+        # Away from N = 4 the complementary rule compares the float phase with pi/2 and 3pi/2, and the
+        # wrap puts 2pi - eps and 0 in neighbouring orders: there, and only there, the last bits of the
+        # phase may pick the other order (the same absolute phase); flat pixels have no phase to order.
         w = reference.wrapped
-        order_differs &= ((w - 0.5 * math.pi).abs() > tolerance) & ((w - 1.5 * math.pi).abs() > tolerance)
+        near = lambda angle: _circular(w, torch.full_like(w, angle)) <= tolerance  # noqa: E731
+        flat = reference.modulation * 255 < 1e-3
+        order_differs &= ~(near(0.5 * math.pi) | near(1.5 * math.pi) | near(0.0) | flat)
     assert not order_differs.any(), f"order differs on {int(order_differs.sum())} pixels"
-    assert (_circular(native.wrapped, reference.wrapped) <= tolerance).all()
+    assert (_circular(native.wrapped, reference.wrapped) <= tolerance)[~flat].all()
     assert torch.allclose(native.modulation, reference.modulation, rtol=1e-6, atol=5e-7)
     assert torch.equal(native.background, reference.background)
-    both = native.valid & (native.order == reference.order)
+    # at the wrap, 2pi - eps against 0 in the same order is the same tie read two ways
+    at_wrap = _circular(reference.wrapped, torch.zeros_like(reference.wrapped)) <= tolerance
+    both = native.valid & reference.valid & (native.order == reference.order) & ~at_wrap
     assert torch.equal(torch.isnan(native.phase), ~native.valid)
     assert ((native.phase - reference.phase).abs()[both] <= (tolerance + 3e-7 * reference.phase.abs())[both]).all()
 
