@@ -92,9 +92,9 @@ def evaluate_pipeline(cfg: DictConfig, datamodule, ckpt: str | None, loggers: li
     summary = summarize(records)
     by_family = summarize(records, by="family")
     ensemble = ""
-    if restorer is not None and (restorer.self_ensemble or len(restorer.orderings) > 1):
+    if restorer is not None and (restorer.self_ensemble or restorer.order_ensemble):
         views = (["4 mirror images"] if restorer.self_ensemble else []) + \
-                ([f"{len(restorer.orderings)} frame orderings"] if len(restorer.orderings) > 1 else [])
+                ([f"{len(restorer.orderings)} frame orderings"] if restorer.order_ensemble else [])
         ensemble = ", model: mean over " + " x ".join(views)
     print_summary(summary, f"{title}: {len(scenes)} scenes ({seconds:.0f} s){ensemble}")
     written = write_results(output_dir, records, summary, by_family, kept, methods, source)

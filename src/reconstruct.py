@@ -355,7 +355,7 @@ def reconstruct(cfg: DictConfig, stages: _Stages | None = None) -> Reconstructio
     if restorer is not None:
         summary["options"]["confidence_floor"] = restorer.confidence_floor
         summary["options"]["self_ensemble"] = restorer.self_ensemble
-        summary["options"]["order_ensemble"] = len(restorer.orderings) > 1
+        summary["options"]["order_ensemble"] = restorer.order_ensemble
     reference = _reference(scan, sequence, capture, cfg, level)
     if reference is not None:
         summary["evaluation"] = {"reference": reference[2], **evaluate(phase_np, made_np, reference[0], reference[1])}

@@ -224,10 +224,10 @@ def validate_stopped_weights(trainer, model, datamodule) -> str | None:
     budget's cosine schedule (``callbacks.budget_lr``) has annealed last. Validate the final weights
     once; when they beat the best, save them as ``checkpoints/epoch_<E>_stop.ckpt`` and return its
     path (None: not time-stopped, no monitor, or not better)."""
-    from lightning.pytorch.callbacks import Timer
+    from src.utils.callbacks import budget_timer
 
     callback = trainer.checkpoint_callback
-    timer = next((c for c in trainer.callbacks if isinstance(c, Timer)), None)
+    timer = budget_timer(trainer)
     if (callback is None or callback.monitor is None or callback.dirpath is None or timer is None
             or not timer._duration or trainer.fast_dev_run or trainer.global_step == 0
             or timer.time_remaining("train") > 0):

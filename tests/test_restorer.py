@@ -158,18 +158,23 @@ def test_camera_size_restoration_has_no_seams(tmp_path):
     assert (window - whole)[:, 32:-32, 32:-32].abs().max() < 0.02
 
 
+def _gated_pair(tmp_path, seed, **ensemble):
+    """3-step fringes with a clipped disc, and a gated kernel-head net loaded twice: one pass with its
+    gate off (to build the expected mean from), and with the ``ensemble`` options."""
+    path = make_checkpoint(tmp_path / "f.ckpt", sequence="ps3", frames="N", randomize=True, seed=seed,
+                           output="fringe", kernel_size=5, confidence_floor=0.3)
+    plain = FringeRestorer.from_checkpoint(path, device="cpu", tile=64)
+    plain.confidence_floor = 0.0
+    return fringes(3, 64, 64, saturate=1.8), plain, FringeRestorer.from_checkpoint(path, device="cpu", tile=64, **ensemble)
+
+
 def test_self_ensemble_is_the_mirror_mean_and_gates_the_mean(tmp_path):
     """``self_ensemble``: the mean of the four mirrored passes, mirror-equivariant as a whole, and a
     fringe head's confidence gate applied to that mean rather than to each pass."""
     from src.models.components.fringe_space import gate_by_amplitude
 
-    path = make_checkpoint(tmp_path / "f.ckpt", sequence="ps3", frames="N", randomize=True, seed=7,
-                           output="fringe", kernel_size=5, confidence_floor=0.3)
-    frames = fringes(3, 64, 64, saturate=1.8)
-    plain = FringeRestorer.from_checkpoint(path, device="cpu", tile=64)
-    ensemble = FringeRestorer.from_checkpoint(path, device="cpu", tile=64, self_ensemble=True)
+    frames, plain, ensemble = _gated_pair(tmp_path, seed=7, self_ensemble=True)
     restored, _ = ensemble.restore(frames)
-    plain.confidence_floor = 0.0
     passes = [torch.flip(plain.restore(torch.flip(frames, d) if d else frames)[0], d) if d else plain.restore(frames)[0]
               for d in ([], [-1], [-2], [-2, -1])]
     mean = torch.stack(passes).mean(0)
@@ -203,13 +208,9 @@ def test_order_ensemble_is_the_mean_over_orderings_and_order_equivariant(tmp_pat
     from src.models.components.fringe_space import gate_by_amplitude
     from src.models.components.fringe_space import stack_orderings
 
-    path = make_checkpoint(tmp_path / "f.ckpt", sequence="ps3", frames="N", randomize=True, seed=3,
-                           output="fringe", kernel_size=5, confidence_floor=0.3)
-    frames = fringes(3, 64, 64, saturate=1.8)
-    plain = FringeRestorer.from_checkpoint(path, device="cpu", tile=64)
-    ensemble = FringeRestorer.from_checkpoint(path, device="cpu", tile=64, order_ensemble=True)
+    frames, plain, ensemble = _gated_pair(tmp_path, seed=3, order_ensemble=True)
+    path = ensemble.path
     restored, _ = ensemble.restore(frames)
-    plain.confidence_floor = 0.0
     passes = []
     for order in stack_orderings(3):
         out = torch.empty_like(frames)

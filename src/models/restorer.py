@@ -114,7 +114,6 @@ class FringeRestorer:
         self.channels_last = bool(hparams.get("channels_last", False))
         self.net = net.to(device, memory_format=torch.channels_last) if self.channels_last else net.to(device)
         self.self_ensemble = bool(self_ensemble)
-        self.order_ensemble = bool(order_ensemble)
         self.hparams = hparams
         self.path = path
         self.device = device
@@ -135,8 +134,9 @@ class FringeRestorer:
             raise CheckpointError(f"{path}: tile={tile} must be a multiple of the net's downsampling "
                                   f"multiple {self.size_multiple}")
         self.tile, self.overlap = int(tile), int(overlap)
-        # A frame-by-frame net restores every ordering alike: the order ensemble would repeat one pass.
-        self.orderings = stack_orderings(self.steps) if self.order_ensemble and self.frames == self.steps else [None]
+        # A frame-by-frame net restores every ordering alike: the order ensemble would repeat one pass, so it is off.
+        self.order_ensemble = bool(order_ensemble) and self.frames == self.steps
+        self.orderings = stack_orderings(self.steps) if self.order_ensemble else [None]
         self.amp = bool(amp) and device.type == "cuda"
         self.noise_floor = float(noise_floor)
 
@@ -224,25 +224,24 @@ class FringeRestorer:
         carry the captured phase again. A fringe head's confidence gate applies once, to the mean (its
         amplitude), not to each pass."""
         mirrors = ([], [-1], [-2], [-2, -1]) if self.self_ensemble else ([],)
-        if len(mirrors) * len(self.orderings) == 1:
+        views = [(dims, order) for dims in mirrors for order in self.orderings]
+        if len(views) == 1:
             return self._forward(x)
         frames, extra = x[:, : self.steps], x[:, self.steps:]
-        views = []
-        for dims in mirrors:
-            for order in self.orderings:
-                view = torch.cat([frames[:, order], extra], 1) if order is not None else x
-                views.append(torch.flip(view, dims) if dims else view)
+        batch = []
+        for dims, order in views:
+            view = torch.cat([frames[:, order], extra], 1) if order is not None else x
+            batch.append(torch.flip(view, dims) if dims else view)
         head = getattr(self.net, "output", None)
         floor = self.confidence_floor
         if floor:
             head.confidence_floor = 0.0
         try:
-            outs = self._forward(torch.cat(views, 0)).chunk(len(views), 0)
+            outs = self._forward(torch.cat(batch, 0)).chunk(len(views), 0)
         finally:
             if floor:
                 head.confidence_floor = floor
         total = torch.zeros_like(outs[0])
-        views = [(dims, order) for dims in mirrors for order in self.orderings]
         for (dims, order), out in zip(views, outs):
             out = torch.flip(out, dims) if dims else out
             if order is None:

@@ -15,6 +15,13 @@ def mlflow_logger(trainer: L.Trainer) -> MLFlowLogger | None:
     return None
 
 
+def budget_timer(trainer: L.Trainer):
+    """The trainer's ``Timer`` callback (what enforces ``max_time``), or None."""
+    from lightning.pytorch.callbacks import Timer
+
+    return next((c for c in trainer.callbacks if isinstance(c, Timer)), None)
+
+
 class RunIdInCheckpoint(L.Callback):
     """Write the MLflow run id into every checkpoint (``checkpoint["mlflow"]``)
     so that ``ckpt_path=last`` continues logging into the same run."""
@@ -55,9 +62,7 @@ class BudgetCosineLR(L.Callback):
             self.base_lrs = [[float(g["lr"]) for g in opt.param_groups] for opt in trainer.optimizers]
 
     def progress(self, trainer: L.Trainer) -> float:
-        from lightning.pytorch.callbacks import Timer
-
-        timer = next((c for c in trainer.callbacks if isinstance(c, Timer)), None)
+        timer = budget_timer(trainer)
         if timer is not None and timer._duration:
             return min(1.0, timer.time_elapsed("train") / timer._duration)
         total = trainer.estimated_stepping_batches

@@ -82,9 +82,7 @@ def _filter_compensated(b_cos: Tensor, b_sin: Tensor, weights: Tensor, size: int
     (dy, dx) factors into a row part and a column part, so the K*K-channel rotations are never built
     (3.4x faster at inference on a 24 x 128 x 128 batch, same training step)."""
     radius = size // 2
-    step_x_cos, step_x_sin, step_y_cos, step_y_sin = local_phase_step(b_cos, b_sin, size)
-    along_x = _powers(step_x_cos, -step_x_sin, radius)
-    along_y = _powers(step_y_cos, -step_y_sin, radius)
+    along_x, along_y = _ramp_rotations(b_cos, b_sin, size)
     x_cos, x_sin = torch.cat([c for c, _ in along_x], 1), torch.cat([s for _, s in along_x], 1)
     padded_cos = F.pad(b_cos, (radius, radius, radius, radius))
     padded_sin = F.pad(b_sin, (radius, radius, radius, radius))
@@ -130,15 +128,19 @@ def _powers(cos: Tensor, sin: Tensor, radius: int) -> list[tuple[Tensor, Tensor]
     return [(c, -s) for c, s in reversed(up[1:])] + up
 
 
+def _ramp_rotations(b_cos: Tensor, b_sin: Tensor, size: int) -> tuple[list, list]:
+    """``(cos, sin)`` of the rotations by ``-d * step_x`` and by ``-d * step_y`` (``local_phase_step``) for
+    ``d = -radius .. radius``: what takes the ramp out of neighbour offset d along x and along y."""
+    step_x_cos, step_x_sin, step_y_cos, step_y_sin = local_phase_step(b_cos, b_sin, size)
+    return _powers(step_x_cos, -step_x_sin, size // 2), _powers(step_y_cos, -step_y_sin, size // 2)
+
+
 def compensate_phase_ramp(b_cos: Tensor, b_sin: Tensor, size: int) -> tuple[Tensor, Tensor]:
     """The ``size x size`` neighbours of every pixel (``neighbourhood`` order) with the local phase ramp
     taken out: neighbour ``p + (dy, dx)`` rotated by ``-(dx * step_x + dy * step_y)`` (``local_phase_step``),
     so on a linear ramp every neighbour carries the centre's phase and an average of them does not
     blur the fringe. ``(B, 1, H, W)`` terms -> ``(B, K*K, H, W)`` each."""
-    radius = size // 2
-    step_x_cos, step_x_sin, step_y_cos, step_y_sin = local_phase_step(b_cos, b_sin, size)
-    along_x = _powers(step_x_cos, -step_x_sin, radius)   # rotation by -dx * step_x, dx = -radius .. radius
-    along_y = _powers(step_y_cos, -step_y_sin, radius)
+    along_x, along_y = _ramp_rotations(b_cos, b_sin, size)
     rot_cos = torch.cat([along_y[dy][0] * along_x[dx][0] - along_y[dy][1] * along_x[dx][1]
                          for dy in range(size) for dx in range(size)], dim=1)
     rot_sin = torch.cat([along_y[dy][0] * along_x[dx][1] + along_y[dy][1] * along_x[dx][0]
