@@ -10,8 +10,8 @@ noise), then times, per scan:
     (``_decode_kernel.c``, what 8-bit CPU scans use), its torch path (what float, 16-bit and
     GPU input use; ``set_native_decode(False)``), and with the Gray-code reliability rule and
     spatial order repair that training and eval use (``min_gray_contrast=2, order_repair=True``;
-    not part of the floor, which is plain SCAN_FORMAT decoding);
-(b) a plain numpy implementation of the same SCAN_FORMAT decoding (written below);
+    not part of the floor, which is plain docs/scan_format.md decoding);
+(b) a plain numpy implementation of the same docs/scan_format.md decoding (written below);
 (c) OpenCV-contrib ``cv2.structured_light`` where it has an equivalent:
     - ``SinusoidalPattern`` PSP (3-step only) ``computePhaseMap``: wrapped phase + shadow mask,
       compared with (a)'s wrapped phase + modulation of a 3-step sequence of the same size;
@@ -126,7 +126,7 @@ def make_scan(seed: int = 0) -> dict[str, np.ndarray]:
 
 # ----------------------------------------------------------------------------- numpy reference
 def numpy_decode(ps: np.ndarray, gray: np.ndarray, comp: np.ndarray, min_modulation=1.5, saturated_at=254):
-    """Plain numpy SCAN_FORMAT decoding in grey levels.
+    """Plain numpy decoding of docs/scan_format.md in grey levels.
 
     (N,H,W), (bits,H,W), (1,H,W) uint8 -> absolute phase (NaN where invalid), valid.
     """

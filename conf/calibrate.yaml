@@ -1,7 +1,7 @@
 # python -m src.calibrate capture=DIR out=DIR [key=value ...]
 # Camera-projector calibration from a calibration capture folder (one x/ and
 # y/ scan folder per board pose, see docs/deploy.md). Writes out/calibration.yaml
-# (SCAN_FORMAT conventions: X_p = R X_c + T, mm) and out/calibration_report.json.
+# (docs/scan_format.md conventions: X_p = R X_c + T, mm) and out/calibration_report.json.
 
 capture: ???             # calibration capture folder (with calibration_capture.yaml)
 out: ???                 # output folder: created; a non-empty one is refused unless overwrite=true

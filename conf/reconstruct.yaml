@@ -1,5 +1,5 @@
 # python -m src.reconstruct scan=DIR out=DIR [sequence=ps4] [key=value ...]
-# Decodes one scan folder (../shared/SCAN_FORMAT.md) into phase, validity,
+# Decodes one scan folder (docs/scan_format.md) into phase, validity,
 # depth and a point cloud. Documentation: docs/reconstruct.md.
 
 scan: ???                # scan folder (with scan.yaml)

@@ -6,7 +6,7 @@
     python -m src.generate n=0 realism=48                        # only the realism check
 
 Shards are resumable and atomic (``src/simulate/shards.py``); scan folders
-follow ../shared/SCAN_FORMAT.md with truth and calibration. Bad input is a
+follow docs/scan_format.md with truth and calibration. Bad input is a
 one-line message and exit code 2. Settings: conf/generate.yaml and
 conf/simulate/default.yaml; documentation: docs/simulate.md.
 """

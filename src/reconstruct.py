@@ -46,8 +46,8 @@ from src.structured_light.io import (
 )
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "conf"
-ACCURATE_TOL = 0.1  # rad: SCAN_FORMAT "Coverage": accurate points lie within 0.1 rad of the reference
-EIGHT_BIT = 255.0  # thresholds are in 8-bit grey levels whatever the file depth (SCAN_FORMAT)
+ACCURATE_TOL = 0.1  # rad: accurate points lie within 0.1 rad of the reference (docs/scan_format.md)
+EIGHT_BIT = 255.0  # thresholds are in 8-bit grey levels whatever the file depth (docs/scan_format.md)
 STAGES = ("read", "decode", "triangulate", "write")
 
 
@@ -186,7 +186,7 @@ def _select_capture(scan: Scan, sequence: str, fuse: bool, level: float) -> tupl
 
 
 def _threshold_mode(capture: Capture) -> str:
-    """SCAN_FORMAT order: inverse images, else (white + black) / 2, else the background A."""
+    """docs/scan_format.md order: inverse images, else (white + black) / 2, else the background A."""
     if capture.gray_inverse is not None:
         return "inverse"
     if capture.white is not None and capture.black is not None:
@@ -207,7 +207,7 @@ def decode_capture(capture: Capture, scan: Scan, sequence: str, frames: torch.Te
         white=batch(capture.white), black=batch(capture.black), threshold=_threshold_mode(capture),
         min_modulation=min_modulation, full_scale=EIGHT_BIT, saturation_aware=saturation_aware,
         saturation_level=level, coded_width=scan.projector.coded_width,
-        # SCAN_FORMAT thresholds Gray bits against the *first* sequence's background
+        # docs/scan_format.md thresholds Gray bits against the *first* sequence's background
         background_frames=None if sequence == first else batch(capture.phase_shift[first]),
         min_gray_contrast=min_gray_contrast, order_repair=order_repair,
     )
@@ -215,7 +215,7 @@ def decode_capture(capture: Capture, scan: Scan, sequence: str, frames: torch.Te
 
 def _gray_rule(cfg: DictConfig, restorer) -> dict:
     """``min_gray_contrast`` / ``order_repair``: as given; null = the checkpoint's decode settings
-    (what its metrics were measured with) with a model, off without one (SCAN_FORMAT's plain rule)."""
+    (what its metrics were measured with) with a model, off without one (the plain rule of docs/scan_format.md)."""
     trained = dict((restorer.hparams.get("decode") or {}) if restorer is not None else {})
     contrast = cfg.min_gray_contrast if cfg.min_gray_contrast is not None else trained.get("min_gray_contrast", 0.0)
     repair = cfg.order_repair if cfg.order_repair is not None else trained.get("order_repair", False)
@@ -262,7 +262,7 @@ def _restore(restorer, scan: Scan, sequence: str, frames: torch.Tensor,
 
 def _reference(scan: Scan, sequence: str, capture: Capture, cfg: DictConfig,
                level: float) -> tuple[np.ndarray, np.ndarray, str] | None:
-    """``(reference mask, reference phase, kind)`` per SCAN_FORMAT "Coverage", or None."""
+    """``(reference mask, reference phase, kind)`` per docs/scan_format.md "Coverage and accuracy", or None."""
     truth = scan.truth
     if "phase" in truth:
         mask = np.isfinite(truth["phase"]) & truth.get("mask", np.ones_like(truth["phase"], bool))
@@ -276,7 +276,7 @@ def _reference(scan: Scan, sequence: str, capture: Capture, cfg: DictConfig,
 
 
 def evaluate(phase: np.ndarray, made: np.ndarray, ref_mask: np.ndarray, ref_phase: np.ndarray) -> dict:
-    """Coverage, accurate coverage (within 0.1 rad) and phase MAE over reference points, SCAN_FORMAT "Coverage"."""
+    """Coverage, accurate coverage (within 0.1 rad) and phase MAE over reference points (docs/scan_format.md)."""
     n_ref = int(ref_mask.sum())
     made_ref = made & ref_mask
     error = np.abs(phase[made_ref].astype(np.float64) - ref_phase[made_ref].astype(np.float64))

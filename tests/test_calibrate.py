@@ -108,7 +108,7 @@ def test_calibrate_recovers_known_rig(capture_dir, tmp_path):
     assert truth["baseline_rel_error"] <= 0.005, truth
     assert truth["rotation_error_deg"] < 0.1
     assert truth["camera_focal_rel_error"] < 0.005 and truth["projector_focal_rel_error"] < 0.005
-    # calibration.yaml is what the scan reader accepts, in SCAN_FORMAT conventions
+    # calibration.yaml is what the scan reader accepts, in the conventions of docs/scan_format.md
     est = read_calibration(out / "calibration.yaml")
     known = read_calibration(capture_dir / "truth" / "calibration.yaml")
     assert torch.allclose(est.T, known.T, atol=0.005 * known.T.norm())

@@ -57,7 +57,7 @@ def render(x, steps, period, bits, offset=0.0, a=0.2, b=0.6):
 
 
 def np_wrapped_and_modulation(frames: np.ndarray):
-    """Plain numpy SCAN_FORMAT formulas, float64."""
+    """Plain numpy formulas of docs/scan_format.md, float64."""
     n = frames.shape[-3]
     d = 2 * np.pi * np.arange(n) / n
     s = np.tensordot(np.sin(d), frames, axes=([0], [-3]))
@@ -383,7 +383,7 @@ def test_cuda_matches_cpu():
 
 # ----------------------------------------------------------------------------- noisy data vs references
 def np_decode_reference(ps, gray, comp, min_modulation=1.5):
-    """Plain numpy decoding of uint8 captures in grey levels (SCAN_FORMAT, background threshold)."""
+    """Plain numpy decoding of uint8 captures in grey levels (docs/scan_format.md, background threshold)."""
     frames = ps.astype(np.float64)
     n = frames.shape[0]
     d = 2 * np.pi * np.arange(n) / n
@@ -435,7 +435,7 @@ def test_noisy_uint8_scan_matches_numpy_reference_and_public_pieces(bits):
 
 
 def test_background_frames_threshold_the_gray_code():
-    """SCAN_FORMAT: the Gray code is read against the first sequence's background."""
+    """docs/scan_format.md: the Gray code is read against the first sequence's background."""
     period, bits = 8.0, 4
     x = coordinate_map(period, bits, 10, 12, seed=5)
     first = render(x, 4, period, bits)

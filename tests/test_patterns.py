@@ -1,4 +1,4 @@
-"""Projector patterns against a plain numpy reference of SCAN_FORMAT's definitions."""
+"""Projector patterns against a plain numpy reference of the definitions in docs/scan_format.md."""
 
 import math
 

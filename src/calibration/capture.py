@@ -5,7 +5,7 @@ Layout (documented in docs/deploy.md)::
     CAPTURE/
       calibration_capture.yaml    # format: 1, board: {...}, poses: [pose_00, ...] (optional)
       pose_00/
-        x/scan.yaml + images      # SCAN_FORMAT v1 scan, projector.axis: x, with white.png
+        x/scan.yaml + images      # scan folder (docs/scan_format.md), projector.axis: x, with white.png
         y/scan.yaml + images      # the same sequences with projector.axis: y
       pose_01/ ...
 

@@ -1,15 +1,15 @@
 """Simulated calibration captures: a planar board at known poses, lit by the
 projector's Gray-code and phase-shift sequences along both projector axes.
 
-Image formation (direct illumination, no interreflection; FIELD_NOTES
-"Rendering"): for each camera pixel the ray is intersected with the board
+Image formation (direct illumination, no interreflection; docs/simulate.md
+"Limitations"): for each camera pixel the ray is intersected with the board
 plane, the surface point ``X`` is projected into the projector with the core
 geometry's ``project`` (distortion included), and
 
     I = albedo(X) * (gain * pattern(x_p) + ambient)
 
 where ``pattern`` is the projected image's value at the projector coordinate
-``x_p`` (SCAN_FORMAT conventions, via ``structured_light.patterns``). The board
+``x_p`` (docs/scan_format.md conventions, via ``structured_light.patterns``). The board
 albedo has blurred (linear-ramp, symmetric) edges wider than a pixel, so a
 point sample at the pixel centre is alias-free and the corners stay exactly at
 the board features; the pattern is sampled at the pixel centre too, which is

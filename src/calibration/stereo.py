@@ -2,7 +2,7 @@
 then ``cv2.stereoCalibrate`` with the projector as the second camera.
 
 OpenCV's stereo convention is ``X_2 = R X_1 + T``: with the camera first and
-the projector second this is SCAN_FORMAT's ``X_p = R X_c + T``; units are the
+the projector second this is docs/scan_format.md's ``X_p = R X_c + T``; units are the
 board's (mm).
 """
 from __future__ import annotations

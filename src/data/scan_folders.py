@@ -1,6 +1,6 @@
 """Paired scan folders as a scene source.
 
-Layout (each twin is a scan folder of ../shared/SCAN_FORMAT.md)::
+Layout (each twin is a scan folder of docs/scan_format.md)::
 
     root/
       <scene folder>/

@@ -79,7 +79,7 @@ class PhaseAAE(_SumMetric):
 
 
 class Coverage(_SumMetric):
-    """Point coverage, paper eq. 17, counted on the reference points (``shared/SCAN_FORMAT.md``).
+    """Point coverage, paper eq. 17, counted on the reference points (``docs/scan_format.md``).
 
     Reference points: ``reference`` finite (and ``mask``). ``raw`` = share of
     them where the method made a point (``phase`` finite); ``accurate`` = share

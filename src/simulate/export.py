@@ -1,4 +1,4 @@
-"""Twin samples as scan folders (../shared/SCAN_FORMAT.md), with truth and calibration.
+"""Twin samples as scan folders (docs/scan_format.md), with truth and calibration.
 
 Each sample becomes ``<name>_shiny/`` (the metal capture, with the exposure
 bracket as ``exposures``: every sequence again at each bracket time, file

@@ -1,6 +1,6 @@
 """Realism check: how classic decoding fares on the twin, against the paper's table 1.
 
-Accurate coverage (SCAN_FORMAT, "Coverage"): the share of reference pixels
+Accurate coverage (docs/scan_format.md, "Coverage and accuracy"): the share of reference pixels
 (``truth/phase`` finite and ``truth/mask`` set) that plain N-step decoding
 over all frames, with the Gray code, its inverse and the complementary bit,
 and the paper's modulation threshold (1.5 grey levels), reconstructs within

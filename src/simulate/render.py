@@ -1,6 +1,6 @@
 """The digital twin: scene -> geometry -> shading -> every capture of both twins, batched.
 
-Direct illumination only (FIELD_NOTES, Rendering): a camera pixel sees the
+Direct illumination only (docs/simulate.md, Limitations): a camera pixel sees the
 surface point ``X`` lit by the projector ray through ``X``, so geometry and
 shading are computed once per scene and every pattern frame is a per-pixel
 map ``I_f = k (S E(P_f(x_p)) + ambient)`` (``sensor.py``). Inter-reflections

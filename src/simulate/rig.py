@@ -9,7 +9,7 @@ they are unchanged by the crop and resize. The projector (1280x720, fx 1400
 px) sits ``baseline`` mm along camera +x, its axis turned to cross the
 camera's at the working distance (20.9 deg for 160 mm at 420 mm).
 
-Extrinsics follow SCAN_FORMAT: ``X_p = R @ X_c + T``.
+Extrinsics follow docs/scan_format.md: ``X_p = R @ X_c + T``.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """calibration.yaml reader and writer (OpenCV conventions, millimetres).
 
-Layout (../shared/SCAN_FORMAT.md)::
+Layout (docs/scan_format.md)::
 
     camera:    {K: [[fx,0,cx],[0,fy,cy],[0,0,1]], dist: [k1,k2,p1,p2,k3], size: [w,h]}
     projector: {K: ..., dist: ..., size: [w,h]}

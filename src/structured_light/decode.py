@@ -6,7 +6,7 @@ read as ``value / 255``, ``uint16``/``int16``/``int32`` as ``value / 65535``); i
 is decoded in float32 without first rescaling every frame, which is what makes a
 2-megapixel scan decode in tens of milliseconds on a CPU.
 
-Conventions (``shared/SCAN_FORMAT.md``): ``I_i = A + B*cos(phi + 2*pi*i/N)``, wrapped
+Conventions (``docs/scan_format.md``): ``I_i = A + B*cos(phi + 2*pi*i/N)``, wrapped
 phase ``phi`` in ``[0, 2*pi)`` with the pattern ``offset`` removed, absolute phase
 ``Phi = phi + 2*pi*k`` with ``k = floor(x / period)`` from the Gray code, so that
 ``Phi = 2*pi*x/period``. Wrapped phase, background and modulation are differentiable
@@ -467,7 +467,7 @@ def gray_threshold(
 ) -> Tensor:
     """Per-pixel reference the Gray-code images are compared against.
 
-    Modes (``"auto"`` picks the first available, in SCAN_FORMAT's order):
+    Modes (``"auto"`` picks the first available, in the order of docs/scan_format.md):
 
     - ``"inverse"``: the inverse images themselves, ``(B, bits, H, W)``;
     - ``"white_black"``: ``(white + black) / 2``, ``(B, 1, H, W)``;
@@ -744,7 +744,7 @@ def decode_sequence(
         coded_width: projector pixels along the coded axis; when given, checks that the
             Gray code has enough bits (:func:`check_gray_capacity`).
         background_frames: phase-shift frames ``(B, N', H, W)`` whose background thresholds
-            the Gray code in ``"background"`` mode; SCAN_FORMAT says the *first* sequence's,
+            the Gray code in ``"background"`` mode; docs/scan_format.md says the *first* sequence's,
             so pass it when decoding another one. Default: ``ps_frames``.
         min_gray_contrast: Gray-code reliability limit in grey levels of ``full_scale``: a pixel
             whose weakest bit (complementary included) differs from its reference by less

@@ -1,6 +1,6 @@
 """Pinhole camera/projector geometry with OpenCV distortion, and triangulation.
 
-Conventions (``shared/SCAN_FORMAT.md``, OpenCV): pixel centres on integer coordinates,
+Conventions (``docs/scan_format.md``, OpenCV): pixel centres on integer coordinates,
 ``K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]]``, distortion ``(k1, k2, p1, p2, k3)`` applied
 to normalized coordinates ``(X/Z, Y/Z)``; the rig maps camera to projector frame with
 ``X_p = R @ X_c + T``; millimetres throughout.

@@ -1,4 +1,4 @@
-"""Scan folder reader and writer (../shared/SCAN_FORMAT.md, format 1).
+"""Scan folder reader and writer (docs/scan_format.md, format 1).
 
 A scan folder holds the camera images of one measurement and a ``scan.yaml``
 saying what each image is. :func:`read_scan` is strict: anything missing, of
@@ -69,7 +69,7 @@ _MODES_BY_DEPTH = {"L": 8, "I;16": 16, "I;16L": 16, "I;16B": 16, "I;16N": 16}
 
 
 class ScanFormatError(ValueError):
-    """A scan folder that does not follow SCAN_FORMAT.md; the message names the file and the key."""
+    """A scan folder that does not follow docs/scan_format.md; the message names the file and the key."""
 
 
 _TOP_KEYS = {"format", "projector", "phase_shift", "gray_code", "white", "black",
@@ -262,7 +262,7 @@ class _Where:
 
 
 def read_scan(directory: str | os.PathLike) -> Scan:
-    """Read and validate a scan folder (SCAN_FORMAT.md, format 1) -> :class:`Scan`."""
+    """Read and validate a scan folder (docs/scan_format.md, format 1) -> :class:`Scan`."""
     root = Path(directory)
     yaml_path = root / SCAN_FILE
     if not root.is_dir():

@@ -1,6 +1,6 @@
 """Projected structured-light patterns: N-step phase shift, Gray code, white, black.
 
-Conventions follow ``shared/SCAN_FORMAT.md``:
+Conventions follow ``docs/scan_format.md``:
 
 - phase-shift pattern ``i`` of an ``N``-step sequence at projector coordinate ``x``
   (pixels along the coded axis) is ``0.5 + 0.5 * cos(2*pi*x/period + offset + 2*pi*i/N)``;
