@@ -19,7 +19,7 @@ ckpt: null               # restoration checkpoint: restore the sequence's frames
 confidence_floor: null   # fringe-head nets: restored pixels below this share of the ideal amplitude make no point
                          # (higher: fewer, surer points); null: the checkpoint's own (main job: 0.3)
 self_ensemble: true      # ckpt: restore each tile as the mean over its 4 mirror images, as the main job's test and
-                         # src.eval do (4x the inference time; false: one pass). Lowers the phase MAE 5-7 % (docs/deploy.md)
+                         # src.eval do (4x the inference time; false: one pass; docs/deploy.md)
 order_ensemble: true     # ckpt: ... and over the 2N orderings of the N-step stack that are N-step stacks again (2N x more;
                          # nets that restore the stack as channels only), as the main job's test and src.eval do
 device: null             # torch device for ckpt inference; null: the restorer's choice

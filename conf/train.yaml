@@ -24,13 +24,13 @@ test: true                     # the whole-pipeline test of `evaluate` on full t
 lightning_test: false          # also Lightning's test loop (the module's own test/* metrics; ~1 min more on the CPU)
 ckpt_path: null                # a .ckpt, a run folder, or "last" (newest run of this task): resume
 monitor:                       # what ModelCheckpoint keeps as "best" (and the pipeline test evaluates)
-  metric: val/loss             # the training objective; val/aae_ref12 would keep the untrained net when
-  mode: min                    # training adds points (its AAE counts each method's own points)
+  metric: val/loss             # any logged val/* metric (docs/training.md, "Config groups")
+  mode: min                    # min | max
 optimized_metric: null         # set by hparams_search (the value Optuna optimises)
 
 model:
-  frames: N                    # the whole 3-step stack per forward: ~2x cheaper on the CPU than the
-                               # paper's frame-by-frame (+experiment=paper sets frames: 1)
+  frames: N                    # N: the whole 3-step stack per forward | 1: frame by frame (the paper;
+                               # +experiment=paper sets it)
 
 # Whole-pipeline test on full test images after training (src/eval.py).
 evaluate:
@@ -42,9 +42,9 @@ evaluate:
   tile: 256
   overlap: 32
   self_ensemble: true          # restore each test image as the mean over its 4 mirror images (EDSR+'s self-ensemble;
-                               # 4x the inference, seconds here): +1.1 points, -6 % AAE on the validation split
+                               # 4x the inference; docs/training.md)
   order_ensemble: true         # ... and over the 6 orderings of the 3-step stack that are 3-step stacks again (shifted or
-                               # negated phase; FringeRestorer.order_ensemble): 24 passes, ~30 s here
+                               # negated phase; FringeRestorer.order_ensemble): 24 passes with self_ensemble
   validity: modulation         # modulation (paper eq. 16-17: B >= 1.5 makes a point) | modulation_unsaturated (also drop clipped pixels)
   decode:                      # one decode for every method, network and classic alike
     min_modulation: 1.5        # paper's B = 1.5 (8-bit grey levels)

@@ -2,7 +2,7 @@
 name: mgaf
 transform:
   _target_: src.data.mgaf.MGAF
-  p: 0.2                          # share of training samples fused (3-min main-job fits: p 0.2 -> 80.4 % accurate, AAE 0.053; no MGAF 81.9 %, 0.057)
+  p: 0.2                          # [0, 1]: probability that a training sample is fused
   frames_key: shiny/${data.sequence}
   mask_source: truth              # truth | threshold | segmenter
   mask_threshold: 0.05            # mean intensity above this = foreground (mask_source=threshold)

@@ -1,6 +1,5 @@
-# MA-FusionNet, `tiny` preset: same structure as `paper`, widths cut so it trains on 2 CPU cores.
-# It restores ideal fringes (output: fringe, target: normalised; src/models/components/fringe_space.py):
-# the capacity of a short CPU fit goes to the phase, none to re-painting the matte albedo.
+# MA-FusionNet, `tiny` preset: the structure of `paper` with narrow widths, sized to train on 2 CPU cores.
+# It restores ideal fringes (output: fringe, target: normalised; docs/models.md, docs/training.md).
 defaults:
   - mafusionnet_paper
   - _self_
@@ -11,24 +10,21 @@ frames: N                       # the fringe head restores whole N-step stacks
 optimizer:
   lr: 4.0e-3                    # decayed over the time budget by callbacks.budget_lr (cosine)
 scheduler: null
-order_augment: true             # train on each sample's stacks in a random one of their 6 3-step orderings (1000-step A/B,
-                                # 24-pass test: seed 42 85.1 -> 86.3 %, seed 1 85.3 -> 85.4 % accurate coverage; AAE alike)
-channels_last: true             # oneDNN's layout: ~12 % faster CPU steps, same numbers
-phase_input: never              # E_phi (paper: training only) costs 15 % of a CPU step; the fringe head
-                                # already starts from the capture's phase
+order_augment: true             # true: train on each sample's stacks in a random one of their 2N orderings that are
+                                # N-step stacks again (6 for 3-step); false: captured order only
+channels_last: true             # true: CPU training steps in the channels-last memory layout (same numbers, faster)
+phase_input: never              # never | train_only (paper) | always: when the phase encoder E_phi gets the phase
 net:
-  stem_width: 16                # the phase is fixed at full resolution: the full-res path needs the width
+  stem_width: 16                # channels of the full-resolution stem
   phase_width: 4
   widths: [12, 16, 24, 32, 48]
   depths: [1, 1, 1, 1]
   heads: [1, 1, 2, 2]
   mlp_ratio: 2.0
-  decoder_depth: 2              # 3-min main-job fits: 2 -> 79.4 % accurate coverage, 1 -> 77.6 %
+  decoder_depth: 2              # conv blocks per decoder stage (>= 1)
   output: fringe
-  confidence_floor: 0.3         # eval: restored pixels below 30 % of the ideal amplitude make no point
-  kernel_size: 7                # the capture's phase filtered by a predicted 7x7 kernel per pixel before the correction
-                                # (not in the paper; blocks.RestorationOutput). 1000-step A/B: 0 -> 78.2 %, 5 -> 82.4 %,
-                                # 7 -> 83.8 %, 9 -> 82.7 %, 11 -> 82.7 % accurate coverage; +7 % step time
-  kernel_compensation: true     # the kernel's neighbours rotated by the local phase ramp first, so it may average across
-                                # the fringes too (fringe_space.compensate_phase_ramp). 1000-step A/B (order_augment on,
-                                # 24-pass test): seed 42 86.3 -> 87.7 %, 0.0414 -> 0.0380 rad; seed 1 85.4 -> 88.0 %, 0.0449 -> 0.0394
+  confidence_floor: 0.3         # [0, 1), eval only: restored pixels below this share of the ideal amplitude make no point
+  kernel_size: 7                # 0 (off) or odd K >= 3: the capture's phase averaged by a K x K kernel the net predicts
+                                # per pixel, before the correction (output: fringe only; not in the paper)
+  kernel_compensation: true     # with kernel_size > 0: rotate the kernel's neighbours by the local phase ramp first, so it
+                                # can average across the fringes as well as along them (fringe_space.compensate_phase_ramp)

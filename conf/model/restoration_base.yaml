@@ -29,7 +29,7 @@ optimizer:
   _target_: torch.optim.Adam  # paper 4.2: Adam, lr 1e-4, step decay
   _partial_: true
   lr: 1.0e-4
-  fused: true                 # one kernel for all parameters: 19 -> 3.5 ms per CPU step of the tiny net (same update)
+  fused: true                 # one fused kernel updates all parameters (same update, faster); drop it for optimizers without `fused`
 scheduler:
   _target_: torch.optim.lr_scheduler.StepLR
   _partial_: true
