@@ -23,7 +23,7 @@ model and size, batch 1, eval mode, no grad:
 With a GPU the table adds CUDA latency (fp32 and fp16 autocast) and peak
 ``max_memory_allocated`` at the camera's 1624x1240 (padded to 1632x1248 inside
 the nets). It also times the tiny preset's forward+backward at batch 8 x 3 x
-128 x 128 (the training helper's CPU job), when ``mafusionnet_tiny`` is listed. Ratios are against
+128 x 128 (the main job's CPU training step), when ``mafusionnet_tiny`` is listed. Ratios are against
 ``dcmcnet`` (the paper goal: ``mafusionnet_paper`` <= 2x) and
 ``mafusionnet_paper`` (``mafusionnet_lite`` <= 0.5x latency).
 """
