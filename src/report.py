@@ -173,10 +173,11 @@ def build_report(cfg: DictConfig) -> dict[str, Path]:
 
 
 def run(cfg: DictConfig) -> dict[str, Path]:
-    from src.train import build_loggers, log_artifact
+    from src.utils.instantiators import instantiate_loggers
+    from src.utils.logging_utils import log_artifact
 
     files = build_report(cfg)
-    loggers = build_loggers(cfg, None)
+    loggers = instantiate_loggers(cfg.get("logger"))
     for path in files.values():
         log_artifact(loggers, path, "report")
     for lg in loggers:

@@ -13,7 +13,6 @@ MLflow store ``outputs/mlflow.db`` (docs/training.md).
 from __future__ import annotations
 
 import logging
-import math
 import time
 from pathlib import Path
 from typing import Any
@@ -23,7 +22,9 @@ from omegaconf import DictConfig, OmegaConf
 
 import src.utils.resolvers  # noqa: F401  (registers ${project_root:} and ${run_stamp:})
 from src.utils.checkpoints import checkpoint_mlflow_run, resolve_checkpoint
-from src.utils.config import ConfigError, enabled, flatten
+from src.utils.config import ConfigError, enabled
+from src.utils.instantiators import instantiate_callbacks, instantiate_loggers
+from src.utils.logging_utils import log_artifact, log_hyperparameters, log_metrics
 
 log = logging.getLogger("src.train")
 
@@ -53,31 +54,12 @@ def check_config(cfg: DictConfig) -> Path | None:
 # ------------------------------------------------------------- building
 def build_datamodule(cfg: DictConfig):
     mgaf = hydra.utils.instantiate(cfg.augment.transform) if enabled(cfg.get("augment")) and cfg.augment.get("transform") else None
-    return hydra.utils.instantiate(cfg.data, mgaf=mgaf, _recursive_=True)
+    masks = {}
+    if mgaf is not None and mgaf.mask_source == "segmenter":
+        from src.models.segmenter_mask import add_segmenter_masks
 
-
-def build_loggers(cfg: DictConfig, run_id: str | None) -> list:
-    loggers = []
-    for name, node in (cfg.get("logger") or {}).items():
-        if not isinstance(node, DictConfig) or "_target_" not in node:
-            continue
-        if name == "mlflow" and run_id is not None:
-            node = OmegaConf.merge(node, {"run_id": run_id})
-        loggers.append(hydra.utils.instantiate(node))
-    return loggers
-
-
-def build_callbacks(cfg: DictConfig, with_logger: bool = True) -> list:
-    """Callbacks of ``cfg.callbacks``; the learning-rate monitor only when
-    something logs (Lightning refuses it otherwise)."""
-    callbacks = []
-    for node in (cfg.get("callbacks") or {}).values():
-        if not isinstance(node, DictConfig) or "_target_" not in node:
-            continue
-        if not with_logger and node._target_.endswith("LearningRateMonitor"):
-            continue
-        callbacks.append(hydra.utils.instantiate(node))
-    return callbacks
+        masks["segmenter_masks"] = add_segmenter_masks
+    return hydra.utils.instantiate(cfg.data, mgaf=mgaf, **masks, _recursive_=True)
 
 
 def check_model_fits_data(model, datamodule) -> None:
@@ -102,21 +84,6 @@ def check_model_fits_data(model, datamodule) -> None:
                           "Set model.sequence / model.frames / model.net.channels to match data.sequence") from err
     finally:
         model.train()
-
-
-# ------------------------------------------------------------ artifacts
-def log_artifact(loggers: list, path: Path, artifact_path: str | None = None) -> None:
-    from lightning.pytorch.loggers import MLFlowLogger
-
-    for lg in loggers:
-        if isinstance(lg, MLFlowLogger) and lg.run_id is not None:
-            lg.experiment.log_artifact(lg.run_id, str(path), artifact_path)
-
-
-def log_metrics(loggers: list, metrics: dict[str, float], step: int | None = None) -> None:
-    finite = {k: float(v) for k, v in metrics.items() if v is not None and math.isfinite(float(v))}
-    for lg in loggers:
-        lg.log_metrics(finite, step=step)
 
 
 def mgaf_examples(datamodule, count: int) -> list[dict]:
@@ -163,14 +130,13 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     check_model_fits_data(model, datamodule)
 
     run_id = checkpoint_mlflow_run(ckpt) if ckpt is not None else None
-    loggers = build_loggers(cfg, run_id)
-    callbacks = build_callbacks(cfg, with_logger=bool(loggers))
+    loggers = instantiate_loggers(cfg.get("logger"), run_id)
+    callbacks = instantiate_callbacks(cfg.get("callbacks"), with_logger=bool(loggers))
     trainer = hydra.utils.instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
 
     if trainer.is_global_zero and loggers:
         if run_id is None:
-            for lg in loggers:
-                lg.log_hyperparams(flatten(cfg))
+            log_hyperparameters(loggers, cfg)
         else:
             log.info("resuming %s into MLflow run %s", ckpt, run_id)
         resolved = output_dir / "config_resolved.yaml"
@@ -202,7 +168,7 @@ def train(cfg: DictConfig) -> dict[str, Any]:
             trainer.test(model, datamodule=datamodule, ckpt_path=best if best and not trainer.fast_dev_run else None)
             metrics.update({k: float(v) for k, v in trainer.callback_metrics.items()})
         if trainer.is_global_zero and cfg.get("evaluate") and cfg.evaluate.get("enabled", True):
-            from src.eval import evaluate_pipeline
+            from src.evaluation.pipeline import evaluate_pipeline
 
             records = evaluate_pipeline(cfg.evaluate, datamodule, best if not trainer.fast_dev_run else None,
                                         loggers, output_dir, fast=bool(trainer.fast_dev_run), module=model)

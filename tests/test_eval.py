@@ -4,7 +4,7 @@ import math
 import pytest
 import torch
 
-from src.utils.evaluation import METHODS, exposure_fused, resolve_methods, summarize
+from src.evaluation.scenes import METHODS, exposure_fused, resolve_methods, summarize
 
 
 @pytest.fixture(scope="module")
@@ -15,7 +15,7 @@ def toy_scenes():
 
 
 def test_identity_restoration_equals_classic_decoding(toy_scenes):
-    from src.utils.evaluation import evaluate_scenes
+    from src.evaluation.scenes import evaluate_scenes
 
     methods = resolve_methods(["model", "ps3", "ps12"], restore=lambda f: f)
     records, kept = evaluate_scenes(toy_scenes, methods, period=16.0, restore=lambda f: f, keep=1)
@@ -30,7 +30,7 @@ def test_identity_restoration_equals_classic_decoding(toy_scenes):
 
 
 def test_validity_modes_differ_only_on_clipped_pixels(toy_scenes):
-    from src.utils.evaluation import evaluate_scenes
+    from src.evaluation.scenes import evaluate_scenes
 
     methods = resolve_methods(["ps3"], None)
     paper, _ = evaluate_scenes(toy_scenes, methods, period=16.0, validity="modulation")

@@ -11,7 +11,7 @@ import torch
 from src.models.decoding import crop_rig, decode_restored, phase_to_depth, reference_phase
 from src.models.evaluation import RestorationEvaluator
 from src.models.metrics import Coverage, DepthMAE, DepthSSIM, FringePSNR, FringeSSIM, PhaseAAE
-from src.models.toy_fringes import toy_batch
+from src.data.toy_fringes import toy_batch
 from src.structured_light.geometry import PinholeModel, Rig, project
 from tests.test_losses import ssim_map_np
 

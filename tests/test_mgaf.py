@@ -107,15 +107,20 @@ def test_mgaf_probability_and_jitter_bounds():
         MGAF().prepare(pool[:1])
 
 
-def test_segmenter_masks_feed_mgaf(tmp_path):
-    from src.data.segmenter_mask import add_segmenter_masks
-    from src.models.restorer import CheckpointError
+def _segmenter_checkpoint(path):
     from src.models.segmenter_module import SegmenterModule
 
     module = SegmenterModule(net={"_target_": "src.models.components.unet.UNet", "out_channels": 1,
                                   "widths": [4, 8], "output": "logits"}, loss={"bce": 1.0, "dice": 1.0})
-    path = tmp_path / "seg.ckpt"
     torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams)}, path)
+    return path
+
+
+def test_segmenter_masks_feed_mgaf(tmp_path):
+    from src.models.segmenter_mask import add_segmenter_masks
+    from src.models.restorer import CheckpointError
+
+    path = _segmenter_checkpoint(tmp_path / "seg.ckpt")
     pool = [fringe_sample(i, size=30, blob=(14, 14, 4)) for i in range(3)]
     add_segmenter_masks(pool, path, "shiny/ps3")
     assert all(s["mgaf/mask"].shape == (30, 30) and s["mgaf/mask"].dtype == torch.bool for s in pool)
@@ -127,3 +132,22 @@ def test_segmenter_masks_feed_mgaf(tmp_path):
     torch.save({"state_dict": {}, "hyper_parameters": {"model_kind": "restoration"}}, tmp_path / "r.ckpt")
     with pytest.raises(CheckpointError, match="segmenter checkpoint"):
         add_segmenter_masks(pool, tmp_path / "r.ckpt", "shiny/ps3")
+
+
+def test_train_gives_the_datamodule_its_segmenter(tmp_path):
+    """The data layer loads no model: ``src.train`` passes the segmenter's mask predictor in, and a
+    data module built without one says what it lacks."""
+    from src.data.datamodule import FringeDataModule
+    from src.data.toy import ToyScenes
+    from src.train import build_datamodule
+    from tests._train_helpers import TINY, compose_train
+
+    path = _segmenter_checkpoint(tmp_path / "seg.ckpt")
+    cfg = compose_train([*TINY, "augment=mgaf", "augment.transform.mask_source=segmenter",
+                         f"augment.transform.mask_checkpoint={path}"], tmp_path)
+    datamodule = build_datamodule(cfg)
+    datamodule.setup("fit")
+    assert all(s["mgaf/mask"].shape == (48, 48) and s["mgaf/mask"].dtype == torch.bool for s in datamodule.pools["train"])
+    bare = FringeDataModule(ToyScenes(n=6, size=32), mgaf=MGAF(mask_source="segmenter", mask_checkpoint=str(path)))
+    with pytest.raises(ValueError, match="segmenter_masks"):
+        bare.setup("fit")

@@ -17,7 +17,7 @@ from src.models.gan_module import GANModule
 from src.models.losses import FringeLoss
 from src.models.restoration_module import RestorationModule
 from src.models.segmenter_module import SegmenterModule
-from src.models.toy_fringes import toy_batch
+from src.data.toy_fringes import toy_batch
 
 CONF = str(Path(__file__).resolve().parents[1] / "conf")
 PERIOD = 16.0

@@ -30,7 +30,7 @@ def trained_ckpt(tmp_path_factory):
     import lightning as L
 
     from src.models.restoration_module import RestorationModule
-    from src.models.toy_fringes import toy_batch
+    from src.data.toy_fringes import toy_batch
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -56,7 +56,7 @@ def trained_ckpt(tmp_path_factory):
 
 def toy_scan(index: int, size: int = 96, bit_depth: int = 8) -> Scan:
     """A shiny toy test scene (not in the training seeds) as a scan with truth."""
-    from src.models.toy_fringes import toy_batch
+    from src.data.toy_fringes import toy_batch
 
     d = {k: v[0] for k, v in toy_batch(1, size, (4,), PERIOD, 5, seed=1000 + index).items()}
     return Scan(phase_shift={"ps4": d["shiny/ps4"]}, gray=d["shiny/gray"], gray_inverse=d["shiny/gray_inverse"],
@@ -138,7 +138,7 @@ def test_bad_inputs_give_clear_errors(trained_ckpt, scans, tmp_path):
 def test_summary_compares_with_the_scans_other_sequences(trained_ckpt, tmp_path):
     """A ps4 model on a scan that also has ps3: summary.json carries the classic ps3
     decode of the same folder, with the same validity and Gray rule, and the gains."""
-    from src.models.toy_fringes import toy_batch
+    from src.data.toy_fringes import toy_batch
 
     d = {k: v[0] for k, v in toy_batch(1, 96, (3, 4), PERIOD, 5, seed=1234).items()}
     scan = Scan(phase_shift={"ps4": d["shiny/ps4"], "ps3": d["shiny/ps3"]}, gray=d["shiny/gray"],

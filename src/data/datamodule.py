@@ -7,7 +7,7 @@ centre crops for validation and full images for testing.
 """
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import lightning as L
@@ -35,6 +35,11 @@ class FringeDataModule(L.LightningDataModule):
         test_keys: keys kept for the test scenes (None = all, what the
             pipeline evaluation and its baselines need).
         mgaf: an ``MGAF`` transform (None = no augmentation).
+        segmenter_masks: ``(pool, checkpoint, frames_key)`` that stores a
+            predicted ``mgaf/mask`` in every training sample, for
+            ``mgaf.mask_source=segmenter``
+            (``src.models.segmenter_mask.add_segmenter_masks``, which
+            ``src.train`` passes; the data layer does not load models).
         sequence: the phase-shift sequence the model restores ("ps3").
         seed: base seed of the augmentation streams (plus rank, plus worker).
     """
@@ -43,7 +48,8 @@ class FringeDataModule(L.LightningDataModule):
                  crop_size: int | None = 96, flip: bool = True, batch_size: int = 8, num_workers: int = 0,
                  pin_memory: bool = False, keys: Sequence[str] | None = None,
                  val_keys: Sequence[str] | None = None, test_keys: Sequence[str] | None = None, mgaf: MGAF | None = None, sequence: str = "ps3",
-                 seed: int = 0, eval_batch_size: int | None = None) -> None:
+                 seed: int = 0, eval_batch_size: int | None = None,
+                 segmenter_masks: Callable[[Sequence, str, str], None] | None = None) -> None:
         super().__init__()
         self.scenes = scenes
         self.split = dict(split or {"train": 0.7, "val": 0.2, "test": 0.1})
@@ -54,6 +60,7 @@ class FringeDataModule(L.LightningDataModule):
         self.val_keys = list(val_keys) if val_keys is not None else None
         self.test_keys = list(test_keys) if test_keys is not None else None
         self.mgaf, self.sequence, self.seed = mgaf, sequence, seed
+        self.segmenter_masks = segmenter_masks
         self.indices: dict[str, list[int]] = {}
         self.pools: dict[str, Sequence] = {}
 
@@ -71,9 +78,10 @@ class FringeDataModule(L.LightningDataModule):
                 self.pools[name] = [select_keys(self.scenes[i], keys) for i in idx]
         if self.mgaf is not None:
             if self.mgaf.mask_source == "segmenter":
-                from src.data.segmenter_mask import add_segmenter_masks
-
-                add_segmenter_masks(self.pools["train"], self.mgaf.mask_checkpoint, self.mgaf.frames_key)
+                if self.segmenter_masks is None:
+                    raise ValueError("MGAF mask_source=segmenter: FringeDataModule(segmenter_masks=...) is None; pass "
+                                     "src.models.segmenter_mask.add_segmenter_masks (python -m src.train does)")
+                self.segmenter_masks(self.pools["train"], self.mgaf.mask_checkpoint, self.mgaf.frames_key)
             self.mgaf.prepare(self.pools["train"], [scene_ids[i] for i in self.indices["train"]])
 
     def pool_keys(self) -> list[str] | None:

@@ -62,7 +62,7 @@ def foreground_mask(sample: Mapping[str, Tensor], source: str = "truth", frames_
         source: ``truth`` (``truth/mask``), ``threshold`` (mean intensity of
             ``frames_key`` above ``threshold``: the lit object against a dark
             background), or ``segmenter`` (a mask predicted beforehand and
-            stored under ``key``, see ``src.data.segmenter_mask``).
+            stored under ``key``, see ``src.models.segmenter_mask``).
     """
     if source == "truth":
         if "truth/mask" not in sample:

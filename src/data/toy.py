@@ -1,4 +1,4 @@
-"""Analytic toy scenes (``src.models.toy_fringes``) as a scene source: an
+"""Analytic toy scenes (``src.data.toy_fringes``) as a scene source: an
 elliptical part with specular lobes, no rig (so no depth), no exposure
 bracket. Renders in milliseconds: for smoke tests and quick plumbing runs
 (``data.scenes._target_=src.data.toy.ToyScenes``), not for results."""
@@ -27,7 +27,7 @@ class ToyScenes:
         return self.n
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
-        from src.models.toy_fringes import toy_batch
+        from src.data.toy_fringes import toy_batch
 
         if not 0 <= index < self.n:
             raise IndexError(f"scene {index} of {self.n}")

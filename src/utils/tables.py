@@ -4,27 +4,27 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 
-from src.utils.evaluation import SUMMARY_COLUMNS
-
 
 def _fmt(value: float, scale: float, fmt: str) -> str:
     return "-" if value is None or (isinstance(value, float) and math.isnan(value)) else fmt.format(value * scale)
 
 
 def summary_rows(summary: Mapping[str, Mapping[str, float]],
-                 columns: Sequence[tuple] = SUMMARY_COLUMNS) -> tuple[list[str], list[list[str]]]:
+                 columns: Sequence[tuple]) -> tuple[list[str], list[list[str]]]:
+    """Header and text rows of per-method means; ``columns``: ``(record key, title, scale, format)``
+    each (``src.evaluation.scenes.SUMMARY_COLUMNS``)."""
     header = ["method", "scenes"] + [c[1] for c in columns]
     rows = [[str(s["label"]), str(s["scenes"])] + [_fmt(s.get(key, math.nan), scale, fmt) for key, _, scale, fmt in columns]
             for s in summary.values()]
     return header, rows
 
 
-def print_summary(summary: Mapping[str, Mapping[str, float]], title: str) -> None:
+def print_summary(summary: Mapping[str, Mapping[str, float]], title: str, columns: Sequence[tuple]) -> None:
     """Print the per-method means with rich (plain text when not a terminal)."""
     from rich.console import Console
     from rich.table import Table
 
-    header, rows = summary_rows(summary)
+    header, rows = summary_rows(summary, columns)
     table = Table(title=title)
     for i, name in enumerate(header):
         table.add_column(name, justify="left" if i == 0 else "right")
