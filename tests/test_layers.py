@@ -11,6 +11,7 @@ statements, relative imports, ``importlib.import_module("src...")`` and
 from __future__ import annotations
 
 import ast
+import functools
 import re
 import textwrap
 from dataclasses import dataclass
@@ -103,6 +104,11 @@ def imports_of(module: str, path: Path, modules: dict[str, Path], package: str =
     found: list[Import] = []
 
     def add(name: str, line: int) -> None:
+        if name in extensions:  # no imports of its own: it counts as its package, which holds its wrapper
+            owner = name.rpartition(".")[0]
+            if owner != here:
+                add(owner, line)
+            return
         top = name.split(".")[0]
         if top != package:
             found.append(Import(module, top, path, line))
@@ -130,9 +136,7 @@ def imports_of(module: str, path: Path, modules: dict[str, Path], package: str =
                 continue
             for alias in node.names:
                 sub = f"{base}.{alias.name}"
-                if sub in extensions:
-                    continue
-                add(sub if alias.name != "*" and sub in modules else base, node.lineno)
+                add(sub if alias.name != "*" and (sub in modules or sub in extensions) else base, node.lineno)
         elif isinstance(node, ast.Call):
             func = node.func
             called = func.attr if isinstance(func, ast.Attribute) else func.id if isinstance(func, ast.Name) else ""
@@ -148,6 +152,7 @@ def imports_of(module: str, path: Path, modules: dict[str, Path], package: str =
     return list(dict.fromkeys(found))  # ``from x import a, b`` is one import
 
 
+@functools.lru_cache(maxsize=None)  # one parse of src/ serves the three repository checks
 def import_graph(package_dir: Path) -> tuple[dict[str, Path], list[Import]]:
     modules = package_modules(package_dir)
     extensions = frozenset(extension_modules(package_dir))
@@ -364,6 +369,18 @@ def test_checker_sees_every_import_form(tmp_path, statement):
     package = _tree(tmp_path, {**CLEAN, "src/utils/atomic.py": statement + "\n"})
     problems = layer_violations(package)
     assert len(problems) == 1 and "(layer utils) imports src.models.net (layer models)" in problems[0], problems
+
+
+def test_checker_counts_a_compiled_kernel_as_its_package(tmp_path):
+    """``from . import _kernel`` inside its package is no cycle; the kernel imported from a lower layer is upward."""
+    package = _tree(tmp_path, {**CLEAN, "src/models/_kernel.c": "",
+                               "src/models/losses.py": "try:\n    from . import _kernel\nexcept ImportError:\n"
+                                                       "    _kernel = None\n"})
+    assert layer_violations(package) == [] and import_cycles(package) == []
+    (tmp_path / "src/utils/atomic.py").write_text("import importlib\nK = importlib.import_module('src.models._kernel')\n")
+    import_graph.cache_clear()
+    (problem,) = layer_violations(package)
+    assert "src.utils.atomic (layer utils) imports src.models (layer models)" in problem
 
 
 def test_checker_finds_entry_points_importing_each_other(tmp_path):
