@@ -2,9 +2,8 @@
 
 Each is a plain C extension (no torch headers, seconds to compile). They are
 optional: without a C compiler the install still succeeds and the torch code takes
-over (``structured_light.decode.native_available``, ``simulate.sensor.native_available``,
-``simulate.heightfield.native_available``, ``simulate.shading.native_available``,
-``simulate.shapes.native_available``).
+over. ``src.utils.kernels.KERNELS`` lists them, says which are built and in use, and
+checks every call into them (docs/kernels.md).
 """
 import sys
 

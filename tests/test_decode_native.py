@@ -14,20 +14,14 @@ import torch
 
 from src.structured_light import decode as D
 from src.structured_light import decode_sequence, gray_code_intensity, complementary_intensity, phase_shift_intensity
-from tests._switches import with_kernel_off
+from tests._switches import require_kernel, with_kernel_off
 
 
 @pytest.fixture
 def torch_path():
-    """``decode_sequence`` with the compiled decoder off."""
-    return functools.partial(with_kernel_off, D.set_native_decode, decode_sequence)
-
-
-def test_the_install_built_the_kernel():
-    assert D.native_available(), (
-        "src/structured_light/_decode_kernel.c was not compiled: run `pip install -e .` with a C compiler "
-        "(or set SHINYSCAN_NATIVE_DECODE=0 to test the torch path only)"
-    )
+    """``decode_sequence`` with the compiled decoder off (the test skips where the decoder is not in use)."""
+    require_kernel("decode")
+    return functools.partial(with_kernel_off, "decode", decode_sequence)
 
 
 def _circular(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:

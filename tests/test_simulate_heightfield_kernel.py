@@ -18,18 +18,14 @@ from src.simulate import heightfield
 from src.simulate.dataset import SyntheticFringeDataset
 from src.simulate.heightfield import GridFrame, object_boxes, shadow, trace
 from src.simulate.scenes import build_maps
-from tests._switches import with_kernel_off
+from tests._switches import require_kernel, with_kernel_off
 
 
 @pytest.fixture
 def torch_rays():
-    return functools.partial(with_kernel_off, heightfield.set_native_rays)
-
-
-def test_the_install_built_the_kernel():
-    assert heightfield.native_available(), (
-        "src/simulate/_heightfield_kernel.c was not compiled: run `pip install -e .` with a C compiler "
-        "(or set SHINYSCAN_NATIVE_RAYS=0 to test the torch ray caster only)")
+    """Run a function with the compiled ray caster off (the test skips where it is not in use)."""
+    require_kernel("heightfield")
+    return functools.partial(with_kernel_off, "heightfield")
 
 
 def _bumpy_scene(seed: int, G: int = 97):

@@ -18,14 +18,15 @@ import torch
 from src.simulate import sensor
 from src.simulate.config import SimConfig
 from src.simulate.dataset import SyntheticFringeDataset
+from tests._switches import require_kernel
 
 CAM = SimConfig().camera
 
 
-def test_the_install_built_the_kernel():
-    assert sensor.native_available(), (
-        "src/simulate/_sensor_kernel.c was not compiled: run `pip install -e .` with a C compiler "
-        "(or set SHINYSCAN_NATIVE_SENSOR=0 to test the torch stage only)")
+@pytest.fixture
+def compiled():
+    """The test needs the compiled stage (it skips where the stage is not in use)."""
+    return require_kernel("sensor")
 
 
 def _inputs(seed=0, B=2, F=5, H=48, W=80):
@@ -34,7 +35,7 @@ def _inputs(seed=0, B=2, F=5, H=48, W=80):
             torch.rand(B, 1, H, W, generator=g) * 20)
 
 
-def test_noise_free_kernel_equals_the_torch_stage_byte_for_byte():
+def test_noise_free_kernel_equals_the_torch_stage_byte_for_byte(compiled):
     E, s, a = _inputs()
     reference = torch.empty_like(E)
     sensor.expose_into(reference, s, a, E)
@@ -46,7 +47,7 @@ def test_noise_free_kernel_equals_the_torch_stage_byte_for_byte():
 
 
 @pytest.mark.parametrize("gain,level", [(1.0, 100.0), (2.0, 30.0), (1.0, 4.0)])
-def test_noise_has_the_stated_gaussian_statistics(gain, level):
+def test_noise_has_the_stated_gaussian_statistics(gain, level, compiled):
     B, F, H, W = 1, 4, 256, 256
     E = torch.zeros(B, F, H, W)
     s, a = torch.zeros(B, 1, H, W), torch.full((B, 1, H, W), level)
@@ -63,7 +64,7 @@ def test_noise_has_the_stated_gaussian_statistics(gain, level):
     assert abs(pixel_lag) < 0.01 and abs(frame_lag) < 0.01
 
 
-def test_normals_are_standard_gaussian():
+def test_normals_are_standard_gaussian(compiled):
     """Unquantised shape of the draws: a wide read noise makes the rounding negligible."""
     B, F, H, W = 1, 4, 256, 256
     out = torch.empty(B, F, H, W)
@@ -78,7 +79,7 @@ def test_normals_are_standard_gaussian():
     assert (z.abs() > 3).double().mean().item() == pytest.approx(0.0027, rel=0.15)
 
 
-def test_a_frame_depends_only_on_its_seed_and_index():
+def test_a_frame_depends_only_on_its_seed_and_index(compiled):
     E, s, a = _inputs(B=2, F=6)
     full = torch.empty_like(E)
     sensor.form_frames_native(full, s, a, E, [7, 8], CAM.gain, CAM)
@@ -101,7 +102,7 @@ def test_a_frame_depends_only_on_its_seed_and_index():
 
 def test_bad_layouts_are_refused():
     E, s, a = _inputs()
-    with pytest.raises(ValueError, match="do not match"):
+    with pytest.raises(ValueError, match=r"s must be \(B, 1, H, W\) with B=2"):
         sensor.form_frames_native(torch.empty_like(E), s[:1], a, E, None, CAM.gain, CAM)
     with pytest.raises(ValueError, match="contiguous"):
         sensor.form_frames_native(torch.empty(2, 5, 80, 48).transpose(-1, -2), s, a, E, None, CAM.gain, CAM)

@@ -17,22 +17,13 @@ from src.simulate import fringes, heightfield, sensor, shading, shapes
 from src.simulate.config import SimConfig
 from src.simulate.dataset import SyntheticFringeDataset
 from src.simulate.scenes import build_maps
+from tests._switches import ON_OFF, kernel_setting, require_kernel, with_kernel_off
 
 FIELDS = ("shiny", "shiny_ambient", "diffuse", "diffuse_ambient")
 
 
-def test_the_install_built_the_kernel():
-    assert shading.native_available(), (
-        "src/simulate/_shading_kernel.c was not compiled: run `pip install -e .` with a C compiler "
-        "(or set SHINYSCAN_NATIVE_SHADING=0 to test the torch shading only)")
-
-
 def _torch_shade(renderer, plans, maps, geo):
-    previous = shading.set_native_shading(False)
-    try:
-        return renderer.shade(plans, maps, geo)
-    finally:
-        shading.set_native_shading(previous)
+    return with_kernel_off("shading", renderer.shade, plans, maps, geo)
 
 
 def _scenes(config=None, n=4, size=(72, 96), seed=3):
@@ -47,6 +38,7 @@ def _scenes(config=None, n=4, size=(72, 96), seed=3):
 @pytest.mark.parametrize("config", [None, {"rig": {"projector_dist": [0.05, -0.02, 0.001, -0.002, 0.01]}}],
                          ids=["default", "tangential-distortion"])
 def test_compiled_shading_equals_the_torch_shading(config):
+    require_kernel("shading")
     lobe_seen = False
     for r, plans, maps, geo in _scenes(config):
         native = r.shade(plans, maps, geo)
@@ -69,18 +61,19 @@ def test_compiled_shading_equals_the_torch_shading(config):
 def test_shading_outside_the_kernel_takes_the_torch_path():
     r, plans, maps, geo = next(_scenes(n=1))
     geo.points = geo.points.double()
-    assert not shading.native_applies(geo.points, geo.normals)
+    assert not shading.KERNEL.accepts(geo.points, geo.normals)
     geo.points = geo.points.float().requires_grad_(True)
-    assert not shading.native_applies(geo.points, geo.normals)
+    with torch.enable_grad():
+        assert not shading.KERNEL.accepts(geo.points, geo.normals)
 
 
 def test_bad_shapes_are_refused():
     r, plans, maps, geo = next(_scenes(n=1))
     args = (geo.points, geo.normals, geo.plane_xy, geo.ids, geo.shadowed, geo.maps[:, 3:], geo.frame.scale,
             geo.frame.shift, torch.zeros(1), torch.ones(1), torch.zeros(1), r.centre.float(), 420.0, r.rig)
-    with pytest.raises(ValueError, match="do not fit"):
+    with pytest.raises(ValueError, match=r"normals must be \(B, N, 3\)"):  # points bind N first
         shading.shade_native(geo.points[:, :-1], *args[1:])
-    with pytest.raises(ValueError, match="do not fit"):
+    with pytest.raises(ValueError, match=r"materials must be \(B, 6, G, G\)"):
         shading.shade_native(*args[:5], geo.maps[:, 2:], *args[6:])
 
 
@@ -98,6 +91,7 @@ def _pattern_inputs(seed=0, B=2, H=40, W=56, period=40.0):
 
 @pytest.mark.parametrize("gamma", [1.0, 2.2])
 def test_compiled_patterns_equal_pattern_stack(gamma):
+    require_kernel("sensor")
     cam = SimConfig.from_dict({"camera": {"gamma": gamma}}).camera
     layout = fringes.FrameLayout((3, 4, 12), 5)
     period, offset = 40.0, 0.3
@@ -125,7 +119,7 @@ def test_unknown_capture_has_no_descriptor():
 def test_patterns_refuse_bad_maps():
     x, sigma = _pattern_inputs()
     pixels = sensor.pattern_pixels(x, sigma, (x, x), 40.0)
-    with pytest.raises(ValueError, match="int32 Gray code"):
+    with pytest.raises(TypeError, match="gray_code must be torch.int32, got torch.int64"):
         sensor.patterns_native(pixels._replace(gray_code=pixels.gray_code.long()), [3.0, 1.0, 0.0, 0.0], 40.0,
                                SimConfig().camera)
     with pytest.raises(ValueError, match="4 floats per frame"):
@@ -145,6 +139,8 @@ def _render(size=(56, 72), n=3, **switches):
 
 
 def test_noise_free_renders_agree_with_every_compiled_stage_off():
+    for name in ("sensor", "shading", "heightfield", "shapes"):
+        require_kernel(name)
     native = _render()
     reference = _render(images=(sensor.set_native_sensor, False), shade=(shading.set_native_shading, False),
                         rays=(heightfield.set_native_rays, False), objects=(shapes.set_native_shapes, False))
@@ -165,21 +161,21 @@ def test_noise_free_renders_agree_with_every_compiled_stage_off():
     assert differing <= 1e-4 * total, f"{differing} of {total} bytes differ"
 
 
-def test_uint8_frames_are_the_levels_of_the_float_frames():
-    for stage in (True, False):
-        previous = sensor.set_native_sensor(stage)
-        try:
-            ds = SyntheticFringeDataset("train", seed=4, size=(40, 48), n=1)
-            levels = SyntheticFringeDataset("train", seed=4, size=(40, 48), n=1, frames_dtype=torch.uint8)[0]
-            floats = ds[0]
-        finally:
-            sensor.set_native_sensor(previous)
-        for key, value in floats.items():
-            if key.startswith(("shiny/", "diffuse/")) or key in ("bracket/ps4", "bracket/gray"):
-                assert levels[key].dtype == torch.uint8
-                assert torch.equal(levels[key].float() / 255, value), key
-            elif isinstance(value, torch.Tensor) and value.is_floating_point():
-                assert torch.equal(levels[key].nan_to_num(-1), value.nan_to_num(-1)), key
+@ON_OFF
+def test_uint8_frames_are_the_levels_of_the_float_frames(kernel_on):
+    with kernel_setting("sensor", kernel_on):
+        ds = SyntheticFringeDataset("train", seed=4, size=(40, 48), n=1)
+        levels = SyntheticFringeDataset("train", seed=4, size=(40, 48), n=1, frames_dtype=torch.uint8)[0]
+        floats = ds[0]
+    for key, value in floats.items():
+        if key.startswith(("shiny/", "diffuse/")) or key in ("bracket/ps4", "bracket/gray"):
+            assert levels[key].dtype == torch.uint8
+            assert torch.equal(levels[key].float() / 255, value), key
+        elif isinstance(value, torch.Tensor) and value.is_floating_point():
+            assert torch.equal(levels[key].nan_to_num(-1), value.nan_to_num(-1)), key
+
+
+def test_frames_dtype_is_checked():
     with pytest.raises(ValueError, match="frames_dtype"):
         SyntheticFringeDataset("train", n=1, frames_dtype=torch.float16)
 
@@ -200,6 +196,8 @@ def test_dataloader_workers_hand_over_the_same_sample_in_shared_memory():
 def test_the_render_stream_names_every_stage_that_decides_the_bytes():
     from src.data.synthetic import SyntheticScenes
 
+    for name in ("sensor", "shading", "heightfield", "shapes"):
+        require_kernel(name)
     scenes = SyntheticScenes(n=4, size=(32, 32), cache="none")
     compiled, key = scenes.renderer.noise_stream, scenes.fingerprint(None)
     assert compiled == "compiled-xoshiro128+-box-muller-v2/rays-compiled/shading-compiled/shapes-compiled"

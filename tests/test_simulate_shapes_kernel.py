@@ -20,18 +20,14 @@ from src.simulate.config import SimConfig
 from src.simulate.dataset import SyntheticFringeDataset
 from src.simulate.draw import Draw
 from src.simulate.shapes import FAMILIES
-from tests._switches import with_kernel_off
+from tests._switches import require_kernel, with_kernel_off
 
 
 @pytest.fixture
 def torch_shapes():
-    return functools.partial(with_kernel_off, shapes.set_native_shapes)
-
-
-def test_the_install_built_the_kernel():
-    assert shapes.native_available(), (
-        "src/simulate/_shapes_kernel.c was not compiled: run `pip install -e .` with a C compiler "
-        "(or set SHINYSCAN_NATIVE_SHAPES=0 to test the torch object maps only)")
+    """Run a function with the compiled object maps off (the test skips where they are not in use)."""
+    require_kernel("shapes")
+    return functools.partial(with_kernel_off, "shapes")
 
 
 def _objects(per_kind: int = 6, seed: int = 11):
@@ -107,15 +103,20 @@ def test_outside_the_kernel_takes_the_torch_path():
     with torch.enable_grad():
         height, _ = shapes.surface("freeform", x, torch.zeros(4, 4), params)
     assert height.requires_grad  # the torch code ran (the kernel cannot take gradients)
-    assert not shapes.native_takes(torch.zeros(3, dtype=torch.float64))
+    assert not shapes.KERNEL.accepts(torch.zeros(3, dtype=torch.float64))
 
 
-def test_bad_calls_are_refused():
-    kernel = shapes.kernel()
+def test_the_c_side_refuses_bad_sizes_it_receives():
+    """The C entry points check the counts they are given (no buffer is read: the checks come first)."""
+    module = require_kernel("shapes").module
     with pytest.raises(ValueError, match="bad family"):
-        kernel.surface(99, 1, 1, 1, 1, 1, 1, 1)
+        module.surface(99, 1, 1, 1, 1, 1, 1, 1)
     with pytest.raises(ValueError, match="bad window"):
-        kernel.paint(1, 1, 8, 4, 4, 6, 6, 1, 0, 1, 1, *[0.5] * 10, 1)  # window past the 8 x 8 grid
+        module.paint(1, 1, 8, 4, 4, 6, 6, 1, 0, 1, 1, *[0.5] * 10, 1)  # window past the 8 x 8 grid
+    params = torch.tensor([0.0, 0.0, 3.0], dtype=torch.float64)  # a shaft of 3 segments, but no segment values
+    x = torch.zeros(4)
+    with pytest.raises(ValueError, match="needs 12 parameters"):
+        module.surface(3, params.data_ptr(), 3, x.data_ptr(), x.data_ptr(), 4, x.data_ptr(), x.data_ptr())
     with pytest.raises(ValueError, match="no compiled surface"):
         shapes._pack("teapot", {})
 

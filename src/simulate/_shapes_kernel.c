@@ -533,6 +533,24 @@ static PyObject *slopes(PyObject *self, PyObject *args) {
 
 /* ----------------------------------------------------------------------------- entry point */
 
+static Py_ssize_t params_needed(int kind, const double *p, Py_ssize_t n_params) {
+    /* How many parameters family `kind` reads (its counts included), so that a short or mis-packed
+     * parameter array is refused instead of read past its end; -1 where a count is negative. */
+    const int header[] = {13, 7, 13, 3, 11, 19, 3}; /* BLADE .. FREEFORM */
+    Py_ssize_t need = header[kind];
+    if (n_params < need) return need;
+    double count = 0.0, more = 0.0;
+    switch (kind) {
+    case CASSETTE: count = p[6], more = 2.0 * count; break;
+    case SHAFT: count = p[2], more = 3.0 * count; break;
+    case BLOCK: count = p[18], more = 5.0 * count; break;
+    case FREEFORM: count = p[0] < 0.0 ? p[0] : p[1], more = 8.0 * p[0] + 4.0 * p[1]; break;
+    default: break;
+    }
+    if (!(count >= 0.0) || !(more >= 0.0) || more > 1e9) return -1;
+    return need + (Py_ssize_t)more;
+}
+
 static PyObject *surface(PyObject *self, PyObject *args) {
     /* surface(kind, params, count, x, y, count_points, height, field): heights (and the machining-mark
      * field where the family has one) of `count_points` texels at object coordinates (x, y). */
@@ -545,6 +563,12 @@ static PyObject *surface(PyObject *self, PyObject *args) {
         return NULL;
     }
     const double *p = as_pointer(params);
+    const Py_ssize_t need = params_needed(kind, p, n_params);
+    if (need < 0 || need > n_params) {
+        PyErr_Format(PyExc_ValueError, "_shapes_kernel.surface: family %d needs %zd parameters (its counts included), got %zd",
+                     kind, need, n_params);
+        return NULL;
+    }
     const float *xs = as_pointer(x), *ys = as_pointer(y);
     float *h = as_pointer(height), *f = as_pointer(field);
     Py_BEGIN_ALLOW_THREADS

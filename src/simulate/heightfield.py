@@ -32,41 +32,56 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from src.structured_light.native import NativeSwitch
+from src.utils.kernels import KERNELS, Buffer, Const, Dim, Float, Int, Size, Stride, Threads
 
 __all__ = ["GridFrame", "native_available", "object_boxes", "sample_maps", "segment_hits_boxes", "set_native_rays",
            "rotate", "shadow", "surface_native", "trace"]
 
-try:  # the optional compiled ray caster (setup.py); the torch functions below are the reference
-    from . import _heightfield_kernel
-except ImportError:  # pragma: no cover - built by `pip install -e .` where a C compiler exists
-    _heightfield_kernel = None
-_switch = NativeSwitch(_heightfield_kernel, "SHINYSCAN_NATIVE_RAYS")
+# The optional compiled ray caster (setup.py, ``_heightfield_kernel.c``); the torch functions below are the reference.
+_KERNEL = KERNELS.register("heightfield", f"{__package__}._heightfield_kernel", "SHINYSCAN_NATIVE_RAYS")
+_f32 = lambda name, *shape, **kw: Buffer(name, torch.float32, shape, **kw)  # noqa: E731
+_SCENE = (_f32("height", "B", 1, "G", "G", dense_from=1), Stride("height", 0), _f32("scale", "B"),
+          _f32("shift", "B", 2), _f32("hmax", "B"), _f32("boxes", "B", "M", 4, optional=True))
+_TRACE = _KERNEL.function(
+    "trace", *_SCENE, _f32("origin", "B", 3), _f32("dirs", "B", "N", 3), Const(0), _f32("t", "B", "N"),
+    Dim("B"), Dim("N"), Dim("G"), Size("boxes", 1), Int("steps", 1), Int("refine", 0), Threads())
+_SHADOW = _KERNEL.function(
+    "shadow", *_SCENE, _f32("points", "B", "N", 3), _f32("light", "B", 3), _f32("texel", "B"),
+    Buffer("out", torch.bool, ("B", "N")), Dim("B"), Dim("N"), Dim("G"), Size("boxes", 1), Int("steps", 1), Const(0),
+    Threads())
+_ROTATE_EACH = _KERNEL.function(  # one vector set per item
+    "rotate", _f32("out", "B", "N", 3), _f32("vectors", "B", "N", 3), _f32("matrices", "B", 3, 3), Dim("B"), Dim("N"),
+    Stride("vectors", 0))
+_ROTATE_SHARED = _KERNEL.function(  # one vector set for every item
+    "rotate", _f32("out", "B", "N", 3), _f32("vectors", "N", 3), _f32("matrices", "B", 3, 3), Dim("B"), Dim("N"),
+    Const(0))
+_ID_EXTENTS = _KERNEL.function(
+    "id_extents", _f32("out", "B", "K", 4), _f32("ids", "B", "G", "G", dense_from=1), Dim("B"), Dim("G"), Dim("K"),
+    Stride("ids", 0))
+_SURFACE = _KERNEL.function(
+    "surface", _f32("t", "B", "N"), _f32("origin", "B", 3), _f32("dirs", "B", "N", 3),
+    _f32("slopes", "B", 2, "G", "G", dense_from=1), Stride("slopes", 0), _f32("ids", "B", "G", "G", dense_from=1),
+    Stride("ids", 0), _f32("scale", "B"), _f32("shift", "B", 2), _f32("basis", "B", 3, 3), _f32("plane_origin", "B", 3),
+    *(_f32(n, "B", "N", 3) for n in ("hit", "points", "normals")), Buffer("ids_out", torch.int64, ("B", "N")),
+    Dim("B"), Dim("N"), Dim("G"), Float("foreground_height"), Threads())
 
 
 def native_available() -> bool:
     """Whether CPU float32 ray casting runs in the compiled kernel (``_heightfield_kernel.c``):
     each ray marches only until its first hit. Off with ``set_native_rays(False)`` or
     ``SHINYSCAN_NATIVE_RAYS=0``."""
-    return _switch.available()
+    return _KERNEL.available()
 
 
 def set_native_rays(enabled: bool) -> bool:
     """Switch the compiled ray caster on or off; returns the previous setting."""
-    return _switch.set(enabled)
+    return _KERNEL.set_enabled(enabled)
 
 
-def _native_common(height: Tensor, frame: "GridFrame", hmax: Tensor, boxes: Tensor | None) -> tuple[list, list]:
-    """Per-scene arguments of both kernel calls, and the tensors that must outlive the call."""
-    G = height.shape[-1]
-    if height.shape[1] != 1 or height.shape[-2] != G or height.stride(-1) != 1 or height.stride(-2) != G:
-        raise ValueError(f"heightfield: height must be (B, 1, G, G) with contiguous rows, got {tuple(height.shape)}")
-    keep = [frame.scale.reshape(-1).contiguous(), frame.shift.contiguous(), hmax.contiguous(),
-            None if boxes is None else boxes.contiguous()]
-    scale, shift, hmax_c, boxes_c = keep
-    head = [height.data_ptr(), height.stride(0), scale.data_ptr(), shift.data_ptr(), hmax_c.data_ptr(),
-            0 if boxes_c is None else boxes_c.data_ptr()]
-    return head, keep + [height]
+def _scene_terms(height: Tensor, frame: "GridFrame", hmax: Tensor, boxes: Tensor | None) -> dict[str, Tensor | None]:
+    """Per-scene arguments of both ray kernels (their layout is checked by the signature)."""
+    return {"height": height, "scale": frame.scale.reshape(-1).contiguous(), "shift": frame.shift.contiguous(),
+            "hmax": hmax.contiguous(), "boxes": None if boxes is None else boxes.contiguous()}
 
 
 class GridFrame:
@@ -122,9 +137,9 @@ def object_boxes(ids: Tensor, frame: GridFrame, count: int) -> Tensor:
     One texel of margin; objects that cover no texel get NaN boxes (never hit).
     """
     B, G, _ = ids.shape
-    if _switch.takes(ids) and count > 0 and ids.stride()[1:] == (G, 1):
+    if _KERNEL.accepts(ids) and count > 0 and ids.stride()[1:] == (G, 1):
         extents = torch.empty(B, count, 4)  # rows lo hi, columns lo hi; G, -G, G, -G where absent
-        _heightfield_kernel.id_extents(extents.data_ptr(), ids.data_ptr(), B, G, count, ids.stride(0))
+        _ID_EXTENTS(out=extents, ids=ids)
         r_lo, r_hi, c_lo, c_hi = (extents[..., i] for i in range(4))
         t, o = frame.texel[:, None], frame.origin[:, None, :]
         box = torch.stack([o[..., 0] + (c_lo - 1) * t, o[..., 0] + (c_hi + 1) * t,
@@ -187,12 +202,10 @@ def trace(height: Tensor, frame: GridFrame, origin: Tensor, dirs: Tensor, hmax: 
         steps: uniform samples across the slab; refine: regula-falsi iterations.
         boxes: (B, M, 4) object boxes to cull against (None: march every ray).
     """
-    if _switch.takes(height, origin, dirs, hmax, boxes):
-        head, keep = _native_common(height, frame, hmax, boxes)
-        origin_c, dirs_c = origin.contiguous(), dirs.contiguous()
+    if _KERNEL.accepts(height, origin, dirs, hmax, boxes):
         t = torch.empty(dirs.shape[:2], dtype=torch.float32)
-        _heightfield_kernel.trace(*head, origin_c.data_ptr(), dirs_c.data_ptr(), 0, t.data_ptr(), dirs.shape[0], dirs.shape[1],
-                                  height.shape[-1], 0 if boxes is None else boxes.shape[1], steps, refine, torch.get_num_threads())
+        _TRACE(**_scene_terms(height, frame, hmax, boxes), origin=origin.contiguous(), dirs=dirs.contiguous(), t=t,
+               steps=steps, refine=refine)
         return t
     oz = origin[:, 2:3]
     t_top = (hmax[:, None] - oz) / dirs[..., 2]
@@ -237,14 +250,14 @@ def _trace_dense(dirs, t_top, t_plane, *, height, frame, origin, hmax, steps, re
 def rotate(matrices: Tensor, vectors: Tensor) -> Tensor | None:
     """``matrices (B, 3, 3) @ vectors`` per item, ``vectors (B, N, 3)`` or ``(N, 3)`` shared by every item,
     in the compiled kernel (``render._mat_vec``'s sum order), or None where it does not apply."""
-    if not _switch.takes(matrices, vectors) or vectors.shape[-1] != 3:
+    if not _KERNEL.accepts(matrices, vectors) or vectors.shape[-1] != 3:
         return None
     B, N = matrices.shape[0], vectors.shape[-2]
     if vectors.ndim == 3 and vectors.shape[0] != B:
         return None
-    m, v = matrices.contiguous(), vectors.contiguous()
     out = torch.empty(B, N, 3)
-    _heightfield_kernel.rotate(out.data_ptr(), v.data_ptr(), m.data_ptr(), B, N, 3 * N if v.ndim == 3 else 0)
+    (_ROTATE_EACH if vectors.ndim == 3 else _ROTATE_SHARED)(out=out, vectors=vectors.contiguous(),
+                                                            matrices=matrices.contiguous())
     return out
 
 
@@ -259,23 +272,15 @@ def surface_native(t: Tensor, origin: Tensor, dirs: Tensor, slopes: Tensor, ids:
     ``(B, N, 3)`` in the camera frame, ``ids (B, N)`` long (0 below ``foreground_height``): bilinear
     slopes and nearest ids as ``sample_maps`` (border padding), to float rounding.
     """
-    if not _switch.takes(slopes, t, origin, dirs, ids, basis, plane_origin):
+    if not _KERNEL.accepts(slopes, t, origin, dirs, ids, basis, plane_origin):
         return None
     B, N = t.shape
-    G = slopes.shape[-1]
-    if slopes.shape[1:] != (2, G, G) or slopes.stride()[1:] != (G * G, G, 1) or ids.shape[1:] != (G, G) \
-            or ids.stride()[1:] != (G, 1):
-        raise ValueError(f"surface_native: slopes {tuple(slopes.shape)} / ids {tuple(ids.shape)} must be (B, 2, G, G) / "
-                         "(B, G, G) with contiguous rows")
-    keep = [x.contiguous() for x in (t, origin, dirs)]
-    frame_terms = [frame.scale.reshape(-1).contiguous(), frame.shift.contiguous()]
-    axes = [basis.contiguous(), plane_origin.contiguous()]
     hit, points, normals = (torch.empty(B, N, 3) for _ in range(3))
     ids_out = torch.empty(B, N, dtype=torch.int64)
-    _heightfield_kernel.surface(*(x.data_ptr() for x in keep), slopes.data_ptr(), slopes.stride(0), ids.data_ptr(),
-                                ids.stride(0), *(x.data_ptr() for x in frame_terms), *(x.data_ptr() for x in axes),
-                                hit.data_ptr(), points.data_ptr(), normals.data_ptr(), ids_out.data_ptr(), B, N, G,
-                                float(foreground_height), torch.get_num_threads())
+    _SURFACE(t=t.contiguous(), origin=origin.contiguous(), dirs=dirs.contiguous(), slopes=slopes, ids=ids,
+             scale=frame.scale.reshape(-1).contiguous(), shift=frame.shift.contiguous(), basis=basis.contiguous(),
+             plane_origin=plane_origin.contiguous(), hit=hit, points=points, normals=normals, ids_out=ids_out,
+             foreground_height=float(foreground_height))
     return hit, points, normals, ids_out
 
 
@@ -287,13 +292,10 @@ def shadow(height: Tensor, frame: GridFrame, points: Tensor, light: Tensor, hmax
     facing the light does not shadow itself through interpolation error.
     ``boxes`` as in :func:`trace`.
     """
-    if _switch.takes(height, points, light, hmax, boxes, frame.texel):
-        head, keep = _native_common(height, frame, hmax, boxes)
-        points_c, light_c, texel = points.contiguous(), light.contiguous(), frame.texel.contiguous()
+    if _KERNEL.accepts(height, points, light, hmax, boxes, frame.texel):
         out = torch.empty(points.shape[:2], dtype=torch.bool)
-        _heightfield_kernel.shadow(*head, points_c.data_ptr(), light_c.data_ptr(), texel.data_ptr(), out.data_ptr(),
-                                   points.shape[0], points.shape[1], height.shape[-1],
-                                   0 if boxes is None else boxes.shape[1], steps, 0, torch.get_num_threads())
+        _SHADOW(**_scene_terms(height, frame, hmax, boxes), points=points.contiguous(), light=light.contiguous(),
+                texel=frame.texel.contiguous(), out=out, steps=steps)
         return out
     L = light[:, None, :] - points
     s_top = (((hmax[:, None] + 1e-3) - points[..., 2]) / L[..., 2].clamp(min=1e-9)).clamp(min=0)

@@ -249,7 +249,7 @@ class TwinRenderer:
         H, W = self.size
         B = len(plans)
         ambient = torch.tensor([p.ambient for p in plans], device=dev)[:, None]
-        if shading.native_applies(geo.points, geo.normals, geo.plane_xy, geo.maps):  # one pass per pixel
+        if shading.KERNEL.accepts(geo.points, geo.normals, geo.plane_xy, geo.maps):  # one pass per pixel
             bg = [torch.tensor([p.background[k] for p in plans]) for k in ("specular", "roughness")]
             terms = shading.shade_native(geo.points, geo.normals, geo.plane_xy, geo.ids, geo.shadowed, geo.maps[:, 3:],
                                          geo.frame.scale, geo.frame.shift, bg[0], bg[1], ambient,

@@ -195,7 +195,7 @@ def build_maps(plan: ScenePlan, d: Draw, config: SimConfig, device="cpu", mesh_o
     X, Y = grid_coordinates(plan, device)
     maps = torch.zeros(len(CHANNELS), G, G, device=device)
     ids = torch.zeros(G, G, device=device)
-    native = shapes.native_takes(maps)  # one compiled pass per object paints it (else the torch ops below)
+    native = shapes.KERNEL.accepts(maps)  # one compiled pass per object paints it (else the torch ops below)
     if not native:  # the compiled pass keeps the machining-mark bumps in the slope channels
         bump_x = torch.zeros(G, G, device=device)
         bump_y = torch.zeros(G, G, device=device)
@@ -239,7 +239,7 @@ def build_maps(plan: ScenePlan, d: Draw, config: SimConfig, device="cpu", mesh_o
             bump_x[rows, cols] = torch.where(own, sx, bump_x[rows, cols])
             bump_y[rows, cols] = torch.where(own, sy, bump_y[rows, cols])
     if native:
-        shapes.kernel().slopes(maps.data_ptr(), G, plan.texel)
+        shapes.SLOPES(maps=maps, texel=plan.texel)
     else:
         gy, gx = torch.gradient(maps[0], spacing=plan.texel)
         maps[1] = gx + bump_x
@@ -254,12 +254,11 @@ def _paint_native(maps: Tensor, ids: Tensor, rows: slice, cols: slice, height: T
     marks = material["marks"] if field is not None else None
     height, tex, scratches = height.contiguous(), tex.contiguous(), scratches.contiguous()
     field = field.contiguous() if marks is not None else None
-    shapes.kernel().paint(maps.data_ptr(), ids.data_ptr(), maps.shape[-1],
-                          rows.start, cols.start, rows.stop - rows.start, cols.stop - cols.start, height.data_ptr(),
-                          0 if field is None else field.data_ptr(), tex.data_ptr(), scratches.data_ptr(),
-                          material["albedo"], material["roughness"], material["specular"], material["f0"],
-                          material["coating"], variation, marks["spacing"] if marks else 1.0,
-                          marks["slope"] if marks else 0.0, texel, float(k), int(paint_height))
+    shapes.PAINT(maps=maps, ids=ids, r0=rows.start, c0=cols.start, height=height, field=field, tex=tex,
+                 scratches=scratches, albedo=material["albedo"], roughness=material["roughness"],
+                 specular=material["specular"], f0=material["f0"], coating=material["coating"], variation=variation,
+                 marks_spacing=marks["spacing"] if marks else 1.0, marks_slope=marks["slope"] if marks else 0.0,
+                 texel=texel, id=float(k), paint_height=int(paint_height))
 
 
 def _window(plan: ScenePlan, obj: ObjectPlan) -> tuple[slice, slice]:

@@ -24,7 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from src.structured_light.native import NativeSwitch
+from src.utils.kernels import KERNELS, Buffer, Dim, Float, Floats, Int, IsDtype, Stride, Threads
 
 from .config import CameraConfig
 
@@ -34,11 +34,25 @@ __all__ = ["emission", "exposure_terms", "expose_into", "finish", "form_frames_n
 
 FULL_SCALE = 255.0
 
-try:  # the optional compiled image-formation stage (setup.py); the torch functions below are the reference
-    from . import _sensor_kernel
-except ImportError:  # pragma: no cover - built by `pip install -e .` where a C compiler exists
-    _sensor_kernel = None
-_switch = NativeSwitch(_sensor_kernel, "SHINYSCAN_NATIVE_SENSOR")
+# The optional compiled image-formation stage (setup.py, ``_sensor_kernel.c``); the torch functions below are the
+# reference.
+_KERNEL = KERNELS.register("sensor", f"{__package__}._sensor_kernel", "SHINYSCAN_NATIVE_SENSOR")
+_FORM_FRAMES = _KERNEL.function(
+    "form_frames",
+    Buffer("out", (torch.float32, torch.uint8), ("B", "F", "H", "W"), dense_from=1),
+    Buffer("s", torch.float32, ("B", 1, "H", "W")), Buffer("a", torch.float32, ("B", 1, "H", "W")),
+    Buffer("emitted", torch.float32, ("B", "F", "H", "W"), dense_from=1),
+    Dim("B"), Dim("F"), Dim("H", "W"), Stride("out", 0), Stride("emitted", 0),
+    Floats("seeds", integer=True), Int("noise", 0, 1), Float("shot_root"), Float("shot_offset"), Float("read"),
+    Threads(), IsDtype("out", torch.uint8),
+)
+_PATTERNS = _KERNEL.function(
+    "patterns",
+    Buffer("out", torch.float32, ("B", "F", "H", "W")),
+    *(Buffer(n, torch.float32, ("B", "H", "W")) for n in ("x", "inv_blur", "c", "s")),
+    Buffer("gray_code", torch.int32, ("B", "H", "W")),
+    Dim("B"), Dim("F"), Dim("H", "W"), Floats("descriptors", "F", per=4), Float("period"), Float("gamma"), Threads(),
+)
 
 
 def native_available() -> bool:
@@ -46,17 +60,12 @@ def native_available() -> bool:
     built at install time and not switched off (``set_native_sensor(False)`` or
     ``SHINYSCAN_NATIVE_SENSOR=0``). Its noise comes from its own generator, so a sample's
     bytes differ between the two stages (each is deterministic)."""
-    return _switch.available()
+    return _KERNEL.available()
 
 
 def set_native_sensor(enabled: bool) -> bool:
     """Switch the compiled image-formation stage on or off; returns the previous setting."""
-    return _switch.set(enabled)
-
-
-def _frame_layout_ok(t: Tensor, dtypes: tuple[torch.dtype, ...] = (torch.float32,)) -> bool:
-    return t.dtype in dtypes and t.device.type == "cpu" and t.stride(-1) == 1 and t.stride(-2) == t.shape[-1] \
-        and (t.shape[1] <= 1 or t.stride(1) == t.shape[-1] * t.shape[-2])
+    return _KERNEL.set_enabled(enabled)
 
 
 def form_frames_native(out: Tensor, s: Tensor, a: Tensor, emitted: Tensor, seeds: list[int] | None,
@@ -68,26 +77,15 @@ def form_frames_native(out: Tensor, s: Tensor, a: Tensor, emitted: Tensor, seeds
     item stride), ``s`` and ``a`` ``(B, 1, H, W)``; all float32 except ``out``, which may be
     uint8 (the grey level itself instead of level / 255).
     """
-    if not native_available():
-        raise RuntimeError("form_frames_native: the compiled sensor kernel is not available (see native_available())")
-    B, F_, H, W = out.shape
-    s, a = s.contiguous(), a.contiguous()
-    if emitted.shape != out.shape or s.shape != (B, 1, H, W) or a.shape != (B, 1, H, W):
-        raise ValueError(f"form_frames_native: out {tuple(out.shape)}, emitted {tuple(emitted.shape)}, "
-                         f"s {tuple(s.shape)}, a {tuple(a.shape)} do not match")
-    if not (_frame_layout_ok(out, (torch.float32, torch.uint8)) and all(_frame_layout_ok(t) for t in (emitted, s, a))):
-        raise ValueError("form_frames_native: needs CPU tensors whose frames are contiguous, float32 (out: float32 "
-                         "or uint8)")
-    if out.numel() == 0:
-        return
     shot, read = gain * camera.shot_noise, gain * camera.read_noise
     noise = seeds is not None
-    _sensor_kernel.form_frames(
-        out.data_ptr(), s.data_ptr(), a.data_ptr(), emitted.data_ptr(), B, F_, H * W, out.stride(0), emitted.stride(0),
-        tuple(int(x) for x in seeds) if noise else (), int(noise),
-        math.sqrt(shot) if shot > 0 else 0.0, read * read / shot if shot > 0 else 0.0, read, torch.get_num_threads(),
-        out.dtype == torch.uint8,
-    )
+    args = dict(out=out, s=s.contiguous(), a=a.contiguous(), emitted=emitted, seeds=seeds if noise else (),
+                noise=int(noise), shot_root=math.sqrt(shot) if shot > 0 else 0.0,
+                shot_offset=read * read / shot if shot > 0 else 0.0, read=read)
+    if out.numel() == 0:  # nothing to write (and no buffer to pass)
+        _FORM_FRAMES.check(**args)
+        return
+    _FORM_FRAMES(**args)
 
 
 def patterns_native(pixels: "PatternPixels", descriptors: list[float], period: float, camera: CameraConfig) -> Tensor:
@@ -99,21 +97,15 @@ def patterns_native(pixels: "PatternPixels", descriptors: list[float], period: f
     < 1.5e-7), so images formed from them match the torch stage's bytes except where a value
     lies within rounding of a quantisation step (tests).
     """
-    if not native_available():
-        raise RuntimeError("patterns_native: the compiled sensor kernel is not available (see native_available())")
     B, H, W = pixels.x.shape
     if len(descriptors) % 4:
         raise ValueError(f"patterns_native: descriptors hold 4 floats per frame, got {len(descriptors)}")
-    if any(m.shape != (B, H, W) or m.device.type != "cpu" or not m.is_contiguous() for m in pixels) \
-            or any(m.dtype != torch.float32 for m in pixels[:-1]) or pixels.gray_code.dtype != torch.int32:
-        raise ValueError(f"patterns_native: needs contiguous (B, H, W) CPU maps, float32 and an int32 Gray code; got "
-                         f"{[(tuple(m.shape), m.dtype) for m in pixels]}")
-    F_ = len(descriptors) // 4
-    out = torch.empty(B, F_, H, W)
-    if out.numel():
-        _sensor_kernel.patterns(out.data_ptr(), *(m.data_ptr() for m in pixels), B, F_, H * W,
-                                tuple(float(v) for v in descriptors), float(period), float(camera.gamma),
-                                torch.get_num_threads())
+    out = torch.empty(B, len(descriptors) // 4, H, W)
+    args = dict(out=out, **pixels._asdict(), descriptors=descriptors, period=float(period), gamma=float(camera.gamma))
+    if out.numel() == 0:  # nothing to write (and no buffer to pass)
+        _PATTERNS.check(**args)
+    else:
+        _PATTERNS(**args)
     return out
 
 

@@ -14,30 +14,33 @@ import torch
 from torch import Tensor
 
 from src.structured_light.geometry import Rig
-from src.structured_light.native import NativeSwitch
+from src.utils.kernels import KERNELS, Buffer, Dim, Float, Floats, Stride, Threads
 
-__all__ = ["native_available", "native_applies", "set_native_shading", "shade_native"]
+__all__ = ["KERNEL", "native_available", "set_native_shading", "shade_native"]
 
-try:  # optional (setup.py); built by `pip install -e .` where a C compiler exists
-    from . import _shading_kernel
-except ImportError:  # pragma: no cover
-    _shading_kernel = None
-_switch = NativeSwitch(_shading_kernel, "SHINYSCAN_NATIVE_SHADING")
+# The optional compiled shading stage (setup.py, ``_shading_kernel.c``); ``render.TwinRenderer.shade`` is the reference.
+# ``KERNEL.accepts(...)`` says whether it applies.
+KERNEL = KERNELS.register("shading", f"{__package__}._shading_kernel", "SHINYSCAN_NATIVE_SHADING")
+_f32 = lambda name, *shape, **kw: Buffer(name, torch.float32, shape, **kw)  # noqa: E731
+_SHADE = KERNEL.function(
+    "shade", _f32("points", "B", "N", 3), _f32("normals", "B", "N", 3), _f32("plane_xy", "B", "N", 2),
+    Buffer("ids", torch.int64, ("B", "N")), Buffer("shadowed", torch.bool, ("B", "N")),
+    _f32("materials", "B", 6, "G", "G", dense_from=1), Stride("materials", 0),
+    _f32("scale", "B"), _f32("shift", "B", 2),
+    _f32("bg_specular", "B"), _f32("bg_roughness", "B"), _f32("ambient", "B"),
+    *(_f32(n, "B", "N") for n in ("shiny", "shiny_ambient", "diffuse", "diffuse_ambient", "projector_x")),
+    Dim("B"), Dim("N"), Dim("G"), Floats("light", 3), Float("working_distance"), Floats("lens", 10), Floats("R", 9),
+    Floats("T", 3), Float("width"), Float("height"), Threads())
 
 
 def native_available() -> bool:
     """Whether CPU renders shade in the compiled kernel: built and not switched off."""
-    return _switch.available()
+    return KERNEL.available()
 
 
 def set_native_shading(enabled: bool) -> bool:
     """Switch the compiled shading stage on or off; returns the previous setting."""
-    return _switch.set(enabled)
-
-
-def native_applies(*tensors: Tensor) -> bool:
-    """The kernel takes float32 CPU tensors that need no gradient, with at least one pixel."""
-    return _switch.takes(*tensors)
+    return KERNEL.set_enabled(enabled)
 
 
 def shade_native(points: Tensor, normals: Tensor, plane_xy: Tensor, ids: Tensor, shadowed: Tensor, materials: Tensor,
@@ -55,27 +58,21 @@ def shade_native(points: Tensor, normals: Tensor, plane_xy: Tensor, ids: Tensor,
         light: ``(3,)`` projector centre, camera frame; working_distance: mm (falloff 1 there).
         rig: the projector model and the camera-to-projector ``R``, ``T``.
     """
-    B, N = ids.shape
     G = materials.shape[-1]
-    if points.shape != (B, N, 3) or normals.shape != (B, N, 3) or plane_xy.shape != (B, N, 2) \
-            or shadowed.shape != (B, N) or materials.shape[1:] != (6, G, G):
-        raise ValueError(f"shade_native: points {tuple(points.shape)}, normals {tuple(normals.shape)}, plane_xy "
-                         f"{tuple(plane_xy.shape)}, ids {tuple(ids.shape)}, shadowed {tuple(shadowed.shape)}, "
-                         f"materials {tuple(materials.shape)} do not fit (B, N, 3), (B, N, 2), (B, N), (B, 6, G, G)")
-    if materials.stride()[1:] != (G * G, G, 1):
+    if materials.ndim == 4 and materials.stride()[1:] != (G * G, G, 1):
         materials = materials.contiguous()
-    keep = [t.contiguous() for t in (points, normals, plane_xy)] + [
-        ids.to(torch.int64).contiguous(), shadowed.to(torch.bool).contiguous(), scale.reshape(-1).contiguous(),
-        shift.reshape(-1, 2).contiguous(), bg_specular.reshape(-1).float().contiguous(),
-        bg_roughness.reshape(-1).float().contiguous(), ambient.reshape(-1).float().contiguous()]
-    outs = [torch.empty(B, N, dtype=torch.float32) for _ in range(5)]
+    B, N = ids.shape[:2]
+    outs = {n: torch.empty(B, N, dtype=torch.float32)
+            for n in ("shiny", "shiny_ambient", "diffuse", "diffuse_ambient", "projector_x")}
     proj = rig.projector
     (fx, skew, cx), (_, fy, cy), _ = proj.K.tolist()
-    lens = (fx, fy, skew, cx, cy, *proj.dist.tolist())
     pw, ph = proj.size
-    _shading_kernel.shade(
-        *(t.data_ptr() for t in keep[:5]), materials.data_ptr(), materials.stride(0), *(t.data_ptr() for t in keep[5:]),
-        *(t.data_ptr() for t in outs), B, N, G, tuple(float(v) for v in light.tolist()), float(working_distance),
-        tuple(float(v) for v in lens), tuple(rig.R.reshape(-1).tolist()), tuple(rig.T.reshape(-1).tolist()),
-        float(pw), float(ph), torch.get_num_threads())
-    return tuple(outs)
+    _SHADE(points=points.contiguous(), normals=normals.contiguous(), plane_xy=plane_xy.contiguous(),
+           ids=ids.to(torch.int64).contiguous(), shadowed=shadowed.to(torch.bool).contiguous(), materials=materials,
+           scale=scale.reshape(-1).contiguous(), shift=shift.reshape(-1, 2).contiguous(),
+           bg_specular=bg_specular.reshape(-1).float().contiguous(),
+           bg_roughness=bg_roughness.reshape(-1).float().contiguous(), ambient=ambient.reshape(-1).float().contiguous(),
+           **outs, light=light.tolist(), working_distance=float(working_distance),
+           lens=(fx, fy, skew, cx, cy, *proj.dist.tolist()), R=rig.R.reshape(-1).tolist(), T=rig.T.reshape(-1).tolist(),
+           width=float(pw), height=float(ph))
+    return tuple(outs.values())

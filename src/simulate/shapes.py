@@ -37,17 +37,35 @@ from typing import Callable, NamedTuple
 import torch
 from torch import Tensor
 
-from src.structured_light.native import NativeSwitch
+from src.utils.kernels import KERNELS, Buffer, Dim, Float, Int
 
 from .draw import Draw
 
-try:  # optional (setup.py); built by `pip install -e .` where a C compiler exists
-    from . import _shapes_kernel
-except ImportError:  # pragma: no cover
-    _shapes_kernel = None
-_switch = NativeSwitch(_shapes_kernel, "SHINYSCAN_NATIVE_SHAPES")
+__all__ = ["FAMILIES", "Family", "KERNEL", "PAINT", "SCRATCHES", "SLOPES", "UPSAMPLE", "native_available",
+           "set_native_shapes", "surface"]
 
-__all__ = ["FAMILIES", "Family", "native_available", "native_takes", "set_native_shapes", "surface"]
+# The optional compiled passes (setup.py, ``_shapes_kernel.c``): the families' surfaces here, and for
+# ``scenes.build_maps`` and ``textures`` the painting, slopes, scratches and noise upsampling; the torch code is the
+# reference. ``KERNEL.accepts(...)`` says whether a pass applies.
+KERNEL = KERNELS.register("shapes", f"{__package__}._shapes_kernel", "SHINYSCAN_NATIVE_SHAPES")
+_MAP_CHANNELS = 9  # scenes.CHANNELS, the layout the kernel writes
+_f32 = lambda name, *shape, **kw: Buffer(name, torch.float32, shape, **kw)  # noqa: E731
+_SURFACE = KERNEL.function(
+    "surface", Int("kind", 0, 6), Buffer("params", torch.float64, ("P",)), Dim("P"), _f32("x", "N"), _f32("y", "N"),
+    Dim("N"), _f32("height", "N"), _f32("field", "N"))
+PAINT = KERNEL.function(  # one object's window of the scene maps
+    "paint", _f32("maps", _MAP_CHANNELS, "G", "G"), _f32("ids", "G", "G"), Dim("G"), Int("r0", 0), Int("c0", 0),
+    Dim("h"), Dim("w"), _f32("height", "h", "w"), _f32("field", "h", "w", optional=True), _f32("tex", 4, "h", "w"),
+    _f32("scratches", "h", "w"), *(Float(n) for n in ("albedo", "roughness", "specular", "f0", "coating", "variation",
+                                                      "marks_spacing", "marks_slope", "texel", "id")),
+    Int("paint_height", 0, 1))
+UPSAMPLE = KERNEL.function(  # textures.value_noise's full-size pass
+    "upsample", _f32("lattice", 1, "C", "LH", "LW"), Dim("C"), Dim("LH"), Dim("LW"), _f32("out", "C", "H", "W"),
+    Dim("H"), Dim("W"), Float("gain"), Float("lo"), Float("hi"))
+SCRATCHES = KERNEL.function(  # textures.scratch_map
+    "scratches", _f32("out", "H", "W"), Dim("H"), Dim("W"), _f32("ends", "K", 4), Dim("K"))
+SLOPES = KERNEL.function(  # the height gradient added to the bumps in the slope channels
+    "slopes", _f32("maps", _MAP_CHANNELS, "G", "G"), Dim("G"), Float("texel"))
 
 
 class Family(NamedTuple):
@@ -412,23 +430,13 @@ FAMILIES: dict[str, Family] = {
 
 def native_available() -> bool:
     """Whether CPU renders evaluate the families in the compiled kernel: built and not switched off."""
-    return _switch.available()
+    return KERNEL.available()
 
 
 def set_native_shapes(enabled: bool) -> bool:
     """Switch the compiled family surfaces (and the texture and painting passes of
     ``scenes.build_maps``) on or off; returns the previous setting."""
-    return _switch.set(enabled)
-
-
-def native_takes(*tensors: Tensor | None) -> bool:
-    """The compiled passes are on and take these tensors (float32 CPU, no gradient, non-empty)."""
-    return _switch.takes(*tensors)
-
-
-def kernel():
-    """The compiled module (``_shapes_kernel``), for scenes and textures; check :func:`native_takes` first."""
-    return _shapes_kernel
+    return KERNEL.set_enabled(enabled)
 
 
 # Kernel family codes (``_shapes_kernel.c``) and the flat parameter layout each one reads.
@@ -486,12 +494,11 @@ def _pack(family: str, p: dict) -> tuple[int, list[float]]:
 def surface(family: str, x: Tensor, y: Tensor, params: dict) -> tuple[Tensor, Tensor | None]:
     """``FAMILIES[family].surface(x, y, params)``: heights ``(h, w)`` at object coordinates ``x, y``
     ``(h, w)`` and the machining-mark field (None: the family has none); the compiled pass on the CPU."""
-    if not _switch.takes(x, y) or family not in FAMILIES or not _fits_the_kernel(family, params):
+    if not KERNEL.accepts(x, y) or family not in FAMILIES or not _fits_the_kernel(family, params):
         return FAMILIES[family].surface(x, y, params)
     code, flat = _pack(family, params)
     xc, yc = x.contiguous(), y.contiguous()
-    packed = torch.tensor(flat, dtype=torch.float64)
     height, field = torch.empty_like(xc), torch.empty_like(xc)
-    _shapes_kernel.surface(code, packed.data_ptr(), packed.numel(), xc.data_ptr(), yc.data_ptr(), xc.numel(),
-                           height.data_ptr(), field.data_ptr())
+    _SURFACE(kind=code, params=torch.tensor(flat, dtype=torch.float64), x=xc.view(-1), y=yc.view(-1),
+             height=height.view(-1), field=field.view(-1))
     return height, (None if code in (_BLADE, _FREEFORM) else field)

@@ -38,9 +38,9 @@ def value_noise(d: Draw, shape: tuple[int, int], cells: tuple[int, ...] = (3, 7,
         total += amp * F.interpolate(lattice, size=(fine, fine), mode="bilinear", align_corners=True)
         weight += amp
     lattice = (total / weight).to(device)
-    if shapes.native_takes(lattice):  # the last pass (the only full-size one) compiled, to float rounding
+    if shapes.KERNEL.accepts(lattice):  # the last pass (the only full-size one) compiled, to float rounding
         out = torch.empty(channels, h, w)
-        shapes.kernel().upsample(lattice.data_ptr(), channels, fine, fine, out.data_ptr(), h, w, 1.7, -1.0, 1.0)
+        shapes.UPSAMPLE(lattice=lattice.contiguous(), out=out, gain=1.7, lo=-1.0, hi=1.0)
         return out
     up = F.interpolate(lattice, size=(h, w), mode="bilinear", align_corners=True)[0]
     return (up * 1.7).clamp(-1.0, 1.0)
@@ -53,9 +53,8 @@ def scratch_map(d: Draw, shape: tuple[int, int], count: int, device="cpu") -> Te
     if count == 0:
         return out.view(h, w)
     ends = d.tensor(count, 4)  # x0, y0, angle, length in [0, 1)
-    if shapes.native_takes(out, ends):  # rasterised in one compiled pass (the same texels up to float rounding)
-        ends = ends.contiguous()
-        shapes.kernel().scratches(out.data_ptr(), h, w, ends.data_ptr(), count)
+    if shapes.KERNEL.accepts(out, ends):  # rasterised in one compiled pass (the same texels up to float rounding)
+        shapes.SCRATCHES(out=out.view(h, w), ends=ends.contiguous())
         return out.view(h, w)
     samples = 4 * max(h, w)
     t = torch.linspace(0.0, 1.0, samples)

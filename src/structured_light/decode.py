@@ -24,13 +24,9 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-from .native import NativeSwitch
-from .patterns import check_gray_capacity
+from src.utils.kernels import KERNELS, Buffer, Dim, Float, Floats, Int, Threads
 
-try:  # the optional compiled decoder (setup.py); the torch path below is the reference
-    from . import _decode_kernel
-except ImportError:  # pragma: no cover - built by `pip install -e .` where a C compiler exists
-    _decode_kernel = None
+from .patterns import check_gray_capacity
 
 __all__ = [
     "DecodeResult",
@@ -818,34 +814,50 @@ def _decode_maps(inputs: dict, options: dict, period: float, saturation_aware: b
 
 
 # ----------------------------------------------------------------------------- compiled CPU path
-_switch = NativeSwitch(_decode_kernel, "SHINYSCAN_NATIVE_DECODE")
+# The optional compiled decoder (setup.py, ``_decode_kernel.c``); the torch path above is the reference.
+_KERNEL = KERNELS.register("decode", f"{__package__}._decode_kernel", "SHINYSCAN_NATIVE_DECODE")
 _NATIVE_MODES = {"background": 0, "inverse": 1, "white_black": 2}
+_MAX_STEPS, _MAX_BITS = 64, 30  # the kernel's fixed tables (_decode_kernel.c)
+_planes = lambda n, optional=False: Buffer(n, torch.uint8, ("N", "S" if n == "ps" else "K", "H", "W"),  # noqa: E731
+                                            optional=optional)
+_maps = lambda n, dtype: Buffer(n, dtype, ("N", "H", "W"))  # noqa: E731
+_DECODE_U8 = _KERNEL.function(
+    "decode_u8",
+    _planes("ps"), _planes("gray"), _planes("inverse", optional=True),
+    *(Buffer(n, torch.uint8, ("N", 1, "H", "W"), optional=True) for n in ("white", "black", "comp")),
+    *(_maps(n, torch.float32) for n in ("phase", "wrapped")), _maps("order", ORDER_DTYPE),
+    *(_maps(n, torch.float32) for n in ("modulation", "background")), _maps("saturated", torch.bool),
+    _maps("valid", torch.bool),
+    Dim("N"), Dim("H", "W"), Dim("S"), Dim("K"), Int("mode", 0, 2), Int("difference", 0, 1),
+    *(Int(n, 0, 3) for n in ("ci", "cj", "sk", "sl")), Floats("cos_row", "S"), Floats("sin_row", "S"),
+    Float("min_modulation"), Int("saturation_level", 0, 256), *(Float(n) for n in (
+        "modulation_scale", "modulation_out", "background_scale", "steps_f", "pi", "below_two_pi", "two_pi",
+        "quarter", "three_quarters")),
+    Threads(),
+)
 
 
 def native_available() -> bool:
     """Whether ``decode_sequence`` uses the compiled CPU decoder for 8-bit scans: built at
     install time (``setup.py``; optional) and not switched off (``set_native_decode(False)``
     or the environment variable ``SHINYSCAN_NATIVE_DECODE=0``)."""
-    return _switch.available()
+    return _KERNEL.available()
 
 
 def set_native_decode(enabled: bool) -> bool:
     """Switch the compiled CPU decoder on or off (for comparisons); returns the previous setting."""
-    return _switch.set(enabled)
+    return _KERNEL.set_enabled(enabled)
 
 
 def _native_applies(inputs: dict, options: dict) -> bool:
     """The compiled decoder covers plain N-step + Gray decoding of uint8 CPU images with the
     threshold taken from the frames, the inverse images or white/black; anything else
     (float or 16-bit images, GPU, another background sequence) takes the torch path."""
-    if not native_available() or options["mode"] not in _NATIVE_MODES or inputs["bg_frames"] is not None:
+    if options["mode"] not in _NATIVE_MODES or inputs["bg_frames"] is not None:
         return False
-    needed = [inputs["ps"], inputs["gray"]] + [inputs[k] for k in ("comp", "inverse", "white", "black") if inputs[k] is not None]
-    return (
-        all(t.dtype == torch.uint8 and t.device.type == "cpu" and t.numel() > 0 for t in needed)
-        and inputs["ps"].shape[-3] <= 64
-        and inputs["gray"].shape[-3] <= 30
-    )
+    needed = [inputs["ps"], inputs["gray"]] + [inputs[k] for k in ("comp", "inverse", "white", "black")]
+    return (_KERNEL.accepts(*needed, dtype=torch.uint8) and inputs["ps"].shape[-3] <= _MAX_STEPS
+            and inputs["gray"].shape[-3] <= _MAX_BITS)
 
 
 def _native_decode(inputs: dict, options: dict, period: float) -> DecodeResult:
@@ -855,10 +867,6 @@ def _native_decode(inputs: dict, options: dict, period: float) -> DecodeResult:
     bits = inputs["gray"].shape[-3]
     mode = options["mode"]
     flat = lambda t, planes: None if t is None else t.reshape(-1, planes, h, w).contiguous()  # noqa: E731
-    ps_f, gray_f = flat(ps, steps), flat(inputs["gray"], bits)
-    inverse = flat(inputs["inverse"], bits) if mode == "inverse" else None
-    white, black = (flat(inputs[k], 1) if mode == "white_black" else None for k in ("white", "black"))
-    comp = flat(inputs["comp"], 1)
     offset = float(options["offset"])
     rows = _difference_rows(steps, offset)
     weights = _step_weights64(steps, offset)
@@ -869,16 +877,20 @@ def _native_decode(inputs: dict, options: dict, period: float) -> DecodeResult:
         modulation=empty(torch.float32), background=empty(torch.float32), saturated=empty(torch.bool),
         valid=empty(torch.bool), period=float(period),
     )
-    address = lambda t: 0 if t is None else t.data_ptr()  # noqa: E731
     (ci, cj), (sk, sl) = rows if rows is not None else ((0, 0), (0, 0))
-    _decode_kernel.decode_u8(
-        address(ps_f), address(gray_f), address(inverse), address(white), address(black), address(comp),
-        *(getattr(result, f).data_ptr() for f in ("phase", "wrapped", "order", "modulation", "background", "saturated", "valid")),
-        ps_f.shape[0], h * w, steps, bits, _NATIVE_MODES[mode], int(rows is not None), ci, cj, sk, sl,
-        tuple(weights[1].tolist()), tuple(weights[2].tolist()),
-        options["min_modulation"] * 255.0 / options["full_scale"], min(max(level, 0), 256),
-        2.0 / steps, 1.0 / 255.0, 1.0 / (steps * 255.0), float(steps),
-        math.pi, _below_two_pi(torch.float32), TWO_PI, 0.5 * math.pi, 1.5 * math.pi, torch.get_num_threads(),
+    _DECODE_U8(
+        ps=flat(ps, steps), gray=flat(inputs["gray"], bits),
+        inverse=flat(inputs["inverse"], bits) if mode == "inverse" else None,
+        white=flat(inputs["white"], 1) if mode == "white_black" else None,
+        black=flat(inputs["black"], 1) if mode == "white_black" else None, comp=flat(inputs["comp"], 1),
+        **{f: getattr(result, f).view(-1, h, w) for f in ("phase", "wrapped", "order", "modulation", "background",
+                                                          "saturated", "valid")},
+        mode=_NATIVE_MODES[mode], difference=int(rows is not None), ci=ci, cj=cj, sk=sk, sl=sl,
+        cos_row=weights[1].tolist(), sin_row=weights[2].tolist(),
+        min_modulation=options["min_modulation"] * 255.0 / options["full_scale"], saturation_level=min(max(level, 0), 256),
+        modulation_scale=2.0 / steps, modulation_out=1.0 / 255.0, background_scale=1.0 / (steps * 255.0),
+        steps_f=float(steps), pi=math.pi, below_two_pi=_below_two_pi(torch.float32), two_pi=TWO_PI,
+        quarter=0.5 * math.pi, three_quarters=1.5 * math.pi,
     )
     return result
 
