@@ -14,7 +14,7 @@ import torch
 
 from src.structured_light import decode as D
 from src.structured_light import decode_sequence, gray_code_intensity, complementary_intensity, phase_shift_intensity
-from tests._switches import require_kernel, with_kernel_off
+from tests._switches import ON_OFF, kernel_setting, require_kernel, with_kernel_off
 
 
 @pytest.fixture
@@ -82,8 +82,9 @@ def test_kernel_equals_torch_on_random_frames(torch_path, steps, offset, mode):
         _assert_same(native, reference, check_region_edges=steps != 4 or offset not in (0.0, -math.pi))
 
 
-def test_kernel_equals_torch_on_a_rendered_scan(torch_path):
-    """A projected 4-step + 5-bit + complementary scan with saturation, shadow and noise."""
+def _rendered_scan():
+    """A projected 4-step + 5-bit + complementary scan with saturation, shadow and noise:
+    ``(ps, gray, comp, period, truth, gain)``."""
     gen = torch.Generator().manual_seed(3)
     h, w, period, bits = 96, 160, 20.0, 5
     x = torch.linspace(0, 159.0, w).expand(h, w).double() * (1 + 0.002 * torch.arange(h).double()[:, None])
@@ -97,13 +98,23 @@ def test_kernel_equals_torch_on_a_rendered_scan(torch_path):
     ps = capture(phase_shift_intensity(x, 4, period))[None]
     gray = capture(gray_code_intensity(x, bits, period))[None]
     comp = capture(complementary_intensity(x, bits, period)[None])[None]
+    return ps, gray, comp, period, 2 * math.pi * x / period, gain
+
+
+def test_kernel_equals_torch_on_a_rendered_scan(torch_path):
+    ps, gray, comp, period, _, _ = _rendered_scan()
     native = decode_sequence(ps, gray, period=period, complementary=comp)
-    reference = torch_path(ps, gray, period=period, complementary=comp)
-    _assert_same(native, reference)
-    assert native.saturated.any() and native.valid.any() and not native.valid.all()
-    truth = 2 * math.pi * x / period
-    lit = native.valid[0] & (gain > 0)  # shadow noise passes B >= 1.5 here and there, as it does in real scans
-    assert ((native.phase[0] - truth).abs()[lit] < 0.2).float().mean() > 0.99
+    _assert_same(native, torch_path(ps, gray, period=period, complementary=comp))
+
+
+@ON_OFF
+def test_a_rendered_scan_decodes_to_its_truth(kernel_on):
+    ps, gray, comp, period, truth, gain = _rendered_scan()
+    with kernel_setting("decode", kernel_on):
+        result = decode_sequence(ps, gray, period=period, complementary=comp)
+    assert result.saturated.any() and result.valid.any() and not result.valid.all()
+    lit = result.valid[0] & (gain > 0)  # shadow noise passes B >= 1.5 here and there, as it does in real scans
+    assert ((result.phase[0] - truth).abs()[lit] < 0.2).float().mean() > 0.99
 
 
 def test_kernel_takes_unbatched_and_non_contiguous_input(torch_path):

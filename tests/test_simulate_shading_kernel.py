@@ -126,6 +126,15 @@ def test_patterns_refuse_bad_maps():
         sensor.patterns_native(pixels, [3.0, 1.0], 40.0, SimConfig().camera)
 
 
+def test_the_c_side_refuses_unknown_descriptors():
+    """A descriptor of no known kind, or a Gray bit past an int32 code: refused by the kernel itself."""
+    module = require_kernel("sensor").module
+    out, maps, code = torch.empty(1, 1, 2, 2), torch.zeros(1, 2, 2), torch.zeros(1, 2, 2, dtype=torch.int32)
+    for bad in ((1.0, 40.0, 4.0, 0.0), (7.0, 0.0, 0.0, 0.0), (0.5, 0.0, 0.0, 0.0)):
+        with pytest.raises(ValueError, match="unknown descriptor"):
+            module.patterns(out.data_ptr(), *(maps.data_ptr(),) * 4, code.data_ptr(), 1, 1, 4, bad, 40.0, 1.0, 1)
+
+
 # ----------------------------------------------------------------------------- whole renders
 
 def _render(size=(56, 72), n=3, **switches):

@@ -333,6 +333,16 @@ static PyObject *patterns(PyObject *self, PyObject *args) {
         PyMem_Free(desc);
         return NULL;
     }
+    for (Py_ssize_t f = 0; f < frames; ++f) { /* a known kind; a Gray bit within the 31 bits of an int32 code */
+        const float kind = desc[4 * f], shift = desc[4 * f + 1];
+        if (!(kind >= 0.0f && kind <= 3.0f && kind == floorf(kind)) ||
+            (kind == PATTERN_GRAY && !(shift >= 0.0f && shift <= 30.0f && shift == floorf(shift)))) {
+            PyErr_Format(PyExc_ValueError, "_sensor_kernel.patterns: frame %zd has an unknown descriptor (kind %g, bit %g)",
+                         f, (double)kind, (double)shift);
+            PyMem_Free(desc);
+            return NULL;
+        }
+    }
     j.out = as_pointer(out), j.out_item_stride = (int64_t)frames * pixels;
     j.x = as_pointer(x), j.inv_blur = as_pointer(inv_blur), j.c = as_pointer(c), j.s_phasor = as_pointer(s_phasor);
     j.gray_code = as_pointer(gray_code), j.descriptors = desc, j.batch = batch, j.frames = frames, j.pixels = pixels;
