@@ -189,7 +189,7 @@ class KernelFunction:
         dtypes = spec.dtype if isinstance(spec.dtype, tuple) else (spec.dtype,)
         if t.dtype not in dtypes:
             raise TypeError(f"{where} must be {' or '.join(str(d) for d in dtypes)}, got {t.dtype}")
-        if t.device.type != "cpu":
+        if not t.is_cpu:
             raise ValueError(f"{where} must be on the CPU, got {t.device}")
         if t.ndim != len(spec.shape):
             raise ValueError(f"{where} must be {self._shape(spec)}, got {tuple(t.shape)}")
@@ -199,13 +199,13 @@ class KernelFunction:
             bound = want if isinstance(want, int) else sizes.setdefault(want, size)
             if size != bound:
                 raise ValueError(f"{where} must be {self._shape(spec)} with {self._bound(sizes)}, got {tuple(t.shape)}")
-        if any(s < 0 for s in t.stride()) or not _dense(t, spec.dense_from):
+        if not (t.is_contiguous() if spec.dense_from == 0 else _dense(t, spec.dense_from)):
             layout = "contiguous" if spec.dense_from == 0 else f"contiguous from dimension {spec.dense_from}"
             raise ValueError(f"{where} must be {layout}, got strides {t.stride()} for shape {tuple(t.shape)}")
         if t.requires_grad and torch.is_grad_enabled():
             raise ValueError(f"{where} needs a gradient, which the kernel cannot give")
-        if t.is_conj() or t.is_neg():
-            raise ValueError(f"{where} has a lazy conjugate/negative bit; resolve it first")
+        if t.is_neg():  # a lazily negated view: its buffer holds the values un-negated
+            raise ValueError(f"{where} is a negated view; resolve it first (.resolve_neg())")
         return t
 
     def _value(self, spec: Spec, kwargs: dict, buffers: dict[str, Tensor | None], sizes: dict[str, int]) -> Any:
