@@ -79,8 +79,9 @@ def test_shards_refuse_another_dataset_and_detect_corruption(tmp_path):
 def test_shards_refuse_to_resume_under_another_noise_stream(tmp_path):
     """Noisy bytes depend on which stage draws the noise: a folder never mixes two."""
     from src.simulate import sensor
+    from src.utils.kernels import KERNELS
 
-    if sensor._sensor_kernel is None:
+    if not KERNELS["sensor"].built:
         pytest.skip("needs both image stages: the compiled one is not built")
     ds = SyntheticFringeDataset("test", seed=0, size=(32, 32), n=2)
     manifest = write_shards(tmp_path, [ds], shard_size=1, log=_quiet)

@@ -151,8 +151,8 @@ class KernelFunction:
         kernel: the registry entry the function belongs to.
         name: the C function's name in the extension module.
         args: the positional C arguments, in order (:class:`Buffer`, :class:`Stride`, :class:`Size`,
-            :class:`Const`, :class:`Dim`,
-            :class:`IsDtype`, :class:`Int`, :class:`Float`, :class:`Floats`, :class:`Threads`).
+            :class:`Const`, :class:`Dim`, :class:`IsDtype`, :class:`Int`, :class:`Float`, :class:`Floats`,
+            :class:`Threads`).
     """
 
     def __init__(self, kernel: "Kernel", name: str, args: Sequence[Spec]) -> None:
