@@ -263,7 +263,11 @@ def main() -> None:
         startup = lambda r: r["setup_s"] + r["first_call_s"] - r["min_ms"] / 1e3  # noqa: E731
         print(f"{name:16} {cached['min_ms']:8.1f} {cached['median_ms']:9.1f} {cached['min_ms'] / base[part]:6.2f} "
               f"{startup(cold):16.2f} {startup(cached):18.2f}")
-    for note in check_agreement(cache):
+    try:
+        notes = check_agreement(cache)
+    except ImportError as err:  # numba not installed: its rows above say so too
+        notes = [f"agreement not checked: {err}"]
+    for note in notes:
         print(note)
 
 
