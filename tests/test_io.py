@@ -179,6 +179,32 @@ def _mixed_depth(d: Path) -> None:
     Image.fromarray(np.zeros((H, W), np.uint16)).save(d / "black.png")
 
 
+def _relink(d: Path, name: str, target: str) -> None:
+    (d / name).unlink()
+    (d / name).symlink_to(target)
+
+
+def _link_outside(d: Path) -> None:
+    (d.parent / "outside.png").write_bytes((d / "white.png").read_bytes())
+    _relink(d, "white.png", "../outside.png")
+
+
+def _folder_for(d: Path, name: str) -> None:
+    (d / name).unlink()
+    (d / name).mkdir()
+
+
+def _npz_truth(d: Path) -> None:
+    with open(d / "truth_phase.npy", "wb") as handle:  # an .npz archive under the .npy name
+        np.savez(handle, phase=np.zeros((H, W), np.float32))
+
+
+def _set_ps_file(sequence: str, index: int, name: str):
+    return lambda d: edit_yaml(d, lambda m: m["phase_shift"][sequence]["files"].__setitem__(index, name))
+
+
+SHARING = r"entries may share a file only when they are frames of the same phase-shift pattern \(same period, offset and shift\), but "
+
 BAD_SCANS = {
     "no scan.yaml": (lambda d: (d / "scan.yaml").unlink(), r"scan\.yaml not found"),
     "missing file": (lambda d: (d / "ps3_02.png").unlink(), r"ps3_02\.png: phase_shift\.ps3\.files\[2\]: file not found"),
@@ -219,6 +245,52 @@ BAD_SCANS = {
         lambda d: edit_yaml(d, lambda m: m.update(exposures=[{"time": 1.0, "prefix": "e/"}])),
         r"scan\.yaml: exposures\[0\]\.time: time 1\.0 is the main capture's",
     ),
+    "gray bits beyond the supported range": (
+        lambda d: edit_yaml(d, lambda m: m["gray_code"].update(bits=40, files=[f"g{i:02d}.png" for i in range(40)])),
+        r"scan\.yaml: gray_code\.bits: expected an integer number of Gray-code bits in \[1, 30\], got 40",
+    ),
+    "symlink loop": (lambda d: _relink(d, "ps4_01.png", "ps4_01.png"),
+                     r"ps4_01\.png: phase_shift\.ps4\.files\[1\]: symlink loop"),
+    "broken symlink": (lambda d: _relink(d, "gc_01.png", "gone.png"),
+                       r"gc_01\.png: gray_code\.files\[1\]: broken symlink \(points to 'gone\.png', which does not exist\)"),
+    "folder instead of an image": (lambda d: _folder_for(d, "black.png"), r"black\.png: black: is a folder, not a file"),
+    "first image of another size": (
+        lambda d: Image.new("L", (W + 1, H)).save(d / "ps4_00.png"),
+        r"ps4_00\.png: phase_shift\.ps4\.files\[0\]: image size 41x24 differs from the majority's 40x24 "
+        r"\(17 image\(s\), e\.g\. ps4_01\.png\)",
+    ),
+    "first image of another bit depth": (
+        lambda d: Image.fromarray(np.zeros((H, W), np.uint16)).save(d / "ps4_00.png"),
+        r"ps4_00\.png: phase_shift\.ps4\.files\[0\]: 16-bit image, but the scan's majority \(17 image\(s\), "
+        r"e\.g\. ps4_01\.png\) is 8-bit",
+    ),
+    "symlink out of the folder": (_link_outside, r"white\.png: white: resolves to .*outside\.png, outside the scan folder"),
+    "symlink to another listed file": (
+        lambda d: _relink(d, "black.png", "white.png"),
+        r"scan\.yaml: black: file 'black\.png' is the same file as 'white\.png' \(symlinks resolved\), listed as "
+        r"white; .* but white and black are not phase-shift frames",
+    ),
+    "shared frame of another shift": (
+        _set_ps_file("ps3", 1, "ps4_01.png"),
+        r"scan\.yaml: phase_shift\.ps3\.files\[1\]: file 'ps4_01\.png' is also listed as phase_shift\.ps4\.files\[1\]; "
+        + SHARING + r"the shift differs \(2\*pi\*1/4 and 2\*pi\*1/3\)",
+    ),
+    "shared frame of another period": (
+        lambda d: edit_yaml(d, lambda m: (m["phase_shift"]["ps4"].update(steps=3, files=m["phase_shift"]["ps3"]["files"]),
+                                          m["phase_shift"]["ps3"].update(period=20))),
+        r"scan\.yaml: phase_shift\.ps3\.files\[0\]: file 'ps3_00\.png' is also listed as phase_shift\.ps4\.files\[0\]; "
+        + SHARING + r"the period differs \(10 and 20\)",
+    ),
+    "gray image listed as a fringe": (
+        _set_ps_file("ps3", 0, "gc_00.png"),
+        r"scan\.yaml: gray_code\.files\[0\]: file 'gc_00\.png' is also listed as phase_shift\.ps3\.files\[0\]; "
+        + SHARING + r"gray_code\.files\[0\] is not a phase-shift frame",
+    ),
+    "integer beyond float range": (
+        lambda d: edit_yaml(d, lambda m: m["phase_shift"]["ps4"].update(period=10**400)),
+        r"scan\.yaml: phase_shift\.ps4\.period: must be finite, got 1000+\.\.\.$",
+    ),
+    "npz archive as truth": (_npz_truth, r"truth_phase\.npy: truth\.phase: expected a \.npy array, got an \.npz archive"),
     "exposure files missing": (
         lambda d: edit_yaml(d, lambda m: m.update(exposures=[{"time": 0.5, "prefix": "e050/"}])),
         r"e050/ps\d_00\.png: phase_shift\.ps\d\.files\[0\]: file not found",
@@ -310,3 +382,75 @@ def test_calibrated_scan_reads_a_rig(calibrated_scan: Path) -> None:
     scan = read_scan(calibrated_scan)
     assert scan.calibration.camera.size == (64, 48) and scan.calibration.projector.size == (1280, 720)
     assert set(scan.truth) == {"phase", "depth", "mask"} and scan.truth["depth"].dtype == np.float32
+
+
+# ----------------------------------------------------------------------------- shared frames, symlinks, sizes
+
+
+def _ps12_scan_dir(tmp_path: Path) -> Path:
+    """ramp_scan's folder with a 12-step sequence whose frames 0,4,8 and 0,3,6,9 are also ps3's and ps4's files."""
+    scan = ramp_scan()
+    x = (torch.arange(W, dtype=torch.float64) * 4 + 0.5 + 0.05 * torch.arange(H, dtype=torch.float64)[:, None])
+    scan.phase_shift = {"ps12": (0.1 + 0.6 * phase_shift_intensity(x, 12, PERIOD)).float()}
+    scan.sequences = {"ps12": PhaseShiftSpec(period=PERIOD, files=[f"{i:02d}.png" for i in range(12)])}
+    directory = write_scan(tmp_path / "scan", scan)
+    edit_yaml(directory, lambda m: m["phase_shift"].update(
+        ps3={"steps": 3, "period": PERIOD, "files": ["00.png", "04.png", "08.png"]},
+        ps4={"steps": 4, "period": PERIOD, "offset": 0.0, "files": ["00.png", "03.png", "06.png", "09.png"]}))
+    return directory
+
+
+def test_sequences_share_frames_of_the_same_pattern(tmp_path: Path, monkeypatch) -> None:
+    import src.structured_light.io as scan_io
+
+    directory = _ps12_scan_dir(tmp_path)
+    reads: list[str] = []
+    read_image_once = scan_io.read_image
+    monkeypatch.setattr(scan_io, "read_image", lambda path, key="image": (reads.append(Path(path).name),
+                                                                           read_image_once(path, key))[1])
+    scan = read_scan(directory)
+    ps12 = scan.phase_shift["ps12"]
+    assert torch.equal(scan.phase_shift["ps3"], ps12[[0, 4, 8]]) and torch.equal(scan.phase_shift["ps4"], ps12[[0, 3, 6, 9]])
+    assert len(reads) == len(set(reads))  # a shared file is read once
+    # written back, each shared file is written once and the folder reads the same
+    back = read_scan(write_scan(tmp_path / "again", scan))
+    assert sorted(back.sequences["ps3"].files) == ["00.png", "04.png", "08.png"]
+    assert torch.equal(back.phase_shift["ps4"], scan.phase_shift["ps4"])
+    assert not (tmp_path / "again" / "ps3_00.png").exists()
+
+
+def test_shared_frames_must_agree_on_offset_and_images(tmp_path: Path) -> None:
+    directory = _ps12_scan_dir(tmp_path)
+    edit_yaml(directory, lambda m: m["phase_shift"]["ps4"].update(offset=-math.pi))
+    with pytest.raises(ScanFormatError, match=r"phase_shift\.ps4\.files\[0\]: file '00\.png' is also listed as "
+                                              r"phase_shift\.ps12\.files\[0\]; .* but the offset differs \(0 and -3\.14159\)"):
+        read_scan(directory)
+    scan = ramp_scan()
+    scan.sequences["ps3"].files = ["a.png", "b.png", "c.png"]
+    scan.sequences["ps4"].files = ["a.png", "x.png", "y.png", "z.png"]  # frame 0 of both: the same pattern ...
+    scan.phase_shift["ps4"][0] += 0.1  # ... but not the same image
+    with pytest.raises(ValueError, match=r"a\.png: listed for two phase-shift frames whose images differ"):
+        write_scan(tmp_path / "refused", scan)
+    assert not (tmp_path / "refused").exists()
+
+
+def test_symlinks_inside_the_folder_and_dotted_names_read(scan_dir: Path) -> None:
+    (scan_dir / "frames").mkdir()
+    (scan_dir / "ps4_02.png").rename(scan_dir / "frames" / "f2.png")
+    (scan_dir / "ps4_02.png").symlink_to("frames/f2.png")
+    edit_yaml(scan_dir, lambda m: m["phase_shift"].update({"ps4.hdr": m["phase_shift"].pop("ps4")}))
+    scan = read_scan(scan_dir)
+    assert scan.phase_shift["ps4.hdr"].shape == (4, H, W) and set(scan.phase_shift) == {"ps3", "ps4.hdr"}
+
+
+def test_size_mismatch_names_the_file_the_calibration_disowns(tmp_path: Path, calibrated_scan: Path) -> None:
+    import shutil
+
+    scan_dir = Path(shutil.copytree(calibrated_scan, tmp_path / "scan"))
+    images = sorted(p for p in scan_dir.glob("*.png") if p.name != "truth_mask.png")
+    for path in images:  # every image but ps4_00 at a size the calibration (64x48) disowns
+        if path.name != "ps4_00.png":
+            Image.open(path).resize((65, 48)).save(path)
+    with pytest.raises(ScanFormatError, match=r"ps4_01\.png: phase_shift\.ps4\.files\[1\]: image size 65x48 differs "
+                                              r"from 64x48, the camera\.size in the scan's calibration"):
+        read_scan(scan_dir)

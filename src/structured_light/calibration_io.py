@@ -1,6 +1,6 @@
 """calibration.yaml reader and writer (OpenCV conventions, millimetres).
 
-Layout (../shared/SCAN_FORMAT.md)::
+Layout (docs/scan_format.md)::
 
     camera:    {K: [[fx,0,cx],[0,fy,cy],[0,0,1]], dist: [k1,k2,p1,p2,k3], size: [w,h]}
     projector: {K: ..., dist: ..., size: [w,h]}
@@ -43,7 +43,7 @@ class CalibrationError(ValueError):
 def _matrix(path: Path, key: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
     try:
         array = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise CalibrationError(f"{path}: {key}: expected numbers of shape {list(shape)}, got {value!r}") from None
     if array.shape != shape:
         raise CalibrationError(f"{path}: {key}: expected shape {list(shape)}, got {list(array.shape)}")
@@ -56,7 +56,7 @@ def _pinhole(path: Path, key: str, value: Any):
     from .geometry import PinholeModel  # geometry imports nothing from here; keep io importable on its own
 
     if not isinstance(value, dict) or set(value) != {"K", "dist", "size"}:
-        found = sorted(value) if isinstance(value, dict) else type(value).__name__
+        found = sorted(map(str, value)) if isinstance(value, dict) else type(value).__name__
         raise CalibrationError(f"{path}: {key}: expected a mapping with keys K, dist, size; got {found}")
     K = _matrix(path, f"{key}.K", value["K"], (3, 3))
     if not (K[0, 0] > 0 and K[1, 1] > 0) or not np.allclose(K[2], [0, 0, 1]) or K[1, 0] != 0:
@@ -69,7 +69,10 @@ def _pinhole(path: Path, key: str, value: Any):
     if (not isinstance(size, list) or len(size) != 2
             or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in size)):
         raise CalibrationError(f"{path}: {key}.size: expected [width, height] positive integers, got {size!r}")
-    return PinholeModel(torch.from_numpy(K), torch.from_numpy(dist), (size[0], size[1]), key)
+    try:
+        return PinholeModel(torch.from_numpy(K), torch.from_numpy(dist), (size[0], size[1]), key)
+    except ValueError as err:  # the model's own checks, in its words
+        raise CalibrationError(f"{path}: {err}") from None
 
 
 def read_calibration(path: str | os.PathLike):
@@ -80,11 +83,15 @@ def read_calibration(path: str | os.PathLike):
     if not path.is_file():
         raise CalibrationError(f"{path}: calibration file not found")
     try:
-        data = yaml.safe_load(path.read_text())
+        data = yaml.safe_load(path.read_bytes().decode("utf-8"))
     except (yaml.YAMLError, UnicodeDecodeError) as err:
-        raise CalibrationError(f"{path}: not valid YAML ({err})") from None
+        raise CalibrationError(f"{path}: not valid YAML ({' '.join(str(err).split())})") from None
+    except RecursionError:
+        raise CalibrationError(f"{path}: not valid YAML (nested too deeply)") from None
+    except OSError as err:
+        raise CalibrationError(f"{path}: cannot read ({err.strerror})") from None
     if not isinstance(data, dict) or set(data) != {"camera", "projector", "R", "T"}:
-        found = sorted(data) if isinstance(data, dict) else type(data).__name__
+        found = sorted(map(str, data)) if isinstance(data, dict) else type(data).__name__
         raise CalibrationError(f"{path}: expected keys camera, projector, R, T; got {found}")
     camera = _pinhole(path, "camera", data["camera"])
     projector = _pinhole(path, "projector", data["projector"])
@@ -96,7 +103,10 @@ def read_calibration(path: str | os.PathLike):
     T = _matrix(path, "T", data["T"], (3,))
     if np.linalg.norm(T) == 0:
         raise CalibrationError(f"{path}: T: zero baseline, triangulation is singular")
-    return Rig(camera, projector, torch.from_numpy(R), torch.from_numpy(T))
+    try:
+        return Rig(camera, projector, torch.from_numpy(R), torch.from_numpy(T))
+    except ValueError as err:
+        raise CalibrationError(f"{path}: {err}") from None
 
 
 def _model_dict(model) -> dict:

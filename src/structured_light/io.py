@@ -1,4 +1,4 @@
-"""Scan folder reader and writer (../shared/SCAN_FORMAT.md, format 1).
+"""Scan folder reader and writer (docs/scan_format.md, format 1).
 
 A scan folder holds the camera images of one measurement and a ``scan.yaml``
 saying what each image is. :func:`read_scan` is strict: anything missing, of
@@ -28,14 +28,17 @@ sibling folder that is renamed into place once complete.
 
 from __future__ import annotations
 
+import errno
 import math
 import os
 import shutil
 import tempfile
+from collections import Counter
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from fractions import Fraction
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
 
 import numpy as np
 import torch
@@ -43,6 +46,7 @@ import yaml
 from PIL import Image
 
 from .calibration_io import CalibrationError, read_calibration, write_calibration
+from .patterns import check_gray_capacity
 from .ply import write_ply
 
 __all__ = [
@@ -69,7 +73,13 @@ _MODES_BY_DEPTH = {"L": 8, "I;16": 16, "I;16L": 16, "I;16B": 16, "I;16N": 16}
 
 
 class ScanFormatError(ValueError):
-    """A scan folder that does not follow SCAN_FORMAT.md; the message names the file and the key."""
+    """A scan folder that does not follow docs/scan_format.md; the message names the file and the key.
+
+    The message is one line: control characters from file names or YAML values are escaped.
+    """
+
+    def __init__(self, message: str):
+        super().__init__("".join(c if c.isprintable() else repr(c)[1:-1] for c in str(message)))
 
 
 _TOP_KEYS = {"format", "projector", "phase_shift", "gray_code", "white", "black",
@@ -158,31 +168,94 @@ def read_image(path: str | os.PathLike, key: str = "image") -> tuple[np.ndarray,
     a truncated or corrupt file is an error. ``key`` names the scan.yaml entry.
     """
     path = Path(path)
-    if not path.is_file():
-        raise ScanFormatError(f"{path}: {key}: file not found")
+    _check_file(path, key)
     try:
         with Image.open(path) as img:
+            _check_mode(path, key, img)
             img.load()
+            _check_mode(path, key, img)  # some plugins settle the mode only once the data is read
             mode = img.mode
-            if mode not in _MODES_BY_DEPTH:
-                raise ScanFormatError(
-                    f"{path}: {key}: image mode {mode!r} ({len(img.getbands())} band(s)); "
-                    "expected a single-channel 8- or 16-bit image (colour images are refused, convert them yourself)"
-                )
             raw = np.asarray(img)
     except ScanFormatError:
         raise
-    except (OSError, SyntaxError, ValueError, Image.DecompressionBombError) as err:
-        raise ScanFormatError(f"{path}: {key}: cannot read image ({err})") from None
+    except Exception as err:  # noqa: BLE001 - Pillow's plugins raise many types on corrupt data
+        raise ScanFormatError(f"{path}: {key}: cannot read image ({_one_line(err)})") from None
     bit_depth = _MODES_BY_DEPTH[mode]
     if raw.ndim != 2:
         raise ScanFormatError(f"{path}: {key}: expected a 2-D image, got shape {raw.shape}")
     return raw.astype(np.float32) / np.float32(2**bit_depth - 1), bit_depth
 
 
+def _image_header(path: Path, key: str) -> tuple[tuple[int, int], int]:
+    """``((H, W), bit_depth)`` from the file's header, without decoding the pixels."""
+    _check_file(path, key)
+    try:
+        with Image.open(path) as img:
+            _check_mode(path, key, img)
+            width, height = img.size
+            mode = img.mode
+    except ScanFormatError:
+        raise
+    except Exception as err:  # noqa: BLE001 - as in read_image
+        raise ScanFormatError(f"{path}: {key}: cannot read image ({_one_line(err)})") from None
+    return (height, width), _MODES_BY_DEPTH[mode]
+
+
+def _check_mode(path: Path, key: str, img: Image.Image) -> None:
+    if img.mode not in _MODES_BY_DEPTH:
+        raise ScanFormatError(
+            f"{path}: {key}: image mode {img.mode!r} ({len(img.getbands())} band(s)); "
+            "expected a single-channel 8- or 16-bit image (colour images are refused, convert them yourself)"
+        )
+
+
+def _check_file(path: Path, key: str) -> None:
+    """Raise unless ``path`` is a regular file; the message says what is there instead."""
+    try:
+        real = os.path.realpath(path, strict=True)
+    except FileNotFoundError:
+        if os.path.islink(path):
+            raise ScanFormatError(f"{path}: {key}: broken symlink (points to {os.readlink(path)!r}, "
+                                  "which does not exist)") from None
+        raise ScanFormatError(f"{path}: {key}: file not found") from None
+    except OSError as err:
+        if err.errno == errno.ELOOP:
+            raise ScanFormatError(f"{path}: {key}: symlink loop (too many levels of symbolic links)") from None
+        if err.errno == errno.ENOTDIR:
+            raise ScanFormatError(f"{path}: {key}: file not found (a folder in its path is a file)") from None
+        raise ScanFormatError(f"{path}: {key}: cannot access ({err.strerror})") from None
+    if os.path.isdir(real):
+        raise ScanFormatError(f"{path}: {key}: is a folder, not a file")
+    if not os.path.isfile(real):
+        raise ScanFormatError(f"{path}: {key}: not a regular file (a device, FIFO or socket)")
+
+
+def _check_inside(root_real: str, path: Path, key: str) -> None:
+    """Raise unless ``path`` is a regular file that lies inside the scan folder once symlinks are resolved."""
+    _check_file(path, key)
+    real = os.path.realpath(path)
+    if os.path.commonpath([root_real, real]) != root_real:
+        raise ScanFormatError(f"{path}: {key}: resolves to {real}, outside the scan folder {root_real} "
+                              "(files must be inside it, through symlinks too)")
+
+
+def _short(value: Any, limit: int = 80) -> str:
+    """``repr(value)``, cut to ``limit`` characters (a YAML value can be a 400-digit integer)."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _one_line(err: BaseException) -> str:
+    return " ".join(str(err).split()) or type(err).__name__
+
+
 def write_image(path: str | os.PathLike, image: np.ndarray | torch.Tensor, bit_depth: int = 8) -> None:
     """Write ``(H, W)`` intensities in [0, 1] as a single-channel ``bit_depth``-bit image (by suffix)."""
-    path = Path(path)
+    Image.fromarray(_image_codes(Path(path), image, bit_depth)).save(path)
+
+
+def _image_codes(path: Path, image: np.ndarray | torch.Tensor, bit_depth: int) -> np.ndarray:
+    """The integer codes ``write_image`` stores for ``image`` at ``path`` (checks shape, values, suffix)."""
     array = _as_numpy(image).astype(np.float64)
     if array.ndim != 2:
         raise ValueError(f"{path}: image must be (H, W), got shape {array.shape}")
@@ -195,8 +268,7 @@ def write_image(path: str | os.PathLike, image: np.ndarray | torch.Tensor, bit_d
     if bit_depth == 16 and path.suffix.lower() == ".bmp":
         raise ValueError(f"{path}: BMP cannot hold 16-bit single-channel images; use .png or .tiff")
     full = 2**bit_depth - 1
-    codes = np.rint(np.clip(array, 0.0, 1.0) * full).astype(np.uint8 if bit_depth == 8 else np.uint16)
-    Image.fromarray(codes).save(path)
+    return np.rint(np.clip(array, 0.0, 1.0) * full).astype(np.uint8 if bit_depth == 8 else np.uint16)
 
 
 def _as_numpy(value: np.ndarray | torch.Tensor) -> np.ndarray:
@@ -230,23 +302,33 @@ class _Where:
 
     def integer(self, value: Any, key: str, minimum: int) -> int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise self.error(key, f"expected an integer, got {value!r}")
+            raise self.error(key, f"expected an integer, got {_short(value)}")
         if value < minimum:
-            raise self.error(key, f"must be >= {minimum}, got {value}")
+            raise self.error(key, f"must be >= {minimum}, got {_short(value)}")
         return value
 
     def number(self, value: Any, key: str, positive: bool = False) -> float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise self.error(key, f"expected a number, got {value!r}")
-        if not math.isfinite(value):
-            raise self.error(key, f"must be finite, got {value!r}")
+            raise self.error(key, f"expected a number, got {_short(value)}")
+        try:
+            finite = math.isfinite(value)
+        except OverflowError:  # an integer beyond float range
+            finite = False
+        if not finite:
+            raise self.error(key, f"must be finite, got {_short(value)}")
         if positive and value <= 0:
-            raise self.error(key, f"must be > 0, got {value!r}")
+            raise self.error(key, f"must be > 0, got {_short(value)}")
         return float(value)
 
     def filename(self, value: Any, key: str) -> str:
         if not isinstance(value, str) or not value:
-            raise self.error(key, f"expected a file name, got {value!r}")
+            raise self.error(key, f"expected a file name, got {_short(value)}")
+        if "\0" in value:
+            raise self.error(key, f"file name {value!r} contains a NUL character")
+        try:
+            os.fsencode(value)
+        except UnicodeEncodeError:
+            raise self.error(key, f"file name {value!r} cannot be encoded for this file system") from None
         normal = os.path.normpath(value)
         if os.path.isabs(value) or normal == ".." or normal.startswith(".." + os.sep):
             raise self.error(key, f"file {value!r} must be inside the scan folder")
@@ -262,17 +344,24 @@ class _Where:
 
 
 def read_scan(directory: str | os.PathLike) -> Scan:
-    """Read and validate a scan folder (SCAN_FORMAT.md, format 1) -> :class:`Scan`."""
+    """Read and validate a scan folder (docs/scan_format.md, format 1) -> :class:`Scan`."""
     root = Path(directory)
     yaml_path = root / SCAN_FILE
     if not root.is_dir():
-        raise ScanFormatError(f"{root}: scan folder not found")
-    if not yaml_path.is_file():
+        raise ScanFormatError(f"{root}: scan folder not found" if not root.exists()
+                              else f"{root}: not a folder (a scan is a folder holding scan.yaml)")
+    if not os.path.lexists(yaml_path):
         raise ScanFormatError(f"{yaml_path}: scan.yaml not found in the scan folder")
+    root_real = os.path.realpath(root)
+    _check_inside(root_real, yaml_path, "scan.yaml")
     try:
-        meta = yaml.safe_load(yaml_path.read_text())
+        meta = yaml.safe_load(yaml_path.read_bytes().decode("utf-8"))
     except (yaml.YAMLError, UnicodeDecodeError) as err:
-        raise ScanFormatError(f"{yaml_path}: not valid YAML ({err})") from None
+        raise ScanFormatError(f"{yaml_path}: not valid YAML ({_one_line(err)})") from None
+    except RecursionError:
+        raise ScanFormatError(f"{yaml_path}: not valid YAML (nested too deeply)") from None
+    except OSError as err:
+        raise ScanFormatError(f"{yaml_path}: cannot read ({err.strerror})") from None
     where = _Where(yaml_path)
     if not isinstance(meta, dict):
         raise where.error("", f"expected a mapping of keys, got {type(meta).__name__}")
@@ -280,7 +369,7 @@ def read_scan(directory: str | os.PathLike) -> Scan:
         raise where.error("format", "required key is missing")
     version = meta["format"]
     if version != FORMAT_VERSION or isinstance(version, bool):
-        raise where.error("format", f"unknown format version {version!r}; this reader knows version {FORMAT_VERSION}")
+        raise where.error("format", f"unknown format version {_short(version)}; this reader knows version {FORMAT_VERSION}")
     where.mapping(meta, "", _TOP_KEYS, {"projector", "phase_shift", "gray_code"})
 
     projector = _parse_projector(where, meta["projector"])
@@ -288,13 +377,15 @@ def read_scan(directory: str | os.PathLike) -> Scan:
     layout = _parse_layout(where, meta, sequences)
     _check_gray_range(where, meta["gray_code"]["bits"], sequences, projector)
     exposures_meta = _parse_exposures(where, meta.get("exposures", []))
-    _check_unique_files(where, layout, exposures_meta)
+    prefixes = [""] + [p for _, p in exposures_meta]
+    shared = _check_shared_files(where, root, layout, sequences, prefixes)
 
-    images = _ImageLoader(root)
-    main = images.capture(layout, prefix="")
-    exposures = [Exposure(time=t, prefix=p, **images.capture(layout, prefix=p)) for t, p in exposures_meta]
-    calibration = _read_scan_calibration(where, root, meta, projector, images.size)
-    truth = _read_truth(where, root, meta.get("truth"), images.size)
+    images = _ImageLoader(root, root_real, shared)
+    images.check(_image_files(layout, prefixes), lambda: _declared_camera_size(where, root, root_real, meta))
+    main = images.capture(layout, sequences, prefix="")
+    exposures = [Exposure(time=t, prefix=p, **images.capture(layout, sequences, prefix=p)) for t, p in exposures_meta]
+    calibration = _read_scan_calibration(where, root, root_real, meta, projector, images.size)
+    truth = _read_truth(where, root, root_real, meta.get("truth"), images.size)
     return Scan(
         **main,
         projector=projector,
@@ -312,7 +403,7 @@ def _parse_projector(where: _Where, value: Any) -> Projector:
     where.mapping(value, "projector", {"width", "height", "axis"}, {"width", "height", "axis"})
     axis = value["axis"]
     if axis not in ("x", "y"):
-        raise where.error("projector.axis", f"expected 'x' or 'y', got {axis!r}")
+        raise where.error("projector.axis", f"expected 'x' or 'y', got {_short(axis)}")
     return Projector(
         width=where.integer(value["width"], "projector.width", 1),
         height=where.integer(value["height"], "projector.height", 1),
@@ -346,7 +437,11 @@ def _parse_layout(where: _Where, meta: dict, sequences: dict[str, PhaseShiftSpec
     gray = where.mapping(meta["gray_code"], "gray_code", {"bits", "files", "inverse_files", "complementary"},
                          {"bits", "files"})
     bits = where.integer(gray["bits"], "gray_code.bits", 1)
-    layout: dict[str, Any] = {f"phase_shift.{n}.files": s.files for n, s in sequences.items()}
+    try:  # the pattern code's own range (width 1, period 1 always has the capacity)
+        check_gray_capacity(1, 1.0, bits)
+    except ValueError as err:
+        raise where.error("gray_code.bits", str(err).removeprefix("bits: ")) from None
+    layout: dict[str, Any] = {_sequence_key(n): s.files for n, s in sequences.items()}
     layout["gray_code.files"] = where.filenames(gray["files"], "gray_code.files")
     if len(layout["gray_code.files"]) != bits:
         raise where.error("gray_code.files", f"lists {len(layout['gray_code.files'])} file(s) but bits is {bits}")
@@ -355,13 +450,16 @@ def _parse_layout(where: _Where, meta: dict, sequences: dict[str, PhaseShiftSpec
         if len(layout["gray_code.inverse_files"]) != bits:
             raise where.error("gray_code.inverse_files",
                               f"lists {len(layout['gray_code.inverse_files'])} file(s) but bits is {bits}")
-    for key, yaml_key in (("gray_code.complementary", "complementary"),):
-        if yaml_key in gray:
-            layout[key] = where.filename(gray[yaml_key], key)
+    if "complementary" in gray:
+        layout["gray_code.complementary"] = where.filename(gray["complementary"], "gray_code.complementary")
     for key in ("white", "black"):
         if key in meta:
             layout[key] = where.filename(meta[key], key)
     return layout
+
+
+def _sequence_key(name: str) -> str:
+    return f"phase_shift.{name}.files"
 
 
 def _check_gray_range(where: _Where, bits: int, sequences: dict[str, PhaseShiftSpec], projector: Projector) -> None:
@@ -385,7 +483,7 @@ def _parse_exposures(where: _Where, value: Any) -> list[tuple[float, str]]:
         time = where.number(entry["time"], f"{key}.time", positive=True)
         prefix = entry["prefix"]
         if not isinstance(prefix, str) or not prefix:
-            raise where.error(f"{key}.prefix", f"expected a non-empty string, got {prefix!r}")
+            raise where.error(f"{key}.prefix", f"expected a non-empty string, got {_short(prefix)}")
         where.filename(prefix + "x", f"{key}.prefix")
         if time == 1.0:
             raise where.error(f"{key}.time", "time 1.0 is the main capture's; exposures are other times")
@@ -396,52 +494,150 @@ def _parse_exposures(where: _Where, value: Any) -> list[tuple[float, str]]:
     return parsed
 
 
-def _check_unique_files(where: _Where, layout: dict[str, Any], exposures: list[tuple[float, str]]) -> None:
-    # One file listed twice (e.g. white and black) is always a scan.yaml mistake.
-    seen: dict[str, str] = {}
-    for prefix in [""] + [p for _, p in exposures]:
+@dataclass(frozen=True)
+class _Listing:
+    """One scan.yaml entry naming a file, and the pattern its image shows (phase-shift frames only)."""
+
+    label: str
+    name: str
+    prefix: str
+    sequence: str | None = None
+    period: float = 0.0
+    offset: float = 0.0
+    step: int = 0
+    steps: int = 1
+
+    def differences(self, other: "_Listing") -> list[str]:
+        """Why the two entries cannot share one file; empty when they show the same image."""
+        if self.prefix != other.prefix:
+            return [f"they belong to different exposures (prefix {other.prefix!r} and {self.prefix!r})"]
+        kinds = [e.label for e in (other, self) if e.sequence is None]
+        if kinds:
+            return [f"{kinds[0]} is not a phase-shift frame" if len(kinds) == 1
+                    else f"{' and '.join(kinds)} are not phase-shift frames"]
+        why = []
+        if self.period != other.period:
+            why.append(f"the period differs ({other.period:g} and {self.period:g})")
+        if self.offset != other.offset:
+            why.append(f"the offset differs ({other.offset:g} and {self.offset:g})")
+        if Fraction(self.step, self.steps) != Fraction(other.step, other.steps):
+            why.append(f"the shift differs (2*pi*{other.step}/{other.steps} and 2*pi*{self.step}/{self.steps})")
+        return why
+
+
+def _listings(layout: dict[str, Any], sequences: dict[str, PhaseShiftSpec], prefix: str) -> Iterator[_Listing]:
+    by_key = {_sequence_key(n): n for n in sequences}
+    for key, names in layout.items():
+        for i, name in enumerate(names if isinstance(names, list) else [names]):
+            label = f"{key}[{i}]" if isinstance(names, list) else key
+            if prefix:
+                label = f"{label} with prefix {prefix!r}"
+            sequence = by_key.get(key)
+            if sequence is None:
+                yield _Listing(label=label, name=prefix + name, prefix=prefix)
+            else:
+                spec = sequences[sequence]
+                yield _Listing(label=label, name=prefix + name, prefix=prefix, sequence=sequence,
+                               period=spec.period, offset=spec.offset, step=i, steps=len(names))
+
+
+def _check_shared_files(where: _Where, root: Path, layout: dict[str, Any], sequences: dict[str, PhaseShiftSpec],
+                        prefixes: list[str]) -> set[str]:
+    """Refuse a file listed twice unless both entries show the same pattern -> the shared files' real paths.
+
+    A long capture's sub-sequences reuse its frames (frames 0, 4, 8 of a 12-step sequence are
+    a 3-step one): phase-shift frames of one exposure may share a file when period, offset and
+    shift ``2*pi*i/N`` agree. Any other repeat (white = black, a Gray image as a fringe) is a
+    scan.yaml mistake. Paths compare after resolving symlinks, so a link is no way around it.
+    """
+    seen: dict[str, _Listing] = {}
+    shared: set[str] = set()
+    for prefix in prefixes:
+        for entry in _listings(layout, sequences, prefix):
+            real = os.path.normcase(os.path.realpath(root / entry.name))
+            first = seen.setdefault(real, entry)
+            if first is entry:
+                continue
+            why = entry.differences(first)
+            if why:
+                if os.path.normpath(first.name) == os.path.normpath(entry.name):
+                    head = f"file {entry.name!r} is also listed as {first.label}"
+                else:
+                    head = f"file {entry.name!r} is the same file as {first.name!r} (symlinks resolved), listed as {first.label}"
+                raise where.error(entry.label, f"{head}; entries may share a file only when they are frames of the "
+                                  f"same phase-shift pattern (same period, offset and shift), but {', '.join(why)}")
+            shared.add(real)
+    return shared
+
+
+def _image_files(layout: dict[str, Any], prefixes: list[str]) -> list[tuple[str, str]]:
+    """``(file name with prefix, key)`` of every image of every exposure, in scan.yaml order."""
+    files = []
+    for prefix in prefixes:
         for key, names in layout.items():
-            for i, name in enumerate(names if isinstance(names, list) else [names]):
-                path = os.path.normpath(prefix + name)
-                label = f"{key}[{i}]" if isinstance(names, list) else key
-                if prefix:
-                    label = f"{label} with prefix {prefix!r}"
-                if path in seen:
-                    raise where.error(label, f"file {prefix + name!r} is also listed as {seen[path]}")
-                seen[path] = label
+            if isinstance(names, list):
+                files += [(prefix + n, f"{key}[{i}]") for i, n in enumerate(names)]
+            else:
+                files.append((prefix + names, key))
+    return files
 
 
 class _ImageLoader:
-    """Reads the images of a scan, checking that size and bit depth agree across all files."""
+    """Reads the images of a scan once each, after checking that size and bit depth agree across all files."""
 
-    def __init__(self, root: Path):
+    def __init__(self, root: Path, root_real: str, shared: set[str]):
         self.root = root
+        self.root_real = root_real
+        self.shared = shared
         self.size: tuple[int, int] | None = None
         self.bit_depth: int | None = None
-        self._first = ""
+        self._cache: dict[str, np.ndarray] = {}
+
+    def check(self, files: list[tuple[str, str]], declared_size: Callable[[], tuple[int, int] | None]) -> None:
+        """Read every header first, so a disagreement names the odd file, not whichever came second."""
+        headers = []
+        for name, key in files:
+            path = self.root / name
+            _check_inside(self.root_real, path, key)
+            headers.append((name, key, *_image_header(path, key)))
+        sizes = Counter(h[2] for h in headers)
+        declared = declared_size() if len(sizes) > 1 else None
+        self.size = declared if declared in sizes else sizes.most_common(1)[0][0]
+        for name, key, size, _ in headers:
+            if size != self.size:
+                if declared in sizes:
+                    reference = f"{_wh(declared)}, the camera.size in the scan's calibration"
+                else:
+                    reference = f"the majority's {_wh(self.size)} ({_majority(headers, 2, self.size)})"
+                raise ScanFormatError(f"{self.root / name}: {key}: image size {_wh(size)} differs from {reference}")
+        depths = Counter(h[3] for h in headers)
+        self.bit_depth = depths.most_common(1)[0][0]
+        for name, key, _, depth in headers:
+            if depth != self.bit_depth:
+                raise ScanFormatError(f"{self.root / name}: {key}: {depth}-bit image, but the scan's majority "
+                                      f"({_majority(headers, 3, self.bit_depth)}) is {self.bit_depth}-bit")
 
     def load(self, name: str, key: str) -> torch.Tensor:
         path = self.root / name
-        image, depth = read_image(path, key)
-        if self.size is None:
-            self.size, self.bit_depth, self._first = image.shape, depth, name
-        elif image.shape != self.size:
-            raise ScanFormatError(
-                f"{path}: {key}: image size {image.shape[1]}x{image.shape[0]} differs from "
-                f"{self.size[1]}x{self.size[0]} of {self._first}"
-            )
-        elif depth != self.bit_depth:
-            raise ScanFormatError(f"{path}: {key}: {depth}-bit image, but {self._first} is {self.bit_depth}-bit")
+        real = os.path.normcase(os.path.realpath(path))
+        image = self._cache.get(real)
+        if image is None:
+            image, depth = read_image(path, key)
+            if image.shape != self.size or depth != self.bit_depth:  # the file changed after its header was read
+                raise ScanFormatError(f"{path}: {key}: {depth}-bit {_wh(image.shape)} image, but its header said "
+                                      f"{self.bit_depth}-bit {_wh(self.size)}")
+            if real in self.shared:
+                self._cache[real] = image
         return torch.from_numpy(image)
 
     def stack(self, names: list[str], key: str, prefix: str) -> torch.Tensor:
         return torch.stack([self.load(prefix + n, f"{key}[{i}]") for i, n in enumerate(names)])
 
-    def capture(self, layout: dict[str, Any], prefix: str) -> dict[str, Any]:
+    def capture(self, layout: dict[str, Any], sequences: dict[str, PhaseShiftSpec], prefix: str) -> dict[str, Any]:
         images: dict[str, Any] = {"phase_shift": {}}
-        for key, names in layout.items():
-            if key.startswith("phase_shift."):
-                images["phase_shift"][key.split(".")[1]] = self.stack(names, key, prefix)
+        for name in sequences:
+            key = _sequence_key(name)
+            images["phase_shift"][name] = self.stack(layout[key], key, prefix)
         images["gray"] = self.stack(layout["gray_code.files"], "gray_code.files", prefix)
         if "gray_code.inverse_files" in layout:
             images["gray_inverse"] = self.stack(layout["gray_code.inverse_files"], "gray_code.inverse_files", prefix)
@@ -451,17 +647,46 @@ class _ImageLoader:
         return images
 
 
-def _read_scan_calibration(where: _Where, root: Path, meta: dict, projector: Projector,
+def _wh(size: tuple[int, ...]) -> str:
+    return f"{size[1]}x{size[0]}"
+
+
+def _majority(headers: list[tuple], index: int, value: Any) -> str:
+    """``"N images, e.g. <first name>"`` for the files whose header field ``index`` is ``value``."""
+    names = [h[0] for h in headers if h[index] == value]
+    return f"{len(names)} image(s), e.g. {names[0]}"
+
+
+def _calibration_path(where: _Where, root: Path, root_real: str, meta: dict) -> Path:
+    path = root / where.filename(meta["calibration"], "calibration")
+    _check_inside(root_real, path, "calibration")
+    return path
+
+
+def _load_calibration(path: Path) -> Any:
+    try:
+        return read_calibration(path)
+    except CalibrationError as err:
+        raise ScanFormatError(str(err)) from None
+
+
+def _declared_camera_size(where: _Where, root: Path, root_real: str, meta: dict) -> tuple[int, int] | None:
+    """``(H, W)`` the scan's calibration gives the camera, or None (no calibration, or an invalid one)."""
+    if "calibration" not in meta:
+        return None
+    try:
+        width, height = _load_calibration(_calibration_path(where, root, root_real, meta)).camera.size
+    except ScanFormatError:
+        return None
+    return int(height), int(width)
+
+
+def _read_scan_calibration(where: _Where, root: Path, root_real: str, meta: dict, projector: Projector,
                            image_size: tuple[int, int]) -> Any:
     if "calibration" not in meta:
         return None
-    path = root / where.filename(meta["calibration"], "calibration")
-    if not path.is_file():
-        raise ScanFormatError(f"{path}: calibration: file not found")
-    try:
-        rig = read_calibration(path)
-    except CalibrationError as err:
-        raise ScanFormatError(str(err)) from None
+    path = _calibration_path(where, root, root_real, meta)
+    rig = _load_calibration(path)
     height, width = image_size
     cam_size = tuple(int(v) for v in rig.camera.size)
     proj_size = tuple(int(v) for v in rig.projector.size)
@@ -475,7 +700,8 @@ def _read_scan_calibration(where: _Where, root: Path, meta: dict, projector: Pro
     return rig
 
 
-def _read_truth(where: _Where, root: Path, value: Any, image_size: tuple[int, int]) -> dict[str, np.ndarray]:
+def _read_truth(where: _Where, root: Path, root_real: str, value: Any,
+                image_size: tuple[int, int]) -> dict[str, np.ndarray]:
     if value is None:
         return {}
     where.mapping(value, "truth", {"phase", "depth", "mask"})
@@ -483,9 +709,11 @@ def _read_truth(where: _Where, root: Path, value: Any, image_size: tuple[int, in
     for key in ("phase", "depth"):
         if key in value:
             path = root / where.filename(value[key], f"truth.{key}")
+            _check_inside(root_real, path, f"truth.{key}")
             truth[key] = _read_truth_array(path, f"truth.{key}", image_size)
     if "mask" in value:
         path = root / where.filename(value["mask"], "truth.mask")
+        _check_inside(root_real, path, "truth.mask")
         mask, _ = read_image(path, "truth.mask")
         if mask.shape != image_size:
             raise ScanFormatError(f"{path}: truth.mask: shape {mask.shape} differs from the images' {image_size}")
@@ -494,12 +722,14 @@ def _read_truth(where: _Where, root: Path, value: Any, image_size: tuple[int, in
 
 
 def _read_truth_array(path: Path, key: str, image_size: tuple[int, int]) -> np.ndarray:
-    if not path.is_file():
-        raise ScanFormatError(f"{path}: {key}: file not found")
+    _check_file(path, key)
     try:
         array = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, EOFError) as err:
-        raise ScanFormatError(f"{path}: {key}: cannot read .npy ({err})") from None
+    except Exception as err:  # noqa: BLE001 - a corrupt .npy header makes numpy raise many types
+        raise ScanFormatError(f"{path}: {key}: cannot read .npy ({_one_line(err)})") from None
+    if not isinstance(array, np.ndarray):  # an .npz archive loads as a lazy NpzFile
+        array.close()
+        raise ScanFormatError(f"{path}: {key}: expected a .npy array, got an .npz archive")
     if array.shape != image_size or array.dtype.kind != "f":
         raise ScanFormatError(f"{path}: {key}: expected a float array of shape {image_size}, "
                               f"got {array.dtype} {array.shape}")
@@ -573,16 +803,28 @@ def write_scan(directory: str | os.PathLike, scan: Scan, image_format: str = "pn
     ``gc_comp.png``, ``white.png``, ``black.png``, ``truth_*.npy``), except phase-shift
     files given in ``scan.sequences[name].files``. The result is re-read with
     :func:`read_scan` before it is moved into place, so an invalid scan is never written.
+    Phase-shift sequences may list the same file for frames of the same pattern (see
+    :func:`read_scan`); it is written once, and refused if the frames' images differ.
     """
     suffix = "." + image_format.lower().lstrip(".")
     if suffix not in IMAGE_SUFFIXES:
         raise ValueError(f"image_format must be one of {IMAGE_SUFFIXES}, got {image_format!r}")
     meta, files = _scan_layout(scan, suffix)
     with atomic_directory(directory, overwrite=overwrite) as tmp:
+        listed = Counter(n for names in files["phase_shift"].values() for n in names)
+        written: dict[str, np.ndarray] = {}  # codes of the files listed more than once
         for capture, prefix in [(scan, "")] + [(e, e.prefix) for e in scan.exposures]:
             for name, image in _capture_images(capture, files):
-                (tmp / (prefix + name)).parent.mkdir(parents=True, exist_ok=True)
-                write_image(tmp / (prefix + name), image, scan.bit_depth)
+                path = tmp / (prefix + name)
+                codes = _image_codes(path, image, scan.bit_depth)
+                if prefix + name in written:
+                    if not np.array_equal(written[prefix + name], codes):
+                        raise ValueError(f"{prefix + name}: listed for two phase-shift frames whose images differ")
+                    continue
+                if listed[name] > 1:
+                    written[prefix + name] = codes
+                path.parent.mkdir(parents=True, exist_ok=True)
+                Image.fromarray(codes).save(path)
         if scan.calibration is not None:
             write_calibration(tmp / meta["calibration"], scan.calibration)
         _write_truth(tmp, scan.truth, meta.get("truth", {}))
