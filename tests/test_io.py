@@ -288,7 +288,7 @@ BAD_SCANS = {
     ),
     "integer beyond float range": (
         lambda d: edit_yaml(d, lambda m: m["phase_shift"]["ps4"].update(period=10**400)),
-        r"scan\.yaml: phase_shift\.ps4\.period: must be finite, got 1000+\.\.\.$",
+        r"scan\.yaml: phase_shift\.ps4\.period: must be finite, got 10+\.\.\.0+$",
     ),
     "npz archive as truth": (_npz_truth, r"truth_phase\.npy: truth\.phase: expected a \.npy array, got an \.npz archive"),
     "exposure files missing": (

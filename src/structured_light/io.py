@@ -31,6 +31,7 @@ from __future__ import annotations
 import errno
 import math
 import os
+import reprlib
 import shutil
 import tempfile
 from collections import Counter
@@ -69,6 +70,9 @@ __all__ = [
 FORMAT_VERSION = 1
 SCAN_FILE = "scan.yaml"
 IMAGE_SUFFIXES = (".png", ".tif", ".tiff", ".bmp")
+_SHORT_REPR = reprlib.Repr()
+_SHORT_REPR.maxlevel, _SHORT_REPR.maxdict, _SHORT_REPR.maxlist, _SHORT_REPR.maxstring = 3, 4, 4, 80
+_SHORT_REPR.maxlong, _SHORT_REPR.maxother = 40, 80
 _MODES_BY_DEPTH = {"L": 8, "I;16": 16, "I;16L": 16, "I;16B": 16, "I;16N": 16}
 
 
@@ -239,10 +243,9 @@ def _check_inside(root_real: str, path: Path, key: str) -> None:
                               "(files must be inside it, through symlinks too)")
 
 
-def _short(value: Any, limit: int = 80) -> str:
-    """``repr(value)``, cut to ``limit`` characters (a YAML value can be a 400-digit integer)."""
-    text = repr(value)
-    return text if len(text) <= limit else text[: limit - 3] + "..."
+def _short(value: Any) -> str:
+    """``repr(value)`` cut short: a YAML value can be a 400-digit integer or a deeply aliased list."""
+    return _SHORT_REPR.repr(value)
 
 
 def _one_line(err: BaseException) -> str:
@@ -324,14 +327,14 @@ class _Where:
         if not isinstance(value, str) or not value:
             raise self.error(key, f"expected a file name, got {_short(value)}")
         if "\0" in value:
-            raise self.error(key, f"file name {value!r} contains a NUL character")
+            raise self.error(key, f"file name {_short(value)} contains a NUL character")
         try:
             os.fsencode(value)
         except UnicodeEncodeError:
-            raise self.error(key, f"file name {value!r} cannot be encoded for this file system") from None
+            raise self.error(key, f"file name {_short(value)} cannot be encoded for this file system") from None
         normal = os.path.normpath(value)
         if os.path.isabs(value) or normal == ".." or normal.startswith(".." + os.sep):
-            raise self.error(key, f"file {value!r} must be inside the scan folder")
+            raise self.error(key, f"file {_short(value)} must be inside the scan folder")
         return value
 
     def filenames(self, value: Any, key: str) -> list[str]:
