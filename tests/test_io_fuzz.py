@@ -32,6 +32,7 @@ from hypothesis import strategies as st
 from hypothesis.configuration import set_hypothesis_home_dir
 from PIL import Image
 
+from src.structured_light.decode import decode_sequence
 from src.structured_light.example import example_rig
 from src.structured_light.io import (
     Exposure,
@@ -119,9 +120,11 @@ def _plausible(value: Any) -> st.SearchStrategy:
     if isinstance(value, bool) or value is None:
         return VALUES
     if isinstance(value, int):
-        return st.one_of(st.integers(value - 3, 2 * value + 3), st.sampled_from([0, 1, 2, 3, 4, 12, 30, 31, 40]))
+        return st.one_of(st.integers(value - 3, 2 * value + 3),
+                         st.sampled_from([0, 1, 2, 3, 4, 12, 30, 31, 40, 2**64, 10**400, -(10**400)]))
     if isinstance(value, float):
-        return st.one_of(st.floats(-2 * abs(value) - 1, 2 * abs(value) + 1), st.sampled_from([value, -value, 0.0]),
+        return st.one_of(st.floats(-2 * abs(value) - 1, 2 * abs(value) + 1),
+                         st.sampled_from([value, -value, 0.0, 10**400, 2**64]),
                          st.floats(allow_nan=True, allow_infinity=True))
     if isinstance(value, str):
         return st.one_of(st.sampled_from(NAMES), st.text(max_size=12), st.just(value.upper()), st.just(value + "/"))
@@ -273,6 +276,13 @@ def _check_read(folder: Path) -> None:
             assert frames.shape[0] == len(scan.sequences[name].files)
             assert bool(((frames >= 0) & (frames <= 1)).all())
         assert scan.gray.shape == (len(scan.meta["gray_code"]["files"]), h, w)
+        assert set(scan.phase_shift) == set(scan.sequences)
+        for name, frames in scan.phase_shift.items():  # what the reader accepts, the decoder takes
+            spec = scan.sequences[name]
+            batch = lambda t: None if t is None else t[None]  # noqa: E731
+            decode_sequence(frames[None], scan.gray[None], period=spec.period, offset=spec.offset,
+                            inverse=batch(scan.gray_inverse), complementary=batch(scan.complementary),
+                            white=batch(scan.white), black=batch(scan.black), coded_width=scan.projector.coded_width)
     assert _snapshot(folder.parent) == before, "the reader changed the scan folder"
 
 
