@@ -347,7 +347,14 @@ class _Where:
 
 
 def read_scan(directory: str | os.PathLike) -> Scan:
-    """Read and validate a scan folder (docs/scan_format.md, format 1) -> :class:`Scan`."""
+    """Read and validate a scan folder (docs/scan_format.md, format 1) -> :class:`Scan`.
+
+    Every file must lie inside the folder once symlinks are resolved. A file may be listed
+    twice only for phase-shift frames of one exposure that show the same pattern (period,
+    offset and shift ``2*pi*i/N`` agree); it is read once. All image headers are checked
+    before any pixels are decoded, so a size or bit-depth mismatch names the odd file.
+    Raises :class:`ScanFormatError` (one line, naming the file and the key) for anything else.
+    """
     root = Path(directory)
     yaml_path = root / SCAN_FILE
     if not root.is_dir():
