@@ -39,6 +39,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from src.structured_light import (  # noqa: E402
+    DecodeOptions,
     PinholeModel,
     Rig,
     camera_rays,
@@ -256,10 +257,10 @@ def main() -> None:
     psf, grayf, compf = ps.float() / 255, gray.float() / 255, comp.float() / 255
     t = timed(lambda: decode_sequence(psf, grayf, period=PERIOD, complementary=compf), args.repeat)
     rows.append((f"(a) project, float32 in [0,1], {args.threads} thread(s)", "1624x1240", *t))
-    t = timed(lambda: decode_sequence(ps, gray, period=PERIOD, complementary=comp, saturation_aware=True), max(3, args.repeat // 3))
+    t = timed(lambda: decode_sequence(ps, gray, period=PERIOD, complementary=comp, options=DecodeOptions(saturated="fit")), max(3, args.repeat // 3))
     rows.append((f"(a) project, saturation-aware LS, {args.threads} thread(s)", "1624x1240", *t))
-    repair = dict(min_gray_contrast=2.0, order_repair=True)
-    t = timed(lambda: decode_sequence(ps, gray, period=PERIOD, complementary=comp, **repair), max(3, args.repeat // 3))
+    repair = DecodeOptions(min_gray_contrast=2.0, order_repair=True)
+    t = timed(lambda: decode_sequence(ps, gray, period=PERIOD, complementary=comp, options=repair), max(3, args.repeat // 3))
     rows.append((f"(a) project + Gray reliability + order repair, {args.threads} thread(s)", "1624x1240", *t))
     # Order repair's own worst shape: two large unreliable regions far apart (highlights at
     # opposite corners), every pixel of them repaired ring by ring.

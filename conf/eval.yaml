@@ -8,6 +8,7 @@ defaults:
   - logger: mlflow
   - paths: default
   - hydra: default
+  - decode@evaluate.decode: paper   # conf/decode/: one decode for every method (evaluate.decode=strict: drop clipped pixels)
 
 task_name: eval
 experiment_name: eval
@@ -23,8 +24,3 @@ evaluate:
   overlap: 32
   self_ensemble: true          # as the main job's test: the mean over the 4 mirror images (false: one pass)
   order_ensemble: true         # ... and over the 2N orderings of the N-step stack (false: the mirrors only)
-  validity: modulation         # modulation (paper eq. 16-17: B >= 1.5 makes a point) | modulation_unsaturated (also drop clipped pixels)
-  decode:                      # one decode for every method, network and classic alike
-    min_modulation: 1.5
-    min_gray_contrast: 2.0     # grey levels: a Gray bit whose pattern and inverse differ less is unreliable
-    order_repair: true         # unreliable pixels take their fringe order from reliable neighbours

@@ -1,16 +1,13 @@
 # python -m src.reconstruct scan=DIR out=DIR [sequence=ps4] [key=value ...]
-# Decodes one scan folder (../shared/SCAN_FORMAT.md) into phase, validity,
+# Decodes one scan folder (docs/scan_format.md) into phase, validity,
 # depth and a point cloud. Documentation: docs/reconstruct.md.
 
 scan: ???                # scan folder (with scan.yaml)
 out: ???                 # output folder: created; a non-empty one is refused unless overwrite=true
 sequence: null           # phase-shift sequence to decode; null: the model's sequence with ckpt, else ps4 if present, else the first listed
-min_modulation: 1.5      # validity threshold on the modulation B, in 8-bit grey levels (paper: B = 1.5)
-saturation_aware: false  # phase from the unsaturated frames only (least squares, needs >= 3 of them)
-min_gray_contrast: null  # grey levels; > 0: Gray bits whose pattern and inverse differ less are unreliable (clipped highlights, dark);
-                         # null: the checkpoint's training decode with ckpt, else 0 (off)
-order_repair: null       # with min_gray_contrast: unreliable pixels take their fringe order from reliable neighbours (else dropped); null as above
-saturation_level: null   # fraction of full scale counted as saturated; null: (full - 1) / full, i.e. 254/255 for 8 bit
+                         # decode rules: the conf/decode/ group (decode=strict, decode.min_modulation=3, ...)
+ckpt_gray_rule: true     # with ckpt: decode.min_gray_contrast / order_repair as the checkpoint was trained with
+                         # (main job: 2 grey levels, repair); false: as decode says
 fuse_exposures: null     # per-pixel multi-exposure fusion (ME baseline); null: on when the scan has exposures and no ckpt
 reference_min_modulation: 10.0  # scans without truth: ps12 pixels with B >= this (grey levels) are the coverage reference
 depth: auto              # auto: depth.npy + points.ply when the scan has a calibration; true: require one (an error
@@ -28,6 +25,7 @@ progress: auto           # rich progress on stderr: auto (when stderr is a termi
 
 defaults:
   - _self_
+  - decode: saturation_aware   # clipped frames left out of each pixel's fit; decode=strict drops such pixels
   - override hydra/hydra_logging: none
   - override hydra/job_logging: none
 

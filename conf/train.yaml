@@ -11,6 +11,7 @@ defaults:
   - callbacks: default
   - paths: default
   - hydra: default
+  - decode@evaluate.decode: paper   # conf/decode/: the test's decode rules (evaluate.decode.min_modulation=... to change one)
   - _self_                     # after the groups: the settings below win over theirs
   - hparams_search: null       # after _self_: a search sets optimized_metric and evaluate
   # experiment/ is deliberately not listed: select one with +experiment=NAME
@@ -45,8 +46,3 @@ evaluate:
                                # 4x the inference, seconds here): +1.1 points, -6 % AAE on the validation split
   order_ensemble: true         # ... and over the 6 orderings of the 3-step stack that are 3-step stacks again (shifted or
                                # negated phase; FringeRestorer.order_ensemble): 24 passes, ~30 s here
-  validity: modulation         # modulation (paper eq. 16-17: B >= 1.5 makes a point) | modulation_unsaturated (also drop clipped pixels)
-  decode:                      # one decode for every method, network and classic alike
-    min_modulation: 1.5        # paper's B = 1.5 (8-bit grey levels)
-    min_gray_contrast: 2.0     # grey levels: a Gray bit whose pattern and inverse differ less is unreliable
-    order_repair: true         # unreliable pixels take their fringe order from reliable neighbours

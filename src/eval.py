@@ -84,10 +84,9 @@ def evaluate_pipeline(cfg: DictConfig, datamodule, ckpt: str | None, loggers: li
     started = time.perf_counter()
     records, kept = evaluate_scenes(scenes, methods, period=float(source.period), rig=getattr(source, "rig", None),
                                     restore=(lambda f: restorer.restore(f)[0]) if restorer is not None else None,
-                                    decode=OmegaConf.to_container(cfg.get("decode") or {}, resolve=True),
+                                    decode=OmegaConf.to_container(cfg.decode, resolve=True) if cfg.get("decode") else None,
                                     keep=int(cfg.get("figure_scenes", 2)),
-                                    families=list(getattr(source, "families", []) or []),
-                                    validity=str(cfg.get("validity", "modulation")))
+                                    families=list(getattr(source, "families", []) or []))
     seconds = time.perf_counter() - started
     summary = summarize(records)
     by_family = summarize(records, by="family")

@@ -1,7 +1,7 @@
 """Decode one scan folder into phase, validity, depth and a point cloud.
 
-    python -m src.reconstruct scan=DIR out=DIR [sequence=ps4] [min_modulation=1.5]
-        [saturation_aware=true] [fuse_exposures=false] [ckpt=PATH] [overwrite=true]
+    python -m src.reconstruct scan=DIR out=DIR [sequence=ps4] [decode=strict] [decode.min_modulation=1.5]
+        [fuse_exposures=false] [ckpt=PATH] [overwrite=true]
 
 Reads the scan strictly (``src.structured_light.io.read_scan``), optionally fuses
 its exposures per pixel (ME baseline) or restores its fringes with a checkpoint,
@@ -14,7 +14,6 @@ written. Options, outputs and ``summary.json``: docs/reconstruct.md.
 from __future__ import annotations
 
 import json
-import math
 import sys
 import time
 from contextlib import contextmanager
@@ -28,7 +27,9 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from PIL import Image
 
+from src.models.functional import accurate_coverage, coverage, phase_aae
 from src.structured_light.decode import (
+    DecodeOptions,
     DecodeResult,
     decode_sequence,
     saturation_mask,
@@ -44,10 +45,9 @@ from src.structured_light.io import (
     write_image,
     write_ply,
 )
+from src.utils.config import ConfigError, load_group_config
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "conf"
-ACCURATE_TOL = 0.1  # rad: SCAN_FORMAT "Coverage": accurate points lie within 0.1 rad of the reference
-EIGHT_BIT = 255.0  # thresholds are in 8-bit grey levels whatever the file depth (SCAN_FORMAT)
 STAGES = ("read", "decode", "triangulate", "write")
 
 
@@ -75,10 +75,21 @@ class Reconstruction:
 
 
 def load_config(**overrides: Any) -> DictConfig:
-    """conf/reconstruct.yaml (without the hydra block) merged with ``overrides``, as ``run`` expects."""
+    """conf/reconstruct.yaml (without the hydra block) merged with ``overrides``, as ``run`` expects.
+
+    ``decode`` composes like Hydra's group: a name (``decode="strict"``) picks a ``conf/decode/``
+    option, a mapping overrides fields of the default one.
+    """
     cfg = OmegaConf.load(CONFIG_DIR / "reconstruct.yaml")
-    for key in ("hydra", "defaults"):
-        cfg.pop(key, None)
+    cfg.pop("hydra", None)
+    groups = {k: v for entry in cfg.pop("defaults", []) if not isinstance(entry, str) for k, v in entry.items()}
+    decode = overrides.pop("decode", None)
+    try:
+        cfg.decode = load_group_config(CONFIG_DIR, "decode", decode if isinstance(decode, str) else groups["decode"])
+    except ConfigError as err:
+        raise ReconstructError(str(err)) from None
+    if decode is not None and not isinstance(decode, str):
+        overrides["decode"] = decode
     return OmegaConf.merge(cfg, OmegaConf.create(overrides))
 
 
@@ -93,20 +104,13 @@ def _check_options(cfg: DictConfig) -> None:
     unknown = sorted(set(cfg) - known)
     if unknown:
         raise ReconstructError(f"unknown option(s) {unknown}; known: {sorted(known)}")
-    mod = cfg.min_modulation
-    if isinstance(mod, bool) or not isinstance(mod, (int, float)) or not math.isfinite(mod) or mod < 0:
-        raise ReconstructError(f"min_modulation: expected a grey level >= 0, got {mod!r}")
+    try:
+        DecodeOptions.from_config(cfg.decode, "decode")
+    except (TypeError, ValueError) as err:
+        raise ReconstructError(str(err)) from None
     if cfg.get("depth", "auto") not in ("auto", True, False):
         raise ReconstructError(f"depth: expected auto, true or false, got {cfg.depth!r}")
-    level = cfg.saturation_level
-    if level is not None and (isinstance(level, bool) or not isinstance(level, (int, float)) or not 0 < level <= 1):
-        raise ReconstructError(f"saturation_level: expected a fraction of full scale in (0, 1], got {level!r}")
-    contrast = cfg.min_gray_contrast
-    if contrast is not None and (isinstance(contrast, bool) or not isinstance(contrast, (int, float)) or not math.isfinite(contrast) or contrast < 0):
-        raise ReconstructError(f"min_gray_contrast: expected a grey level >= 0 (0 = off) or null, got {contrast!r}")
-    if cfg.order_repair not in (None, True, False):
-        raise ReconstructError(f"order_repair: expected true, false or null, got {cfg.order_repair!r}")
-    for key in ("saturation_aware", "overwrite"):
+    for key in ("ckpt_gray_rule", "overwrite"):
         if not isinstance(cfg[key], bool):
             raise ReconstructError(f"{key}: expected true or false, got {cfg[key]!r}")
     if cfg.fuse_exposures not in (None, True, False):
@@ -194,9 +198,8 @@ def _threshold_mode(capture: Capture) -> str:
     return "background"
 
 
-def decode_capture(capture: Capture, scan: Scan, sequence: str, frames: torch.Tensor, *,
-                   min_modulation: float, saturation_aware: bool, level: float,
-                   min_gray_contrast: float = 0.0, order_repair: bool = False) -> DecodeResult:
+def decode_capture(capture: Capture, scan: Scan, sequence: str, frames: torch.Tensor,
+                   options: DecodeOptions) -> DecodeResult:
     """Decode ``frames (N, H, W)`` of ``sequence`` with the capture's Gray code -> ``(1, H, W)`` maps."""
     spec = scan.sequences[sequence]
     first = next(iter(scan.phase_shift))
@@ -204,22 +207,21 @@ def decode_capture(capture: Capture, scan: Scan, sequence: str, frames: torch.Te
     return decode_sequence(
         batch(frames), batch(capture.gray), period=spec.period, offset=spec.offset,
         inverse=batch(capture.gray_inverse), complementary=batch(capture.complementary),
-        white=batch(capture.white), black=batch(capture.black), threshold=_threshold_mode(capture),
-        min_modulation=min_modulation, full_scale=EIGHT_BIT, saturation_aware=saturation_aware,
-        saturation_level=level, coded_width=scan.projector.coded_width,
+        white=batch(capture.white), black=batch(capture.black), coded_width=scan.projector.coded_width,
         # SCAN_FORMAT thresholds Gray bits against the *first* sequence's background
         background_frames=None if sequence == first else batch(capture.phase_shift[first]),
-        min_gray_contrast=min_gray_contrast, order_repair=order_repair,
+        options=options,
     )
 
 
-def _gray_rule(cfg: DictConfig, restorer) -> dict:
-    """``min_gray_contrast`` / ``order_repair``: as given; null = the checkpoint's decode settings
-    (what its metrics were measured with) with a model, off without one (SCAN_FORMAT's plain rule)."""
-    trained = dict((restorer.hparams.get("decode") or {}) if restorer is not None else {})
-    contrast = cfg.min_gray_contrast if cfg.min_gray_contrast is not None else trained.get("min_gray_contrast", 0.0)
-    repair = cfg.order_repair if cfg.order_repair is not None else trained.get("order_repair", False)
-    return {"min_gray_contrast": float(contrast), "order_repair": bool(repair)}
+def _decode_options(cfg: DictConfig, restorer, level: float) -> DecodeOptions:
+    """``cfg.decode`` at the scan's saturation ``level``; with a model and ``ckpt_gray_rule``, its
+    Gray rule is the checkpoint's (what its metrics were measured with)."""
+    options = DecodeOptions.from_config(cfg.decode, "decode").replace(saturation_level=level)
+    if restorer is not None and cfg.ckpt_gray_rule:
+        trained = DecodeOptions.from_config(restorer.hparams.get("decode"), f"{cfg.ckpt}: decode")
+        options = options.replace(min_gray_contrast=trained.min_gray_contrast, order_repair=trained.order_repair)
+    return options
 
 
 def _load_restorer(ckpt: str, device: str | None, confidence_floor: float | None = None, self_ensemble: bool = False,
@@ -268,25 +270,28 @@ def _reference(scan: Scan, sequence: str, capture: Capture, cfg: DictConfig,
         mask = np.isfinite(truth["phase"]) & truth.get("mask", np.ones_like(truth["phase"], bool))
         return mask, truth["phase"], "truth"
     if "ps12" in scan.phase_shift and sequence != "ps12":
-        ref = decode_capture(capture, scan, "ps12", capture.phase_shift["ps12"],
-                             min_modulation=float(cfg.reference_min_modulation), saturation_aware=False, level=level)
+        strict = DecodeOptions.from_config(cfg.decode, "decode").replace(
+            min_modulation=float(cfg.reference_min_modulation), saturation_level=level, saturated="drop",
+            min_gray_contrast=0.0, order_repair=False)
+        ref = decode_capture(capture, scan, "ps12", capture.phase_shift["ps12"], strict)
         phase = ref.phase[0].numpy()
         return np.isfinite(phase), phase, f"ps12 (modulation >= {cfg.reference_min_modulation} grey levels)"
     return None
 
 
 def evaluate(phase: np.ndarray, made: np.ndarray, ref_mask: np.ndarray, ref_phase: np.ndarray) -> dict:
-    """Coverage, accurate coverage (within 0.1 rad) and phase MAE over reference points, SCAN_FORMAT "Coverage"."""
+    """Coverage, accurate coverage and phase MAE over reference points (``src.models.functional``, SCAN_FORMAT "Coverage")."""
     n_ref = int(ref_mask.sum())
     made_ref = made & ref_mask
     error = np.abs(phase[made_ref].astype(np.float64) - ref_phase[made_ref].astype(np.float64))
-    accurate = int((error < ACCURATE_TOL).sum())
+    points = torch.from_numpy(np.where(made, phase, np.nan))[None]
+    reference, mask = torch.from_numpy(ref_phase)[None], torch.from_numpy(ref_mask)[None]
     return {
         "reference_points": n_ref,
         "reconstructed_reference_points": int(made_ref.sum()),
-        "coverage": made_ref.sum() / n_ref if n_ref else None,
-        "accurate_coverage": accurate / n_ref if n_ref else None,
-        "phase_mae_rad": float(error.mean()) if error.size else None,
+        "coverage": float(coverage(points, reference, mask)) if n_ref else None,
+        "accurate_coverage": float(accurate_coverage(points, reference, mask)) if n_ref else None,
+        "phase_mae_rad": float(phase_aae(points, reference, mask)) if error.size else None,
         "phase_error_p95_rad": float(np.percentile(error, 95)) if error.size else None,
         "points_outside_reference": int((made & ~ref_mask).sum()),
     }
@@ -313,7 +318,7 @@ def reconstruct(cfg: DictConfig, stages: _Stages | None = None) -> Reconstructio
         if wanted is None and restorer is not None and restorer.sequence in scan.phase_shift:
             wanted = restorer.sequence
         sequence = _choose_sequence(scan, wanted)
-        level = _saturation_level(scan, cfg.saturation_level)
+        level = _saturation_level(scan, cfg.decode.saturation_level)
         fuse = cfg.fuse_exposures
         if fuse is None:
             fuse = bool(scan.exposures) and cfg.ckpt is None
@@ -323,17 +328,15 @@ def reconstruct(cfg: DictConfig, stages: _Stages | None = None) -> Reconstructio
             raise ReconstructError("fuse_exposures=true and ckpt=...: choose one (the model replaces exposure fusion)")
         capture, exposure_time, exposure_info = _select_capture(scan, sequence, fuse, level)
 
-    gray_rule = _gray_rule(cfg, restorer)
+    options = _decode_options(cfg, restorer, level)
     with stages.stage("decode"):
         frames = capture.phase_shift[sequence]
-        options = {"min_modulation": float(cfg.min_modulation), "saturation_aware": cfg.saturation_aware,
-                   "level": level, **gray_rule}
         restored = confidence = classic = None
         if restorer is not None:
-            classic = decode_capture(capture, scan, sequence, frames, **options)
+            classic = decode_capture(capture, scan, sequence, frames, options)
             restored, confidence = _restore(restorer, scan, sequence, frames, lambda: classic.phase[0])
             frames = restored
-        result = decode_capture(capture, scan, sequence, frames, **options)
+        result = decode_capture(capture, scan, sequence, frames, options)
         phase = result.phase[0]
 
     depth = points = intensity = None
@@ -351,7 +354,7 @@ def reconstruct(cfg: DictConfig, stages: _Stages | None = None) -> Reconstructio
 
     made_np = made.numpy()
     phase_np = phase.float().masked_fill(~made, float("nan")).numpy()
-    summary = _summary(scan, cfg, sequence, level, capture, result, made_np, exposure_info, gray_rule)
+    summary = _summary(scan, cfg, sequence, options, capture, result, made_np, exposure_info)
     if restorer is not None:
         summary["options"]["confidence_floor"] = restorer.confidence_floor
         summary["options"]["self_ensemble"] = restorer.self_ensemble
@@ -367,7 +370,7 @@ def reconstruct(cfg: DictConfig, stages: _Stages | None = None) -> Reconstructio
             others = {}
             for name, other_frames in capture.phase_shift.items():
                 if name != sequence:
-                    other = decode_capture(capture, scan, name, other_frames, **options)
+                    other = decode_capture(capture, scan, name, other_frames, options)
                     others[name] = dict(zip(("evaluation", "gain"), _compare_with_classic(other, summary["evaluation"], reference, phase_np)))
             if others:
                 summary["classic_other_sequences"] = others
@@ -390,8 +393,8 @@ def reconstruct(cfg: DictConfig, stages: _Stages | None = None) -> Reconstructio
     )
 
 
-def _summary(scan: Scan, cfg: DictConfig, sequence: str, level: float, capture: Capture,
-             result: DecodeResult, made: np.ndarray, exposure_info: dict, gray_rule: dict | None = None) -> dict:
+def _summary(scan: Scan, cfg: DictConfig, sequence: str, options: DecodeOptions, capture: Capture,
+             result: DecodeResult, made: np.ndarray, exposure_info: dict) -> dict:
     spec = scan.sequences[sequence]
     h, w = made.shape
     return {
@@ -403,21 +406,18 @@ def _summary(scan: Scan, cfg: DictConfig, sequence: str, level: float, capture: 
         "image_size": [h, w],
         "bit_depth": scan.bit_depth,
         "gray_bits": scan.bits,
-        "gray_threshold": _threshold_mode(capture),
+        "gray_threshold": _threshold_mode(capture) if options.threshold == "auto" else options.threshold,
         "complementary": capture.complementary is not None,
         "calibrated": scan.calibration is not None,
         "options": {
-            "min_modulation": float(cfg.min_modulation),
-            "saturation_aware": bool(cfg.saturation_aware),
-            "saturation_level": level,
-            **(gray_rule or {}),
+            **options.to_dict(),
             "ckpt": None if cfg.ckpt is None else str(cfg.ckpt),
         },
         "exposures": exposure_info,
         "counts": {
             "pixels": h * w,
-            "saturated": int(saturation_mask(capture.phase_shift[sequence], level).sum()),  # as captured
-            "low_modulation": int((result.modulation[0] * EIGHT_BIT < float(cfg.min_modulation)).sum()),
+            "saturated": int(saturation_mask(capture.phase_shift[sequence], options.saturation_level).sum()),  # as captured
+            "low_modulation": int((result.modulation[0] * options.full_scale < options.min_modulation).sum()),
             "decoded": int(result.valid[0].sum()),
             "points": int(made.sum()),
         },

@@ -9,6 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from src.structured_light import (
+    DecodeOptions,
     absolute_phase,
     background,
     complementary_intensity,
@@ -82,7 +83,7 @@ def test_round_trip_with_complementary_is_exact_everywhere(steps, period, offset
         ("white_black", dict(white=cap["white"], black=cap["black"])),
         ("background", {}),
     ]:
-        res = decode_sequence(cap["ps"], cap["gray"], period=period, offset=offset, complementary=cap["comp"], threshold=mode, **kwargs)
+        res = decode_sequence(cap["ps"], cap["gray"], period=period, offset=offset, complementary=cap["comp"], options=DecodeOptions(threshold=mode), **kwargs)
         assert res.valid.all(), mode
         torch.testing.assert_close(res.phase, TWO_PI * x / period, atol=1e-4, rtol=0, msg=mode)
         torch.testing.assert_close(res.projector_x, x, atol=1e-4 * period, rtol=0)
@@ -126,8 +127,8 @@ def test_uint8_scan_decodes_like_its_float_copy():
     q = {k: (v * 255).round().to(torch.uint8) for k, v in cap.items()}
     f = {k: v.double() / 255 for k, v in q.items()}
     for mode in ("inverse", "white_black", "background"):
-        r8 = decode_sequence(q["ps"], q["gray"], period=period, complementary=q["comp"], inverse=q["inverse"], white=q["white"], black=q["black"], threshold=mode)
-        rf = decode_sequence(f["ps"], f["gray"], period=period, complementary=f["comp"], inverse=f["inverse"], white=f["white"], black=f["black"], threshold=mode)
+        r8 = decode_sequence(q["ps"], q["gray"], period=period, complementary=q["comp"], inverse=q["inverse"], white=q["white"], black=q["black"], options=DecodeOptions(threshold=mode))
+        rf = decode_sequence(f["ps"], f["gray"], period=period, complementary=f["comp"], inverse=f["inverse"], white=f["white"], black=f["black"], options=DecodeOptions(threshold=mode))
         assert r8.phase.dtype == torch.float32
         assert torch.equal(r8.order, rf.order), mode
         assert torch.equal(r8.valid, rf.valid)
@@ -167,12 +168,12 @@ def test_four_step_matches_paper_formula():
 @pytest.mark.parametrize("offset", [0.0, -math.pi, math.pi / 2])
 def test_four_step_difference_sums_equal_the_matmul(offset):
     """N = 4 sums are computed as frame differences; they must equal the weight product."""
-    from src.structured_light import decode as decode_module
+    from src.structured_light import phase_shift
 
     frames = torch.randint(0, 256, (2, 4, 6, 7), generator=torch.Generator().manual_seed(3), dtype=torch.uint8)
     frames[0, :, 0, 0] = torch.tensor([200, 90, 10, 90], dtype=torch.uint8)  # I1 == I3, I0 > I2: phi + offset = 0
-    fast = decode_module._raw_terms(frames, offset)
-    weights = decode_module._step_weights(4, offset, torch.float32, frames.device)
+    fast = phase_shift._raw_terms(frames, offset)
+    weights = phase_shift._step_weights(4, offset, torch.float32, frames.device)
     slow = torch.einsum("kn,bnhw->bkhw", weights, frames.float())
     torch.testing.assert_close(torch.stack(fast, 1), slow * torch.tensor([1.0, -1.0, -1.0]).view(1, 3, 1, 1), rtol=0, atol=0)
     phi = wrapped_phase(frames, offset)
@@ -315,7 +316,7 @@ def test_decode_sequence_saturation_aware_keeps_clipped_pixels():
     comp = complementary_intensity(x, bits, period) * 0.6 + 0.2
     inverse = gray_code_intensity(x, bits, period, inverse=True) * 0.6 + 0.2
     plain = decode_sequence(frames, gray, period=period, complementary=comp, inverse=inverse)
-    aware = decode_sequence(frames, gray, period=period, complementary=comp, inverse=inverse, saturation_aware=True)
+    aware = decode_sequence(frames, gray, period=period, complementary=comp, inverse=inverse, options=DecodeOptions(saturated="fit"))
     assert aware.valid.sum() > plain.valid.sum()
     assert torch.equal(aware.valid, aware.n_used >= 3)
     torch.testing.assert_close(aware.phase[aware.valid], (TWO_PI * x / period)[aware.valid], atol=1e-9, rtol=0)
@@ -344,7 +345,7 @@ def test_gradients_flow_through_phase_modulation_and_fit():
         (dict(inverse=torch.rand(1, 2, 4, 4)), "inverse"),
         (dict(complementary=torch.rand(1, 2, 4, 4)), "complementary"),
         (dict(coded_width=1280), "coded width 1280"),
-        (dict(threshold="white_black"), "white"),
+        (dict(options=DecodeOptions(threshold="white_black")), "white"),
     ],
 )
 def test_decode_sequence_rejects_bad_input(kwargs, match):
@@ -461,7 +462,7 @@ def test_blocked_cpu_path_equals_whole_map_decoding(monkeypatch, mode):
     x = torch.rand(2, 37, 29, generator=torch.Generator().manual_seed(7), dtype=torch.float64) * period * 2**bits
     cap = {k: (v * 255).round().to(torch.uint8) for k, v in render(x, 4, period, bits, a=0.1, b=0.85).items()}
     cap["ps"][0, 2, 3:6, 4:9] = 255
-    kwargs = dict(period=period, complementary=cap["comp"], inverse=cap["inverse"], white=cap["white"], black=cap["black"], threshold=mode)
+    kwargs = dict(period=period, complementary=cap["comp"], inverse=cap["inverse"], white=cap["white"], black=cap["black"], options=DecodeOptions(threshold=mode))
     whole = decode_sequence(cap["ps"], cap["gray"], **kwargs)
     monkeypatch.setattr(decode_module, "_BLOCK_PIXELS", 29 * 4)  # 4-row blocks, last one partial
     blocked = decode_sequence(cap["ps"], cap["gray"], **kwargs)
@@ -491,3 +492,65 @@ def test_phase_usable_is_the_complement_of_the_non_phase_regions():
     assert torch.equal(keep, phase_usable(q.float() / 255))
     assert phase_usable(q, underexposure=0.0)[0, 0, 3]     # only the underexposure rule dropped it
     assert phase_usable(q, saturation_level=2.0)[0, 0, 0]  # only the saturation rule dropped it
+
+
+def test_decode_options_validate_and_name_the_key():
+    from src.structured_light import DecodeOptions
+
+    assert DecodeOptions.from_config(None) == DecodeOptions()
+    opts = DecodeOptions.from_config({"_target_": "src.structured_light.decode_options.DecodeOptions", "min_modulation": 3})
+    assert opts.min_modulation == 3.0 and isinstance(opts.min_modulation, float)
+    assert DecodeOptions.from_config(opts.to_dict()) == opts
+    for config, match in [
+        ({"min_modulaton": 1.5}, r"model\.decode\.min_modulaton: unknown decode option"),
+        ({"saturation_aware": True}, r"saturated: fit"),
+        ({"saturated": "clip"}, r"model\.decode\.saturated: expected one of \('drop', 'keep', 'fit'\)"),
+        ({"threshold": "otsu"}, r"model\.decode\.threshold"),
+        ({"min_gray_contrast": -1}, r"model\.decode\.min_gray_contrast"),
+        ({"saturation_level": 1.5}, r"model\.decode\.saturation_level.*saturated: keep"),
+        ({"order_repair": "yes"}, r"model\.decode\.order_repair: expected true or false"),
+        ({"_target_": "torch.nn.Identity"}, r"model\.decode\._target_"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            DecodeOptions.from_config(config, "model.decode")
+    with pytest.raises(TypeError, match="options: expected DecodeOptions"):
+        decode_sequence(torch.rand(1, 4, 4, 4), torch.rand(1, 3, 4, 4), period=8.0, options={"min_modulation": 1.0})
+    assert DecodeOptions().level_for(255.0) == 254 / 255 and DecodeOptions().level_for(1.0) == 254 / 255
+    assert DecodeOptions().level_for(65535.0) == 65534 / 65535
+    assert DecodeOptions(saturation_level=0.9).level_for(65535.0) == 0.9
+
+
+@pytest.mark.parametrize("as_uint8", [False, True])
+def test_saturation_rules_drop_keep_fit(as_uint8):
+    """drop: a clipped frame makes no point; keep: validity by modulation alone, the frames as
+    they are; fit: the unclipped frames, a point where >= 3 remain."""
+    from src.structured_light import DecodeOptions
+
+    period, bits = 8.0, 5
+    x = coordinate_map(period, bits, seed=4)
+    cap = render(x, 12, period, bits, 0.0)
+    gain = torch.linspace(0.9, 1.8, x.shape[-1], dtype=x.dtype)
+    frames = (cap["ps"] * gain).clamp(max=1.0)  # a highlight to the right clips some of the 12 frames
+    if as_uint8:
+        frames, gray, comp = ((t * 255).round().to(torch.uint8) for t in (frames, cap["gray"], cap["comp"]))
+    else:
+        gray, comp = cap["gray"], cap["comp"]
+    res = {rule: decode_sequence(frames, gray, period=period, complementary=comp, options=DecodeOptions(saturated=rule))
+           for rule in ("drop", "keep", "fit")}
+    clipped = saturation_mask(frames)
+    assert clipped.any() and not clipped.all()
+    for r in res.values():
+        assert torch.equal(r.saturated, clipped)  # reported whatever the rule
+    assert torch.equal(res["drop"].valid, res["keep"].valid & ~clipped)
+    mod_ok = modulation(frames) * 255 >= 1.5
+    assert torch.equal(res["keep"].valid, mod_ok & torch.isfinite(modulation(frames)))
+    torch.testing.assert_close(res["keep"].phase[res["drop"].valid], res["drop"].phase[res["drop"].valid])
+    assert torch.equal(res["fit"].valid & ~clipped, res["drop"].valid)
+    fitted = res["fit"].valid & clipped
+    assert fitted.any() and (res["fit"].n_used[fitted] >= 3).all()
+    truth = TWO_PI * x / period
+    assert (res["fit"].phase[fitted] - truth[fitted]).abs().max() < 0.05
+    assert (res["keep"].phase[fitted] - truth[fitted]).abs().mean() > (res["fit"].phase[fitted] - truth[fitted]).abs().mean()
+    no_comp = decode_sequence(frames, gray, period=period, complementary=comp, options=DecodeOptions(complementary=False))
+    plain = decode_sequence(frames, gray, period=period)
+    assert torch.equal(no_comp.order, plain.order)

@@ -29,15 +29,15 @@ def test_identity_restoration_equals_classic_decoding(toy_scenes):
     assert torch.equal(kept[0].restored, kept[0].inputs)
 
 
-def test_validity_modes_differ_only_on_clipped_pixels(toy_scenes):
+def test_saturation_rules_differ_only_on_clipped_pixels(toy_scenes):
     from src.utils.evaluation import evaluate_scenes
 
     methods = resolve_methods(["ps3"], None)
-    paper, _ = evaluate_scenes(toy_scenes, methods, period=16.0, validity="modulation")
-    strict, _ = evaluate_scenes(toy_scenes, methods, period=16.0, validity="modulation_unsaturated")
+    paper, _ = evaluate_scenes(toy_scenes, methods, period=16.0, decode={"saturated": "keep"})
+    strict, _ = evaluate_scenes(toy_scenes, methods, period=16.0, decode={"saturated": "drop"})
     assert summarize(paper)["ps3"]["coverage_raw"] > summarize(strict)["ps3"]["coverage_raw"]
-    with pytest.raises(ValueError, match="evaluate.validity"):
-        evaluate_scenes(toy_scenes, methods, period=16.0, validity="nope")
+    with pytest.raises(ValueError, match="evaluate.decode.saturated"):
+        evaluate_scenes(toy_scenes, methods, period=16.0, decode={"saturated": "nope"})
 
 
 def test_exposure_fusion_takes_the_brightest_unclipped_exposure():
@@ -69,3 +69,36 @@ def test_methods_are_checked():
     with pytest.raises(ValueError, match="ckpt_path"):
         resolve_methods(["model"], None)
     assert METHODS["ps12_sat"].saturation_aware and METHODS["me"].multi_exposure
+
+
+def test_decode_group_is_the_one_place_for_the_decode_rules():
+    """Every conf/decode/ option instantiates into DecodeOptions; train, eval, the model configs
+    and reconstruct compose the group instead of writing thresholds of their own."""
+    from pathlib import Path
+
+    import hydra
+    from hydra import compose, initialize_config_dir
+
+    from src.reconstruct import load_config
+    from src.structured_light.decode_options import DecodeOptions
+
+    conf = Path(__file__).resolve().parent.parent / "conf"
+    names = sorted(p.stem for p in (conf / "decode").glob("*.yaml"))
+    assert {"paper", "strict", "saturation_aware", "training"} <= set(names)
+    with initialize_config_dir(config_dir=str(conf), version_base="1.3"):
+        train = compose("train")
+        evaluate = compose("eval", overrides=["ckpt_path=x"])
+        options = {name: hydra.utils.instantiate(compose("eval", overrides=["ckpt_path=x", f"decode@evaluate.decode={name}"]).evaluate.decode)
+                   for name in names}
+    assert all(isinstance(o, DecodeOptions) for o in options.values())
+    paper = options["paper"]
+    assert paper.min_modulation == 1.5 and paper.saturated == "keep" and paper.min_gray_contrast == 2.0 and paper.order_repair
+    assert options["strict"] == DecodeOptions()  # the plain rule is the dataclass' default
+    assert options["saturation_aware"] == DecodeOptions(saturated="fit")
+    assert options["training"] == paper.replace(saturated="drop")
+    assert DecodeOptions.from_config(train.evaluate.decode) == DecodeOptions.from_config(evaluate.evaluate.decode) == paper
+    assert DecodeOptions.from_config(train.model.decode) == options["training"]
+    assert DecodeOptions.from_config(load_config().decode) == options["saturation_aware"]
+    assert DecodeOptions.from_config(load_config(decode="paper").decode) == paper
+    for cfg in (train.evaluate, evaluate.evaluate, train.model):
+        assert "validity" not in cfg and "min_modulation" not in cfg

@@ -85,6 +85,35 @@ def test_coverage_matches_numpy(maps):
         torch.testing.assert_close(whole[key], merged[key])
 
 
+def test_functional_phase_metrics_equal_the_classes(maps):
+    from src.models.functional import accurate_coverage, coverage, phase_aae
+
+    pred, ref, mask = (t(a) for a in maps)
+    cov = Coverage()
+    cov.update(pred, ref, mask)
+    assert float(coverage(pred, ref, mask)) == float(cov.compute()["raw"])
+    assert float(accurate_coverage(pred, ref, mask)) == float(cov.compute()["accurate"])
+    for average in ("pixels", "images"):
+        aae = PhaseAAE(average=average)
+        aae.update(pred, ref, mask)
+        assert float(phase_aae(pred, ref, mask, average=average)) == float(aae.compute())
+    assert math.isnan(float(coverage(pred, ref, torch.zeros_like(mask))))
+    with pytest.raises(ValueError, match="coverage: phase .* differ in shape"):
+        coverage(pred[:1], ref, mask)
+
+
+def test_accurate_points_tie_rule_is_inclusive():
+    """An error of exactly the tolerance is accurate, for the metric class and the function alike."""
+    from src.models.functional import accurate_coverage
+
+    ref = torch.zeros(1, 1, 4, dtype=torch.float64)
+    pred = torch.tensor([[[0.0, 0.25, 0.5, NAN]]], dtype=torch.float64)  # errors 0, tol, 2 tol (exact in binary)
+    assert float(accurate_coverage(pred, ref, tolerance=0.25)) == 0.5
+    metric = Coverage(tolerance=0.25)
+    metric.update(pred, ref)
+    assert float(metric.compute()["accurate"]) == 0.5
+
+
 def test_depth_mae_matches_numpy(maps):
     pred, ref, mask = maps
     valid = np.isfinite(pred) & np.isfinite(ref) & mask

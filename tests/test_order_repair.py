@@ -5,11 +5,12 @@ import math
 import pytest
 import torch
 
-from src.structured_light import complementary_intensity, decode_sequence, gray_code_intensity, phase_shift_intensity
+from src.structured_light import DecodeOptions, complementary_intensity, decode_sequence, gray_code_intensity, phase_shift_intensity
 from src.structured_light.order_repair import gray_contrast, repair_order
 
 TWO_PI = 2 * math.pi
 PERIOD, BITS = 8.0, 5
+REPAIR = DecodeOptions(min_gray_contrast=2.0, order_repair=True)
 
 
 def tilted_plane(h: int = 40, w: int = 48) -> torch.Tensor:
@@ -46,10 +47,10 @@ def test_clipped_gray_code_puts_whole_period_errors_that_the_repair_removes():
     assert wrong[0][spot].any(), "the clipped Gray code should mis-order part of the highlight"
     assert not wrong[0][~spot].any()
 
-    dropped = decode_sequence(**cap, period=PERIOD, min_gray_contrast=2.0)
+    dropped = decode_sequence(**cap, period=PERIOD, options=DecodeOptions(min_gray_contrast=2.0))
     assert not dropped.valid[0][spot].any() and dropped.valid[0][~spot].all()
 
-    repaired = decode_sequence(**cap, period=PERIOD, min_gray_contrast=2.0, order_repair=True)
+    repaired = decode_sequence(**cap, period=PERIOD, options=REPAIR)
     assert repaired.valid.all()
     assert (repaired.phase - truth).abs().max() < 1e-9
     # The reported order is the one the repaired phase used.
@@ -91,8 +92,8 @@ def test_uint8_capture_repairs_like_its_float_copy():
     cap = capture(x, spot)
     as_uint8 = {k: (v * 255).round().to(torch.uint8) for k, v in cap.items()}
     as_float = {k: v.float() / 255 for k, v in as_uint8.items()}
-    a = decode_sequence(**as_uint8, period=PERIOD, min_gray_contrast=2.0, order_repair=True)
-    b = decode_sequence(**as_float, period=PERIOD, min_gray_contrast=2.0, order_repair=True)
+    a = decode_sequence(**as_uint8, period=PERIOD, options=REPAIR)
+    b = decode_sequence(**as_float, period=PERIOD, options=REPAIR)
     assert torch.equal(a.valid, b.valid) and torch.equal(a.order, b.order)
 
 
@@ -107,7 +108,7 @@ def test_gray_contrast_is_the_weakest_bit():
     [
         (lambda: repair_order(torch.zeros(1, 4, 4), torch.zeros(1, 4, 5), torch.ones(1, 4, 4, dtype=torch.bool)), "one shape"),
         (lambda: gray_contrast(torch.zeros(1, 3, 4, 4), torch.zeros(4, 4)), "same rank"),
-        (lambda: decode_sequence(torch.rand(1, 4, 4, 4), torch.rand(1, 3, 4, 4), period=8.0, min_gray_contrast=-1.0), "min_gray_contrast"),
+        (lambda: decode_sequence(torch.rand(1, 4, 4, 4), torch.rand(1, 3, 4, 4), period=8.0, options=DecodeOptions(min_gray_contrast=-1.0)), "decode.min_gray_contrast"),
     ],
 )
 def test_bad_input_names_the_problem(call, match):

@@ -34,7 +34,7 @@ def reconstruct(scan: Path, out: Path, **options) -> dict:
 @pytest.fixture(scope="module")
 def example_result(tmp_path_factory) -> tuple[Path, dict]:
     out = tmp_path_factory.mktemp("example") / "out"
-    return out, reconstruct(EXAMPLE, out)
+    return out, reconstruct(EXAMPLE, out, decode="strict")
 
 
 def test_example_scan_end_to_end(example_result) -> None:
@@ -77,17 +77,20 @@ def test_example_lost_points_are_the_saturated_ones(example_result) -> None:
     assert summary["counts"]["saturated"] == saturated.sum()
 
 
-def test_saturation_aware_and_ps3_on_the_example(example_result, tmp_path: Path) -> None:
+def test_saturation_aware_default_and_ps3_on_the_example(example_result, tmp_path: Path) -> None:
     plain = example_result[1]["evaluation"]
-    aware = reconstruct(EXAMPLE, tmp_path / "aware", saturation_aware=True)["evaluation"]
+    default = reconstruct(EXAMPLE, tmp_path / "aware")
+    assert default["options"]["saturated"] == "fit" and example_result[1]["options"]["saturated"] == "drop"
+    aware = default["evaluation"]
     assert aware["accurate_coverage"] > plain["accurate_coverage"] + 0.05, (aware, plain)
-    ps3 = reconstruct(EXAMPLE, tmp_path / "ps3", sequence="ps3")
+    ps3 = reconstruct(EXAMPLE, tmp_path / "ps3", sequence="ps3", decode="strict")
     assert ps3["steps"] == 3 and 0.80 < ps3["evaluation"]["coverage"] < 0.92
 
 
 def test_exposure_fusion_recovers_the_highlights(tmp_path: Path) -> None:
-    fused = reconstruct(EXAMPLE_HDR, tmp_path / "fused")
-    single = reconstruct(EXAMPLE_HDR, tmp_path / "single", fuse_exposures=False)
+    # The plain rule, where a single exposure loses every clipped pixel.
+    fused = reconstruct(EXAMPLE_HDR, tmp_path / "fused", decode="strict")
+    single = reconstruct(EXAMPLE_HDR, tmp_path / "single", fuse_exposures=False, decode="strict")
     assert fused["exposures"]["fused"] and not single["exposures"]["fused"]
     assert fused["evaluation"]["accurate_coverage"] > 0.98
     assert fused["evaluation"]["accurate_coverage"] > single["evaluation"]["accurate_coverage"] + 0.08
@@ -112,14 +115,14 @@ def test_select_exposure_takes_the_brightest_unsaturated() -> None:
 
 
 def test_offset_minus_pi_decodes_like_its_offset_zero_twin(tmp_path: Path) -> None:
-    # Noise-free twins: for 4 steps a -pi offset only permutes the frames, so the result is
+    # Noise-free twins: for 4 steps a -pi offset only permutes the frames, so the plain decode is
     # identical; for 3 steps the frames differ, only quantisation and saturation differ.
     results = {}
     for name, offset in (("zero", 0.0), ("minus_pi", -math.pi)):
         write_scan(tmp_path / name, render_example(96, 80, sequences=("ps4", "ps3"), offset=offset, noise=0.0))
         for sequence in ("ps4", "ps3"):
             out = tmp_path / f"{name}_{sequence}"
-            summary = reconstruct(tmp_path / name, out, sequence=sequence)
+            summary = reconstruct(tmp_path / name, out, sequence=sequence, decode="strict")
             assert summary["offset"] == offset
             results[name, sequence] = summary["evaluation"], np.load(out / "phase.npy")
     np.testing.assert_array_equal(results["zero", "ps4"][1], results["minus_pi", "ps4"][1])
@@ -184,10 +187,21 @@ def test_bad_input_writes_nothing(tmp_path: Path, case: str) -> None:
     assert sorted(p.name for p in tmp_path.iterdir()) == ["scan"]
 
 
+def test_evaluation_counts_a_point_at_the_tolerance_as_accurate() -> None:
+    from src.reconstruct import evaluate
+
+    at_tolerance = np.array([[0.0, 0.1, 0.3, math.nan]])  # 0.1 - 0.0 == 0.1 exactly: the Coverage metric's tie rule
+    summary = evaluate(at_tolerance, np.isfinite(at_tolerance), np.ones((1, 4), bool), np.zeros((1, 4)))
+    assert summary["accurate_coverage"] == 0.5 and summary["coverage"] == 0.75
+    assert summary["phase_mae_rad"] == pytest.approx(0.4 / 3)
+
+
 @pytest.mark.parametrize("options,message", [
     ({"sequence": "ps12"}, r"sequence=ps12: not in .*scan\.yaml \(has \['ps3', 'ps4'\]\)"),
-    ({"min_modulation": -1}, "min_modulation"),
-    ({"saturation_level": 2.0}, "saturation_level"),
+    ({"decode": {"min_modulation": -1}}, r"decode\.min_modulation"),
+    ({"decode": {"saturation_level": 2.0}}, r"decode\.saturation_level"),
+    ({"decode": {"saturation_aware": True}}, r"decode\.saturation_aware: unknown decode option"),
+    ({"decode": "nope"}, r"decode=nope: .*choose one of \['paper', 'saturation_aware', 'strict', 'training'\]"),
     ({"fuse_exposures": True}, "lists no exposures"),
     ({"surprise": 1}, r"unknown option\(s\) \['surprise'\]"),
 ])

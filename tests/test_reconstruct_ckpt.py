@@ -77,9 +77,10 @@ pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 def test_checkpoint_raises_coverage_over_classic_decoding(trained_ckpt, scans, tmp_path):
     for k, scan_dir in enumerate(scans):
-        classic = run(load_config(scan=str(scan_dir), out=str(tmp_path / f"classic_{k}")))["evaluation"]
+        # The plain rule (a clipped frame makes no point): what the model's restoration is for.
+        classic = run(load_config(scan=str(scan_dir), out=str(tmp_path / f"classic_{k}"), decode="strict"))["evaluation"]
         out = tmp_path / f"model_{k}"
-        summary = run(load_config(scan=str(scan_dir), out=str(out), ckpt=str(trained_ckpt)))
+        summary = run(load_config(scan=str(scan_dir), out=str(out), ckpt=str(trained_ckpt), decode="strict"))
         model = summary["evaluation"]
         # summary.json says by how much the model beat classic decoding of the same capture
         assert summary["classic_evaluation"]["coverage"] == pytest.approx(classic["coverage"])
@@ -161,7 +162,7 @@ def test_summary_compares_with_the_scans_other_sequences(trained_ckpt, tmp_path)
     phase = np.load(tmp_path / "out" / "phase.npy")
     common = np.isfinite(phase) & d["truth/mask"].numpy() & np.isfinite(d["truth/phase"].numpy())
     assert gain["common_points"] <= int(common.sum())
-    # the checkpoint's own decode settings apply when the options are left null
+    # the checkpoint's own Gray rule applies by default (ckpt_gray_rule=true)
     trained = torch.load(trained_ckpt, map_location="cpu", weights_only=False)["hyper_parameters"]["decode"]
     assert summary["options"]["min_gray_contrast"] == float(trained.get("min_gray_contrast", 0.0))
 

@@ -2,6 +2,7 @@
 # Not a model by itself (it has no net): select mafusionnet_* / unet / dcmcnet / gan.
 defaults:
   - /loss@loss: fringe
+  - /decode@decode: training  # conf/decode/: the metrics' and the phase input's decode (model.decode.*=... to change)
   - _self_
 
 _target_: src.models.restoration_module.RestorationModule
@@ -20,11 +21,6 @@ reference_sequence: ps12      # matte 12-step reference for aae_ref12
 target: matte                 # matte: the matte twin's frames (paper) | normalised: their ideal fringes (output: fringe)
 coverage_tolerance: 0.1       # rad: accurate coverage counts points this close to the reference
 evaluate_capture: true        # also log val/capture/*: the unrestored capture (the "3-step" baseline)
-decode:                       # decode_sequence kwargs for metrics and the phase input
-  min_modulation: 1.5         # grey levels of 255 (paper: B = 1.5)
-  saturation_level: 0.996078431372549   # 254/255: a frame this bright makes no point; 2.0 = validity by modulation only (paper eq. 16)
-  min_gray_contrast: 2.0      # grey levels: weaker Gray bits (clipped highlights, dark) are unreliable ...
-  order_repair: true          # ... and take their fringe order from reliable neighbours (src/structured_light/order_repair.py)
 optimizer:
   _target_: torch.optim.Adam  # paper 4.2: Adam, lr 1e-4, step decay
   _partial_: true

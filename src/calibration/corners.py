@@ -73,8 +73,8 @@ def projector_coordinate_map(scan: Scan, sequence: str | None = None, min_modula
     result = decode.decode_sequence(
         batch(scan.phase_shift[name]), batch(scan.gray), period=spec.period, offset=spec.offset,
         inverse=batch(scan.gray_inverse), complementary=batch(scan.complementary),
-        white=batch(scan.white), black=batch(scan.black), min_modulation=min_modulation,
-        full_scale=scan.full_scale)
+        white=batch(scan.white), black=batch(scan.black),
+        options=decode.DecodeOptions(min_modulation=min_modulation, full_scale=scan.full_scale))
     return geometry.projector_coordinate(result.phase[0], spec.period)
 
 

@@ -18,7 +18,7 @@ from collections.abc import Mapping
 
 import torch
 
-from src.structured_light.decode import DecodeResult, decode_sequence
+from src.structured_light.decode import DecodeOptions, DecodeResult, decode_sequence
 from src.structured_light.geometry import PinholeModel, Rig, depth_map, projector_coordinate, triangulate
 
 
@@ -37,20 +37,13 @@ def decode_restored(
     period: float,
     source: str = "shiny",
     offset: float = 0.0,
-    min_modulation: float = 1.5,
-    full_scale: float = 255.0,
-    saturation_level: float = 254.0 / 255.0,
-    saturation_aware: bool = False,
-    min_gray_contrast: float = 0.0,
-    order_repair: bool = False,
+    options: DecodeOptions | Mapping | None = None,
 ) -> DecodeResult:
     """Absolute phase of phase-shift ``frames (B, N, H, W)`` unwrapped with ``batch``'s ``<source>/`` Gray code.
 
-    Invalid pixels (modulation below ``min_modulation`` grey levels of
-    ``full_scale``, or a frame at/above ``saturation_level``) are NaN in
-    ``.phase``. A restored frame at full scale is treated like a clipped one:
-    it carries no more information. ``min_gray_contrast`` (grey levels) and
-    ``order_repair``: Gray-code reliability, see ``decode_sequence``.
+    ``options``: the decode rules (``DecodeOptions`` or a mapping of its fields, e.g. a
+    checkpoint's ``decode`` hparams). Invalid pixels are NaN in ``.phase``. A restored
+    frame at full scale is treated like a clipped one: it carries no more information.
     """
     if frames.ndim != 4 or frames.shape[1] < 3:
         raise ValueError(f"decode_restored: frames must be (B, N >= 3, H, W), got {tuple(frames.shape)}")
@@ -64,12 +57,7 @@ def decode_restored(
         complementary=_maybe_float(_get(batch, f"{source}/complementary")),
         white=_maybe_float(_get(batch, f"{source}/white")),
         black=_maybe_float(_get(batch, f"{source}/black")),
-        min_modulation=min_modulation,
-        full_scale=full_scale,
-        saturation_aware=saturation_aware,
-        saturation_level=saturation_level,
-        min_gray_contrast=min_gray_contrast,
-        order_repair=order_repair,
+        options=DecodeOptions.from_config(options),
     )
 
 
@@ -77,12 +65,13 @@ def _maybe_float(t: torch.Tensor | None) -> torch.Tensor | None:
     return None if t is None else t.float()
 
 
-def reference_phase(batch: Mapping[str, torch.Tensor], *, period: float, sequence: str = "ps12", source: str = "diffuse", **decode_kwargs) -> torch.Tensor | None:
+def reference_phase(batch: Mapping[str, torch.Tensor], *, period: float, sequence: str = "ps12", source: str = "diffuse",
+                    options: DecodeOptions | Mapping | None = None) -> torch.Tensor | None:
     """Phase of the matte reference (paper: 12-step on the sprayed part), ``(B, H, W)`` NaN where invalid; None if absent."""
     frames = _get(batch, f"{source}/{sequence}")
     if frames is None:
         return None
-    return decode_restored(frames, batch, period=period, source=source, **decode_kwargs).phase
+    return decode_restored(frames, batch, period=period, source=source, options=options).phase
 
 
 def crop_rig(rig: Rig, top: int, left: int, height: int, width: int) -> Rig:

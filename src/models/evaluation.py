@@ -9,6 +9,7 @@ from torch import nn
 
 from src.models.decoding import decode_restored, phase_to_depth, reference_phase
 from src.models.metrics import Coverage, DepthMAE, DepthSSIM, FringePSNR, FringeSSIM, PhaseAAE
+from src.structured_light.decode_options import DecodeOptions
 
 
 class RestorationEvaluator(nn.Module):
@@ -48,7 +49,7 @@ class RestorationEvaluator(nn.Module):
         reference_source: str = "diffuse",
         coverage_tolerance: float = 0.1,
         axis: str = "x",
-        decode: Mapping | None = None,
+        decode: DecodeOptions | Mapping | None = None,
         matte_gray_source: str | None = "diffuse",
     ) -> None:
         super().__init__()
@@ -56,7 +57,7 @@ class RestorationEvaluator(nn.Module):
         self.gray_source, self.target_source = gray_source, target_source
         self.reference_sequence, self.reference_source = reference_sequence, reference_source
         self.axis = axis
-        self.decode_kwargs = dict(decode or {})
+        self.decode = DecodeOptions.from_config(decode)
         self.rig = None
         self.fringe_psnr = FringePSNR()
         self.fringe_psnr_npr = FringePSNR()
@@ -79,7 +80,7 @@ class RestorationEvaluator(nn.Module):
                 refs[name] = batch[key]
         if self.reference_sequence is not None:
             ref = reference_phase(
-                batch, period=self.period, sequence=self.reference_sequence, source=self.reference_source, **self.decode_kwargs
+                batch, period=self.period, sequence=self.reference_sequence, source=self.reference_source, options=self.decode
             )
             if ref is not None:
                 refs["ref12"] = ref
@@ -96,11 +97,11 @@ class RestorationEvaluator(nn.Module):
             self.fringe_ssim.update(frames, target)
             if "npr" in batch and batch["npr"].any():
                 self.fringe_psnr_npr.update(frames, target, batch["npr"].bool())
-        phase = decode_restored(frames, batch, period=self.period, source=self.gray_source, **self.decode_kwargs).phase
+        phase = decode_restored(frames, batch, period=self.period, source=self.gray_source, options=self.decode).phase
         mask = refs.get("mask")
         self._update_phase(phase, refs, mask, self.aae_truth, self.aae_ref12, self.coverage)
         if self.matte_gray_source is not None and f"{self.matte_gray_source}/gray" in batch:
-            matte = decode_restored(frames, batch, period=self.period, source=self.matte_gray_source, **self.decode_kwargs).phase
+            matte = decode_restored(frames, batch, period=self.period, source=self.matte_gray_source, options=self.decode).phase
             self._update_phase(matte, refs, mask, self.aae_truth_matte_gray, self.aae_ref12_matte_gray, self.coverage_matte_gray)
         if self.rig is not None and "depth" in refs:
             origin = batch.get("crop/origin")

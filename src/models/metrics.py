@@ -5,7 +5,8 @@ fringes ``(B, C, H, W)``; masks ``(B, H, W)`` bool (optional: None = every
 pixel). A pixel enters a comparison only where both maps are finite and the
 mask is set. Decoding restored fringes into phase/depth maps is
 ``src.models.decoding``; ``src.models.evaluation.RestorationEvaluator`` wires
-decode + metrics for the Lightning modules and the eval scripts.
+decode + metrics for the Lightning modules and the eval scripts. The phase metrics'
+stateless forms (one call on whole maps) are ``src.models.functional``.
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ import math
 import kornia
 import torch
 from torchmetrics import Metric
+
+from src.models.functional.phase import ACCURATE_TOLERANCE, _aae_update, _coverage_update
 
 
 def _region(value: torch.Tensor, reference: torch.Tensor, mask: torch.Tensor | None, name: str) -> torch.Tensor:
@@ -45,7 +48,8 @@ class _SumMetric(Metric):
 
 
 class PhaseAAE(_SumMetric):
-    """Average absolute phase error, paper eq. 16: ``sum |Phi - Phi_ref| / P`` over the P valid pixels (rad).
+    """Average absolute phase error, paper eq. 16: ``sum |Phi - Phi_ref| / P`` over the P valid pixels (rad);
+    ``functional.phase_aae`` on whole maps.
 
     ``average="pixels"`` pools every valid pixel of every image; ``"images"``
     averages the per-image AAE (the paper's per-scene mean; images with no
@@ -62,10 +66,7 @@ class PhaseAAE(_SumMetric):
         self._sum_state("error_sum", "pixels", "image_aae_sum", "images")
 
     def update(self, phase: torch.Tensor, reference: torch.Tensor, mask: torch.Tensor | None = None) -> None:
-        region = _region(phase, reference, mask, "PhaseAAE")
-        error = torch.where(region, (phase.double() - reference.double()).abs(), 0.0)
-        per_image_sum = error.flatten(1).sum(1)
-        per_image_count = region.flatten(1).sum(1).double()
+        per_image_sum, per_image_count = _aae_update(phase, reference, mask, "PhaseAAE")
         self.error_sum += per_image_sum.sum()
         self.pixels += per_image_count.sum()
         has = per_image_count > 0
@@ -79,35 +80,27 @@ class PhaseAAE(_SumMetric):
 
 
 class Coverage(_SumMetric):
-    """Point coverage, paper eq. 17, counted on the reference points (``shared/SCAN_FORMAT.md``).
+    """Point coverage, paper eq. 17, counted on the reference points (docs/scan_format.md).
 
     Reference points: ``reference`` finite (and ``mask``). ``raw`` = share of
     them where the method made a point (``phase`` finite); ``accurate`` = share
-    where it made a point within ``tolerance`` rad of the reference, so a
-    hallucinated or wrong-order point does not count. ``compute`` returns
+    where it made a point within ``tolerance`` rad (inclusive) of the reference, so a
+    hallucinated or wrong-order point does not count (``functional.accurate_coverage``). ``compute`` returns
     ``{"raw": ..., "accurate": ...}`` in [0, 1].
     """
 
     higher_is_better = True
 
-    def __init__(self, tolerance: float = 0.1, **kwargs) -> None:
+    def __init__(self, tolerance: float = ACCURATE_TOLERANCE, **kwargs) -> None:
         super().__init__(**kwargs)
         self.tolerance = float(tolerance)
         self._sum_state("reference_points", "made", "accurate")
 
     def update(self, phase: torch.Tensor, reference: torch.Tensor, mask: torch.Tensor | None = None) -> None:
-        if phase.shape != reference.shape:
-            raise ValueError(f"Coverage: phase {tuple(phase.shape)} and reference {tuple(reference.shape)} differ in shape")
-        points = torch.isfinite(reference)
-        if mask is not None:
-            if mask.shape != reference.shape:
-                raise ValueError(f"Coverage: mask {tuple(mask.shape)} must match the maps {tuple(reference.shape)}")
-            points &= mask.bool()
-        made = points & torch.isfinite(phase)
-        close = made & ((phase.double() - reference.double()).abs() <= self.tolerance)
-        self.reference_points += points.sum().double()
-        self.made += made.sum().double()
-        self.accurate += close.sum().double()
+        points, made, close = _coverage_update(phase, reference, mask, self.tolerance, "Coverage")
+        self.reference_points += points
+        self.made += made
+        self.accurate += close
 
     def compute(self) -> dict[str, torch.Tensor]:
         if self.reference_points == 0:

@@ -9,7 +9,7 @@ import lightning as L
 import torch
 
 from src.models.components.fringe_space import ideal_fringes, stack_orderings
-from src.structured_light.decode import phase_usable
+from src.structured_light.decode import DecodeOptions, phase_usable, raw_full_scale
 from src.models.common import (
     build_loss,
     build_net,
@@ -87,7 +87,7 @@ class RestorationModule(L.LightningModule):
         coverage_tolerance: float = 0.1,
         evaluate_capture: bool = True,
         phase_source: str = "capture",
-        decode: Mapping | None = None,
+        decode: DecodeOptions | Mapping | None = None,
         axis: str = "x",
         target: str = "matte",
         order_augment: bool = False,
@@ -125,7 +125,7 @@ class RestorationModule(L.LightningModule):
             coverage_tolerance=float(coverage_tolerance),
             evaluate_capture=bool(evaluate_capture),
             phase_source=phase_source,
-            decode=plain(decode, "decode") or {},
+            decode=DecodeOptions.from_config(decode, "model.decode").to_dict(),
             axis=axis,
             target=target,
             order_augment=bool(order_augment),
@@ -172,9 +172,9 @@ class RestorationModule(L.LightningModule):
         frames = self._batch_frames(batch, self.target_key)
         if self.hparams.get("target", "matte") == "matte":
             return frames
-        decode = self.hparams.decode
-        keep = phase_usable(frames, min_modulation=float(decode.get("min_modulation", 1.5)),
-                            saturation_level=float(decode.get("saturation_level", 254.0 / 255.0)), underexposure=0.0)
+        decode = self.decode_options
+        keep = phase_usable(frames, min_modulation=decode.min_modulation,
+                            saturation_level=decode.level_for(raw_full_scale(frames)), underexposure=0.0)
         return ideal_fringes(frames, keep)
 
     def _phase(self, batch: Mapping[str, torch.Tensor], frames: torch.Tensor) -> torch.Tensor | None:
@@ -187,8 +187,13 @@ class RestorationModule(L.LightningModule):
         else:
             with torch.no_grad():
                 source = self.hparams.input_prefix
-                phase = decode_restored(frames, batch, period=self.period, source=source, **self.hparams.decode).phase
+                phase = decode_restored(frames, batch, period=self.period, source=source, options=self.decode_options).phase
         return phase.unsqueeze(1)
+
+    @property
+    def decode_options(self) -> DecodeOptions:
+        """The decode rules of the metrics and the phase input (``model.decode``)."""
+        return DecodeOptions.from_config(self.hparams.decode, "model.decode")
 
     @property
     def period(self) -> float:

@@ -16,7 +16,7 @@ from typing import Iterable, Mapping
 import torch
 from torch import Tensor
 
-from src.structured_light.decode import decode_sequence
+from src.structured_light.decode import DecodeOptions, decode_sequence
 
 __all__ = ["PAPER_COVERAGE", "TARGET_BANDS", "accurate_coverage", "check", "format_report", "realism_report"]
 
@@ -36,10 +36,10 @@ def accurate_coverage(sample: Mapping[str, Tensor], twin: str, sequence: str, pe
     result = decode_sequence(
         sample[f"{twin}/{sequence}"], sample[f"{twin}/gray"], period=period,
         inverse=sample[f"{twin}/gray_inverse"], complementary=sample[f"{twin}/complementary"],
-        white=sample[f"{twin}/white"], black=sample[f"{twin}/black"], min_modulation=min_modulation,
+        white=sample[f"{twin}/white"], black=sample[f"{twin}/black"], options=DecodeOptions(min_modulation=min_modulation),
     )
     # "Plain N-step over all frames": a clipped frame stays in the fit and only
-    # the modulation threshold rejects pixels (decode_sequence's plain mode
+    # the modulation threshold rejects pixels (DecodeOptions' saturated=drop
     # would also drop every pixel with one saturated frame).
     valid = torch.isfinite(result.modulation) & (result.modulation * 255.0 >= min_modulation)
     phase = torch.where(valid, result.wrapped + 2 * math.pi * result.order.to(result.wrapped.dtype),

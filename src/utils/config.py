@@ -3,6 +3,7 @@ params, and instantiation of optional groups."""
 from __future__ import annotations
 
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
@@ -48,3 +49,25 @@ def enabled(node: Any) -> bool:
     if isinstance(node, (DictConfig, Mapping)):
         return bool(node.get("enabled", True)) and len(node) > 0
     return bool(node)
+
+
+def load_group_config(config_dir: Path | str, group: str, name: str) -> DictConfig:
+    """``<config_dir>/<group>/<name>.yaml`` with its defaults list applied, as Hydra composes it.
+
+    For code that reads a config without Hydra's composition (``src.reconstruct.load_config``).
+    The defaults list may name other options of the same group and ``_self_``.
+    """
+    path = Path(config_dir) / group / f"{name}.yaml"
+    if not path.is_file():
+        options = sorted(p.stem for p in (Path(config_dir) / group).glob("*.yaml"))
+        raise ConfigError(f"{group}={name}: no {path}; choose one of {options}")
+    own = OmegaConf.load(path)
+    defaults = list(own.pop("defaults", []) or [])
+    if "_self_" not in defaults:
+        defaults.append("_self_")
+    merged = OmegaConf.create()
+    for entry in defaults:
+        if not isinstance(entry, str):
+            raise ConfigError(f"{path}: defaults entry {entry!r}: only names of {group}/ options and _self_ are supported here")
+        merged = OmegaConf.merge(merged, own if entry == "_self_" else load_group_config(config_dir, group, entry))
+    return merged

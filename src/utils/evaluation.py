@@ -27,6 +27,7 @@ from torchmetrics import Metric
 
 from src.data.mgaf import nonphase_regions
 from src.models.evaluation import RestorationEvaluator
+from src.structured_light.decode_options import DecodeOptions
 
 
 @dataclass(frozen=True)
@@ -117,27 +118,22 @@ class SceneOutput:
     target: Tensor | None = None
 
 
-VALIDITY = ("modulation", "modulation_unsaturated")
-NEVER_SATURATED = 2.0  # a saturation level above full scale: no pixel counts as saturated
-
-
 def evaluate_scenes(scenes: Sequence[Mapping[str, Tensor]], methods: Sequence[Method], *, period: float,
                     rig=None, restore: Callable[[Tensor], Tensor] | None = None,
-                    decode: Mapping | None = None, keep: int = 2,
-                    families: Sequence[str] | None = None,
-                    validity: str = "modulation") -> tuple[list[dict], list[SceneOutput]]:
+                    decode: DecodeOptions | Mapping | None = None, keep: int = 2,
+                    families: Sequence[str] | None = None) -> tuple[list[dict], list[SceneOutput]]:
     """Per-scene, per-method metrics on full-size scenes.
 
     Args:
         scenes: full-size samples with every key (``datamodule.test_scenes()``).
         restore: ``(N, H, W) -> (N, H, W)`` restored frames (``model`` method).
-        decode: decode settings (``min_modulation``, ``saturation_level``...).
+        decode: the decode rules of every method (``DecodeOptions`` or a ``conf/decode/``
+            mapping); ``saturated`` says which decoded pixels make a point: ``keep`` (the
+            paper, eq. 16-17: B >= min_modulation, so a saturated pixel with enough
+            modulation makes a point, right or wrong) or ``drop`` (also drop pixels with a
+            clipped frame). The saturation-aware method always fits the unclipped frames.
+            None: ``saturated: keep`` with the other defaults.
         keep: how many scenes keep their maps for figures.
-        validity: which decoded pixels make a point. ``modulation`` (the
-            paper, eq. 16-17: B >= min_modulation, so a saturated pixel with
-            enough modulation makes a point, right or wrong) or
-            ``modulation_unsaturated`` (also drop pixels with a clipped
-            frame). The saturation-aware method always fits the unclipped frames.
 
     Returns:
         records: one dict per (scene, method): ``method``, ``label``,
@@ -146,15 +142,12 @@ def evaluate_scenes(scenes: Sequence[Mapping[str, Tensor]], methods: Sequence[Me
     records: list[dict] = []
     kept: list[SceneOutput] = []
     evaluators: dict[str, RestorationEvaluator] = {}
-    if validity not in VALIDITY:
-        raise ValueError(f"evaluate.validity={validity!r}: expected one of {VALIDITY}")
+    options = DecodeOptions(saturated="keep") if decode is None else DecodeOptions.from_config(decode, "evaluate.decode")
+    if options.saturated == "fit":
+        raise ValueError("evaluate.decode.saturated: expected keep or drop (the ps12_sat method is the saturation-aware fit)")
     for m in methods:
-        kwargs = dict(decode or {})
-        if m.saturation_aware:
-            kwargs["saturation_aware"] = True
-        elif validity == "modulation":
-            kwargs["saturation_level"] = NEVER_SATURATED
-        evaluators[m.key] = RestorationEvaluator(period, sequence=m.sequence, decode=kwargs)
+        method_options = options.replace(saturated="fit") if m.saturation_aware else options
+        evaluators[m.key] = RestorationEvaluator(period, sequence=m.sequence, decode=method_options)
         evaluators[m.key].rig = rig
         for metric in evaluators[m.key].modules():
             if isinstance(metric, Metric):
