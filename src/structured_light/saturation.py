@@ -6,7 +6,6 @@ the N-step least squares on each pixel's unclipped frames instead (>= 3 needed).
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import torch
@@ -16,6 +15,7 @@ from .intensity import _check_frames, _check_tensor, _integer_level, _tracks_gra
 from .phase_shift import TWO_PI, _modulation_from_terms, _raw_terms, _Terms, _wrap, _wrapped_from_terms, modulation, valid_mask
 
 __all__ = ["SaturationAwareFit", "phase_usable", "saturation_aware_fit", "saturation_aware_phase", "saturation_mask"]
+
 
 def saturation_mask(frames: Tensor, level: float = 254.0 / 255.0, out: Tensor | None = None) -> Tensor:
     """``(B, H, W)`` bool: any frame at or above ``level`` (image units, i.e. >= 254 of 255)."""
