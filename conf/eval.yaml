@@ -8,7 +8,7 @@ defaults:
   - logger: mlflow
   - paths: default
   - hydra: default
-  - decode@evaluate.decode: paper   # conf/decode/: one decode for every method (evaluate.decode=strict: drop clipped pixels)
+  - decode@evaluate.decode: paper   # conf/decode/: one decode for every method (decode@evaluate.decode=strict: drop clipped pixels)
 
 task_name: eval
 experiment_name: eval

@@ -190,7 +190,7 @@ def _select_capture(scan: Scan, sequence: str, fuse: bool, level: float) -> tupl
 
 
 def _threshold_mode(capture: Capture) -> str:
-    """SCAN_FORMAT order: inverse images, else (white + black) / 2, else the background A."""
+    """docs/scan_format.md order: inverse images, else (white + black) / 2, else the background A."""
     if capture.gray_inverse is not None:
         return "inverse"
     if capture.white is not None and capture.black is not None:
@@ -208,7 +208,7 @@ def decode_capture(capture: Capture, scan: Scan, sequence: str, frames: torch.Te
         batch(frames), batch(capture.gray), period=spec.period, offset=spec.offset,
         inverse=batch(capture.gray_inverse), complementary=batch(capture.complementary),
         white=batch(capture.white), black=batch(capture.black), coded_width=scan.projector.coded_width,
-        # SCAN_FORMAT thresholds Gray bits against the *first* sequence's background
+        # docs/scan_format.md thresholds Gray bits against the *first* sequence's background
         background_frames=None if sequence == first else batch(capture.phase_shift[first]),
         options=options,
     )
@@ -264,7 +264,7 @@ def _restore(restorer, scan: Scan, sequence: str, frames: torch.Tensor,
 
 def _reference(scan: Scan, sequence: str, capture: Capture, cfg: DictConfig,
                level: float) -> tuple[np.ndarray, np.ndarray, str] | None:
-    """``(reference mask, reference phase, kind)`` per SCAN_FORMAT "Coverage", or None."""
+    """``(reference mask, reference phase, kind)`` per docs/scan_format.md "Coverage and accuracy", or None."""
     truth = scan.truth
     if "phase" in truth:
         mask = np.isfinite(truth["phase"]) & truth.get("mask", np.ones_like(truth["phase"], bool))
@@ -280,7 +280,8 @@ def _reference(scan: Scan, sequence: str, capture: Capture, cfg: DictConfig,
 
 
 def evaluate(phase: np.ndarray, made: np.ndarray, ref_mask: np.ndarray, ref_phase: np.ndarray) -> dict:
-    """Coverage, accurate coverage and phase MAE over reference points (``src.models.functional``, SCAN_FORMAT "Coverage")."""
+    """Coverage, accurate coverage (within 0.1 rad, inclusive) and phase MAE over reference points
+    (``src.models.functional``, docs/scan_format.md)."""
     n_ref = int(ref_mask.sum())
     made_ref = made & ref_mask
     error = np.abs(phase[made_ref].astype(np.float64) - ref_phase[made_ref].astype(np.float64))

@@ -44,7 +44,7 @@ def gray_threshold(
 ) -> Tensor:
     """Per-pixel reference the Gray-code images are compared against.
 
-    Modes (``"auto"`` picks the first available, in SCAN_FORMAT's order):
+    Modes (``"auto"`` picks the first available, in the order of docs/scan_format.md):
 
     - ``"inverse"``: the inverse images themselves, ``(B, bits, H, W)``;
     - ``"white_black"``: ``(white + black) / 2``, ``(B, 1, H, W)``;
