@@ -48,7 +48,7 @@ def accurate_coverage(sample: Mapping[str, Tensor], twin: str, sequence: str, pe
     reference = torch.isfinite(truth) & sample["truth/mask"].bool()
     error = (phase - truth).abs()
     decoded = reference & torch.isfinite(error)
-    accurate = decoded & (error < TOLERANCE)
+    accurate = decoded & (error <= TOLERANCE)  # inclusive, as src.models.functional.accurate_points
     n_ref = reference.flatten(1).sum(1).clamp(min=1)
     coverage = accurate.flatten(1).sum(1) / n_ref
     mae = torch.where(decoded, error, torch.zeros_like(error)).flatten(1).sum(1) / decoded.flatten(1).sum(1).clamp(min=1)
