@@ -1,6 +1,7 @@
 """Benchmark: digital-twin throughput, with a numpy reference and the training rate it must outpace.
 
     python benchmarks/simulate.py [--scenes 60] [--size 256] [--out outputs/benchmarks/simulate.json]
+    python benchmarks/simulate.py --config wide [--configs-only]   # + the widened twin against the default
 
 Every scene is rendered completely: both twins, every sequence (3-, 4-,
 12-step, 5-bit Gray code + inverse + complementary, white, black = 32
@@ -27,6 +28,9 @@ truth and the NPR mask. Rows:
   likewise the compiled object maps (``_shapes_kernel.c``), ray caster
   (``_heightfield_kernel.c``) and shading (``_shading_kernel.c``) against the
   torch ones;
+- ``--config NAME`` (repeatable): each ``conf/simulate/NAME.yaml`` against
+  ``default`` in the same run, process CPU ms per complete scene and per
+  scene of the training keys, 1 thread (``--configs-only``: just this row);
 - GPU (when CUDA is available): batches of 32 scenes;
 - training: the default training step (``conf/train.yaml``:
   ``RestorationModule.training_step`` with its net, loss and phase decoding,
@@ -310,13 +314,66 @@ def training_cost(train_size: int) -> dict:
         torch.set_num_threads(old)
 
 
+def simulate_config(name: str) -> dict:
+    """``conf/simulate/NAME.yaml`` composed as Hydra composes ``simulate=NAME`` (its defaults list first)."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("generate", overrides=[f"simulate={name}"])
+    return OmegaConf.to_container(cfg.simulate, resolve=True)
+
+
+def config_costs(size: int, scenes: int, names: list[str]) -> dict:
+    """Process CPU ms per scene (1 thread) of ``default`` and each config: complete scenes and training keys."""
+    from src.simulate.dataset import SyntheticFringeDataset
+
+    keys = ["shiny/ps3", "diffuse/ps3", "npr", "truth/mask", "shiny/gray", "shiny/gray_inverse", "shiny/complementary"]
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    out = {}
+    try:
+        for name in ["default", *names]:
+            sim = simulate_config(name)
+            row = {}
+            for label, k in (("full", None), ("train_keys", keys)):
+                ds = SyntheticFringeDataset("train", seed=0, size=(size, size), n=10_000, config=sim, keys=k)
+
+                def render_all(ds=ds):
+                    for i in range(scenes):
+                        ds[i]
+
+                row[label] = 1e3 * _cpu_time(render_all) / scenes
+            out[name] = row
+    finally:
+        torch.set_num_threads(old)
+    return out
+
+
+def print_config_costs(costs: dict, size: int) -> None:
+    base = costs["default"]
+    for name, row in costs.items():
+        print(f"simulate={name:8s} {row['full']:7.1f} ms CPU per {size}^2 scene ({row['full'] / base['full']:.2f}x "
+              f"default), training keys {row['train_keys']:6.1f} ms ({row['train_keys'] / base['train_keys']:.2f}x), "
+              f"1 thread")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--scenes", type=int, default=40, help="scenes per timing")
     parser.add_argument("--size", type=int, default=256)
     parser.add_argument("--train-size", type=int, default=None, help="data size of the training config (default: conf)")
     parser.add_argument("--out", default=str(ROOT / "outputs/benchmarks/simulate.json"))
+    parser.add_argument("--config", action="append", default=[], help="conf/simulate/NAME.yaml to time against default")
+    parser.add_argument("--configs-only", action="store_true", help="only the --config row")
     args = parser.parse_args()
+    if args.configs_only:
+        if not args.config:
+            parser.error("--configs-only needs --config NAME")
+        print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} logical CPUs, torch "
+              f"{torch.__version__}; load average {os.getloadavg()[0]:.1f}")
+        print_config_costs(config_costs(args.size, args.scenes, args.config), args.size)
+        return
     import yaml
 
     train_size = args.train_size or int(yaml.safe_load((ROOT / "conf/data/synthetic.yaml").read_text())["scenes"]["size"][0])
@@ -360,6 +417,9 @@ def main() -> None:
     print(f"shading ({kind}) {st['shading']:.1f} ms; torch shading {st['torch_shading']:.1f} ms "
           f"({st['torch_shading'] / st['shading']:.1f}x)")
     print(f"CPU time {res['cpu_ms_per_scene']:.1f} ms/scene -> {res['cpu_bound_2_cores']:.1f} scenes/s on 2 idle cores")
+    if args.config:
+        res["configs_ms"] = config_costs(args.size, args.scenes, args.config)
+        print_config_costs(res["configs_ms"], args.size)
     res["gpu"] = gpu_rate(args.size)
     print("GPU: " + (f"{res['gpu']['scenes_per_s']:.1f} scenes/s ({res['gpu']['gpu']}, batch 32)"
                      if res["gpu"] else "no CUDA device here"))

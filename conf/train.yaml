@@ -11,6 +11,7 @@ defaults:
   - callbacks: default
   - paths: default
   - hydra: default
+  - simulate: null             # simulate=wide: train on the widened twin (conf/simulate/, docs/simulate.md)
   - _self_                     # after the groups: the settings below win over theirs
   - hparams_search: null       # after _self_: a search sets optimized_metric and evaluate
   # experiment/ is deliberately not listed: select one with +experiment=NAME

@@ -7,7 +7,7 @@ scenes:
   seed: 0
   cache: memory                # memory | disk (shards in cache_dir, reused by later runs) | none (render per access)
   cache_dir: ${paths.data_dir}/cache
-  simulator: {}                # further SyntheticFringeDataset settings
+  simulator: ${oc.select:simulate,{}}  # SimConfig settings: the simulate group when selected (simulate=wide)
 split: {train: 0.7, val: 0.2, test: 0.1}
 split_seed: 0
 sequence: ps3                  # the restored phase-shift sequence (model input shiny/ps3 -> target diffuse/ps3)

@@ -32,6 +32,9 @@ class ConfigError(ValueError):
 
 
 Range = tuple[float, float]
+Span = float | tuple[float, float]  # a fixed value, or [low, high] drawn per scene (src/simulate/variation.py)
+
+LOBES = ("ggx", "blinn_phong", "ward", "brushed")  # highlight families (src/simulate/reflectance.py)
 
 
 @dataclass(frozen=True)
@@ -98,6 +101,9 @@ class MaterialConfig:
     background_albedo: Range = (0.15, 0.45)
     background_specular: float = 0.05
     background_roughness: float = 0.7
+    lobes: tuple[str, ...] = ("ggx",)  # highlight families drawn per scene (LOBES); non-GGX shades in torch
+    lobe_weights: tuple[float, ...] = (1.0,)
+    anisotropy: Range = (0.5, 0.9)  # ward / brushed: alpha_x, alpha_y = alpha (1 +- a), drawn per scene
 
 
 @dataclass(frozen=True)
@@ -111,20 +117,28 @@ class CameraConfig:
     times (relative to ``exposure``).
     """
 
-    exposure: float = 1.0
-    gain: float = 1.0
+    exposure: Span = 1.0
+    gain: Span = 1.0
     sensitivity: float = 300.0
-    gamma: float = 1.0  # residual projector gamma after compensation
+    gamma: Span = 1.0  # residual projector gamma after compensation
     projector_black: float = 0.004  # DLP leakage at pattern value 0
     ambient: Range = (0.005, 0.03)  # ambient irradiance relative to the projector's full white
-    read_noise: float = 0.6
-    shot_noise: float = 0.03  # grey levels per detected grey level (1 / electrons per level)
+    read_noise: Span = 0.6
+    shot_noise: Span = 0.03  # grey levels per detected grey level (1 / electrons per level)
     black_level: float = 0.0
-    defocus_px: float = 0.8  # projector defocus, Gaussian sigma in projector pixels
+    defocus_px: Span = 0.8  # projector defocus, Gaussian sigma in projector pixels
     pixel_footprint: float = 0.3  # camera pixel integration as a Gaussian sigma in pixels
-    camera_blur_px: float = 0.0  # optional camera lens blur, image-space Gaussian sigma
+    camera_blur_px: Span = 0.0  # optional camera lens blur, image-space Gaussian sigma
     bracket: tuple[float, ...] = (0.1, 4.0)
     dark_level: float = 10.0  # NPR: brightest frame below this is underexposed
+    # Image-space light paths the direct model lacks (src/simulate/effects.py), drawn per scene; 0 = off.
+    glare: Range = (0.0, 0.0)  # share of the light spread into a veiling haze
+    glare_radius: Range = (0.05, 0.2)  # haze Gaussian sigma as a share of the image's longer side
+    bloom: Range = (0.0, 0.0)  # share of the charge above full scale that spills into neighbours
+    bloom_px: Range = (1.0, 3.0)  # spill Gaussian sigma, camera pixels
+    interreflection: Range = (0.0, 0.0)  # strength of one specular bounce onto nearby surfaces
+    interreflection_px: Range = (2.0, 8.0)  # blur of the bounce, camera pixels
+    interreflection_shift: Range = (0.02, 0.08)  # offset of the bounce, share of the image's longer side
 
 
 @dataclass(frozen=True)
@@ -133,6 +147,7 @@ class SequenceConfig:
 
     steps: tuple[int, ...] = (3, 4, 12)
     period: float = 40.0  # projector pixels; 2**bits * period must cover the projector width
+    period_scale: Range = (1.0, 1.0)  # projected period = period x this, drawn log-uniform per scene
     bits: int = 5
     offset: float = 0.0
     min_modulation: float = 1.5  # grey levels, paper's B threshold (NPR and realism)
@@ -176,17 +191,21 @@ class SimConfig:
     def validate(self) -> None:
         """Raise ``ConfigError`` naming the first out-of-range setting."""
         c, s, m, q, r = self.camera, self.scene, self.material, self.sequence, self.rig
-        _positive("simulator.camera.exposure", c.exposure,
-                  "exposure time must be > 0 (relative units, 1 = the paper-bench default)")
-        _positive("simulator.camera.gain", c.gain)
+        _span("simulator.camera.exposure", c.exposure, _positive,
+              "exposure time must be > 0 (relative units, 1 = the paper-bench default)")
+        _span("simulator.camera.gain", c.gain, _positive)
         _positive("simulator.camera.sensitivity", c.sensitivity)
-        _positive("simulator.camera.gamma", c.gamma)
+        _span("simulator.camera.gamma", c.gamma, _positive)
         for i, t in enumerate(c.bracket):
             _positive(f"simulator.camera.bracket[{i}]", t, "bracket exposure times must be > 0")
-        for name in ("read_noise", "shot_noise", "black_level", "defocus_px", "pixel_footprint", "camera_blur_px"):
+        for name in ("read_noise", "shot_noise", "defocus_px", "camera_blur_px"):
+            _span(f"simulator.camera.{name}", getattr(c, name), _non_negative)
+        for name in ("black_level", "pixel_footprint"):
             _non_negative(f"simulator.camera.{name}", getattr(c, name))
         _unit("simulator.camera.projector_black", c.projector_black)
         _range("simulator.camera.ambient", c.ambient, 0.0, 10.0)
+        for name, (lo, hi) in _EFFECT_BOUNDS.items():
+            _range(f"simulator.camera.{name}", getattr(c, name), lo, hi)
         for name in ("albedo", "coating_albedo", "background_albedo", "f0"):
             _range(f"simulator.material.{name}", getattr(m, name), 0.0, 1.0)
         _range("simulator.material.roughness", m.roughness, 0.02, 1.0)
@@ -198,6 +217,14 @@ class SimConfig:
         if not 0.02 <= m.background_roughness <= 1.0:
             raise ConfigError(f"simulator.material.background_roughness: expected in [0.02, 1], got {m.background_roughness}")
         _non_negative("simulator.material.background_specular", m.background_specular)
+        unknown = [name for name in m.lobes if name not in LOBES]
+        if unknown or not m.lobes:
+            raise ConfigError(f"simulator.material.lobes: unknown {unknown or 'empty list'}; known: {list(LOBES)}")
+        if len(m.lobe_weights) != len(m.lobes) or any(w < 0 for w in m.lobe_weights) or sum(m.lobe_weights) <= 0:
+            raise ConfigError(
+                f"simulator.material.lobe_weights: need {len(m.lobes)} non-negative weights with a positive sum "
+                f"(one per lobe {list(m.lobes)}), got {list(m.lobe_weights)}")
+        _range("simulator.material.anisotropy", m.anisotropy, 0.0, 0.95)
         from .shapes import FAMILIES  # the family registry lives with the shapes
 
         unknown = [f for f in s.families if f not in FAMILIES and f != "mesh"]
@@ -230,10 +257,12 @@ class SimConfig:
         if not q.steps or any(int(n) < 3 for n in q.steps) or len(set(q.steps)) != len(q.steps):
             raise ConfigError(f"simulator.sequence.steps: expected distinct step counts >= 3, got {list(q.steps)}")
         _positive("simulator.sequence.period", q.period)
-        if q.period * 2**q.bits < r.projector_size[0]:
+        _range("simulator.sequence.period_scale", q.period_scale, 0.05, 20.0)
+        shortest = q.period * q.period_scale[0]  # the Gray code must number every period of the finest pattern
+        if shortest * 2**q.bits < r.projector_size[0]:
             raise ConfigError(
-                f"simulator.sequence.bits: {q.bits} bits x period {q.period:g} = {q.period * 2**q.bits:g} projector "
-                f"pixels < projector width {r.projector_size[0]}")
+                f"simulator.sequence.bits: {q.bits} bits x period {shortest:g} (period x period_scale low) = "
+                f"{shortest * 2**q.bits:g} projector pixels < projector width {r.projector_size[0]}")
         names = {f"ps{n}" for n in q.steps}
         if q.npr_sequence not in names:
             raise ConfigError(f"simulator.sequence.npr_sequence: {q.npr_sequence!r} is not rendered; one of {sorted(names)}")
@@ -270,6 +299,10 @@ def _build(cls, data: dict, where: str):
 
 
 def _coerce(key: str, value: Any, default: Any) -> Any:
+    if key.split(".")[-1] in _SPANS and isinstance(value, (list, tuple)):  # a fixed value or [low, high]
+        if len(value) != 2:
+            raise ConfigError(f"{key}: expected a number or [low, high], got {list(value)}")
+        return tuple(_coerce(f"{key}[{i}]", v, 0.0) for i, v in enumerate(value))
     if isinstance(default, tuple):
         if not isinstance(value, (list, tuple)):
             raise ConfigError(f"{key}: expected a list like {list(default)}, got {value!r}")
@@ -296,9 +329,26 @@ def _coerce(key: str, value: Any, default: Any) -> Any:
     return value
 
 
+_EFFECT_BOUNDS = {"glare": (0.0, 0.5), "glare_radius": (0.005, 1.0), "bloom": (0.0, 1.0), "bloom_px": (0.3, 20.0),
+                  "interreflection": (0.0, 1.0), "interreflection_px": (0.5, 50.0),
+                  "interreflection_shift": (0.0, 0.5)}
+_SPANS = {"exposure", "gain", "gamma", "read_noise", "shot_noise", "defocus_px", "camera_blur_px"}
 _PAIRS = {"albedo", "roughness", "specular", "f0", "coating_albedo", "background_albedo", "ambient", "objects",
           "plane_distance", "object_size", "object_height", "mesh_size", "scratches", "marks_slope", "sensor_size",
-          "projector_size"}
+          "projector_size", "anisotropy", "period_scale", *_EFFECT_BOUNDS}
+
+
+
+
+def _span(key: str, value: Span, check, *why: str) -> None:
+    """``check`` a fixed value, or both ends of a ``[low, high]`` span (and low <= high)."""
+    if isinstance(value, tuple):
+        for end, v in zip(("[0]", "[1]"), value):
+            check(key + end, v, *why)
+        if value[0] > value[1]:
+            raise ConfigError(f"{key}: expected [low, high] with low <= high, got {list(value)}")
+    else:
+        check(key, value, *why)
 
 
 def _positive(key: str, value: float, why: str = "must be > 0") -> None:

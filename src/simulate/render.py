@@ -16,6 +16,11 @@ metal) and diffuse (matte-coated objects, same background).
 docs/CONTRACTS.md (``shiny/<seq>``, ``diffuse/<seq>``, ``bracket/*``,
 ``truth/*``, ``npr``, ``family``, ``index``).
 
+A *varied* config (``variation.py``: camera spans, per-scene projected
+period, other highlight families, image-space effects of ``effects.py``)
+draws per scene and forms each scene's images with its own camera in the
+torch image stage; a non-GGX scene is shaded by the torch code.
+
 On the CPU the per-pixel work runs in compiled kernels where they are built
 (docs/simulate.md, "Compiled CPU stages"): ray casting and the hit surface
 (``heightfield``), shading (``shading``), the patterns and image formation
@@ -24,6 +29,7 @@ On the CPU the per-pixel work runs in compiled kernels where they are built
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import math
 from dataclasses import dataclass
@@ -35,12 +41,13 @@ from torch import Tensor
 from src.structured_light.decode import phase_usable
 from src.structured_light.geometry import camera_rays, project
 
-from . import heightfield, shading, shapes
-from .config import SimConfig
+from . import heightfield, shading, shapes, variation
+from .config import CameraConfig, SimConfig
+from .effects import Effects
 from .draw import Draw
 from .heap import retain_freed_memory
 from .fringes import FrameLayout, blur_contrast, blur_sigma, frame_descriptors, fringe_phasor, pattern_stack
-from .reflectance import lobe_terms
+from .reflectance import family_lobe, lobe_terms
 from .rig import build_rig, projector_centre
 from .scenes import CHANNELS, ScenePlan, SceneMaps, build_maps, plan_scene
 from .seeding import sample_generator, sample_seed
@@ -148,6 +155,9 @@ class TwinRenderer:
         self.families = tuple(f for f in config.scene.families if f != "mesh")
         self.meshes = meshes
         self.centre = projector_centre(self.rig)
+        self.varied = variation.is_varied(config)
+        # a varied config's camera is resolved per scene; a fixed one's spans [v, v] are the value v
+        self.camera = variation.fixed_camera(config.camera) or config.camera
 
     # ----------------------------------------------------------------------------- planning
     def plan(self, seed: int, scene: int) -> tuple[ScenePlan, Draw]:
@@ -242,14 +252,19 @@ class TwinRenderer:
             "coated_specular": torch.where(obj, zero, bg_spec.expand_as(zero)),
         }
 
-    def shade(self, plans: Sequence[ScenePlan], maps: Sequence[SceneMaps], geo: Geometry) -> Shading:
-        """Per-pixel radiance terms of both twins and the projector coordinate, ``(B, H, W)`` maps."""
+    def shade(self, plans: Sequence[ScenePlan], maps: Sequence[SceneMaps], geo: Geometry,
+              variations: Sequence[variation.SceneVariation] | None = None) -> Shading:
+        """Per-pixel radiance terms of both twins and the projector coordinate, ``(B, H, W)`` maps.
+
+        ``variations``: the scenes' draws of a varied config (their highlight families).
+        """
         cfg = self.config
         dev = self.device
         H, W = self.size
         B = len(plans)
         ambient = torch.tensor([p.ambient for p in plans], device=dev)[:, None]
-        if shading.native_applies(geo.points, geo.normals, geo.plane_xy, geo.maps):  # one pass per pixel
+        ggx = variations is None or all(v.lobe == "ggx" for v in variations)
+        if ggx and shading.native_applies(geo.points, geo.normals, geo.plane_xy, geo.maps):  # one pass per pixel
             bg = [torch.tensor([p.background[k] for p in plans]) for k in ("specular", "roughness")]
             terms = shading.shade_native(geo.points, geo.normals, geo.plane_xy, geo.ids, geo.shadowed, geo.maps[:, 3:],
                                          geo.frame.scale, geo.frame.shift, bg[0], bg[1], ambient,
@@ -262,7 +277,10 @@ class TwinRenderer:
         to_light = to_light / dist[..., None]
         to_cam = _normalize(-geo.points)
         falloff = (cfg.rig.working_distance_mm / dist) ** 2
-        cos_l, lobe = lobe_terms(geo.normals, to_cam, to_light, mat["roughness"], mat["f0"])
+        if ggx:
+            cos_l, lobe = lobe_terms(geo.normals, to_cam, to_light, mat["roughness"], mat["f0"])
+        else:
+            cos_l, lobe = self._family_lobes(geo.normals, to_cam, to_light, mat, variations)
         uv = project(self.rig.projector, geo.points, self.rig.R, self.rig.T)
         pw, ph = self.rig.projector.size
         u, v = uv[..., 0], uv[..., 1]
@@ -281,9 +299,27 @@ class TwinRenderer:
             projector_x=img(torch.where(lit, u, torch.full_like(u, float("nan")))),
         )
 
-    def _fused_images(self) -> bool:
-        """Whether images are formed by the compiled kernel (CPU, no camera blur, kernel built)."""
-        return self.device.type == "cpu" and self.config.camera.camera_blur_px <= 0 and native_available()
+    @staticmethod
+    def _family_lobes(normals: Tensor, to_cam: Tensor, to_light: Tensor, mat: dict[str, Tensor],
+                      variations: Sequence[variation.SceneVariation]) -> tuple[Tensor, Tensor]:
+        """``(cos_l, lobe)`` ``(B, N)`` with each scene's own highlight family (``reflectance.family_lobe``)."""
+        dev = normals.device
+        angle = torch.tensor([v.tangent_angle for v in variations], device=dev)
+        aniso = torch.tensor([v.anisotropy for v in variations], device=dev)[:, None]
+        d = torch.stack([torch.cos(angle), torch.sin(angle), torch.zeros_like(angle)], -1)[:, None, :]
+        tangent = _normalize(d - (d * normals).sum(-1, keepdim=True) * normals)  # brushing direction on the surface
+        cos_l = lobe = None
+        for family in sorted({v.lobe for v in variations}):
+            c, l = family_lobe(family, normals, to_cam, to_light, mat["roughness"], mat["f0"], tangent, aniso)
+            rows = torch.tensor([v.lobe == family for v in variations], device=dev)[:, None]
+            cos_l, lobe = (c, l) if lobe is None else (torch.where(rows, c, cos_l), torch.where(rows, l, lobe))
+        return cos_l, lobe
+
+    def _fused_images(self, camera: CameraConfig | None = None) -> bool:
+        """Whether patterns, noise and quantisation run in the compiled kernel: CPU, kernel built, and
+        no camera blur (a varied config runs its image-space stages in torch between the kernel's passes)."""
+        camera = camera or self.camera
+        return self.device.type == "cpu" and (self.varied or camera.camera_blur_px <= 0) and native_available()
 
     @property
     def noise_stream(self) -> str:
@@ -298,6 +334,8 @@ class TwinRenderer:
         if self.device.type != "cpu":
             return f"torch-{self.device.type}"
         images = "compiled-xoshiro128+-box-muller-v2" if self._fused_images() else "torch-cpu"
+        if self.varied:
+            images += "+varied-v1"
         rays = "rays-compiled" if heightfield.native_available() else "rays-torch"
         shade = "shading-compiled" if shading.native_available() else "shading-torch"
         objects = "shapes-compiled" if shapes.native_available() else "shapes-torch"
@@ -328,7 +366,9 @@ class TwinRenderer:
         return groups
 
     def form_images(self, shading: Shading, noise_seeds: Sequence[int] | None, bracket_full: bool = False,
-                    keys: Collection[str] | None = None, frames_dtype: torch.dtype = torch.float32) -> dict[str, Tensor]:
+                    keys: Collection[str] | None = None, frames_dtype: torch.dtype = torch.float32,
+                    camera: CameraConfig | None = None, effects: Effects | None = None,
+                    objects: Tensor | None = None) -> dict[str, Tensor]:
         """The captures of both twins and the bracket, in [0, 1] (8-bit levels), as CONTRACTS keys.
 
         Args:
@@ -338,17 +378,25 @@ class TwinRenderer:
             keys: render only these keys (None: all); what is rendered is the
                 same bytes either way, since each group's noise has its own stream.
             frames_dtype: float32 (level / 255) or uint8 (the level).
+            camera: the camera of these scenes (None: the config's; a varied config's scene passes its own).
+            effects: image-space effects (``effects.py``; formed by the torch stage), or None.
+            objects: ``(B, H, W)`` object mask, the source of the interreflection (needed with ``effects``).
 
         Returns ``{key: (B, n, H, W)}`` (bracket keys ``(B, E, n, H, W)``), views
         into one frame buffer.
         """
-        cam, seq = self.config.camera, self.config.sequence
+        cam, seq = camera or self.camera, self.config.sequence
         dev = self.device
         B, H, W = shading.shiny.shape
         groups = self.frame_groups(keys, bracket_full)
         sigma = blur_sigma(shading.projector_x, cam.defocus_px, cam.pixel_footprint)
         x = torch.nan_to_num(shading.projector_x, nan=0.0)
-        fused = self._fused_images()
+        effects = effects if effects is not None and effects.active else None
+        fused = self._fused_images(cam)
+        staged = effects is not None or cam.camera_blur_px > 0  # image-space stages between exposure and noise
+        if effects is not None and objects is None:
+            raise ValueError("form_images: effects need the object mask (objects (B, H, W))")
+        source = None if effects is None else objects.to(torch.float32).unsqueeze(1).contiguous()
         names = [name for name, _ in self.layout.entries if name in {g.sequence for g in groups}]
         if fused:  # every pattern in one compiled pass from five per-pixel maps
             pixels = pattern_pixels(x, sigma, fringe_phasor(x, blur_contrast(sigma, seq.period), seq.period, seq.offset),
@@ -384,6 +432,9 @@ class TwinRenderer:
             E = emitted[group.sequence]
             if fused:  # one pass per frame, noise from the kernel's own per-frame streams
                 seeds = None if noise_seeds is None else [_group_seed(s, group) for s in noise_seeds]
+                if staged:  # the signal with its image-space stages, then noise + quantisation in the kernel
+                    E = self._stages(torch.addcmul(a_term, s_term, E), s_term * E, group, cam, effects, source)
+                    s_term, a_term = torch.ones_like(s_term), torch.zeros_like(a_term)
                 form_frames_native(buffer[:, start:start + group.frames], s_term, a_term, E, seeds, cam.gain, cam)
                 start += group.frames
                 continue
@@ -393,8 +444,8 @@ class TwinRenderer:
                 n = min(chunk, group.frames - a)
                 out = buffer[:, start + a:start + a + n]
                 expose_into(out, s_term, a_term, E[:, a:a + n])
-                if cam.camera_blur_px > 0:
-                    out.copy_(gaussian_blur(out, cam.camera_blur_px))
+                if staged:
+                    out.copy_(self._stages(out, s_term * E[:, a:a + n], group, cam, effects, source))
                 z = None
                 if generators is not None:
                     z = z_buf[:, :n]
@@ -407,6 +458,17 @@ class TwinRenderer:
             torch.mul(float_buffer, 255.0, out=float_buffer).round_()
             buffer.copy_(float_buffer)
         return self._name_frames(buffer, groups, bracket_full)
+
+    @staticmethod
+    def _stages(signal: Tensor, lit: Tensor, group: FrameGroup, cam: CameraConfig, effects: Effects | None,
+                objects: Tensor | None) -> Tensor:
+        """Image-space stages of noise-free frames ``signal (B, F, H, W)`` (grey levels): interreflection of
+        the projector-lit radiance ``lit`` of the shiny objects, glare, camera blur, blooming."""
+        if effects is not None:  # the bounce off the shiny objects only: the matte coating's is weak
+            signal = effects.optics(signal, lit * objects if group.key.split("/")[0] != "diffuse" else None)
+        if cam.camera_blur_px > 0:
+            signal = gaussian_blur(signal, cam.camera_blur_px)
+        return signal if effects is None else effects.sensor(signal)
 
     def _name_frames(self, buffer: Tensor, groups: list[FrameGroup], bracket_full: bool) -> dict[str, Tensor]:
         B, _, H, W = buffer.shape
@@ -431,10 +493,14 @@ class TwinRenderer:
         seq = self.config.sequence
         B = len(plans)
         H, W = self.size
-        shading = self.shade(plans, maps, geo)
-        seeds = [sample_seed(seed, s) for s in scenes] if noise else None
-        out = self.form_images(shading, seeds, bracket_full, keys, frames_dtype)
         mask = (geo.ids > 0).reshape(B, H, W)
+        seeds = [sample_seed(seed, s) for s in scenes] if noise else None
+        if self.varied:
+            shading, out = self._capture_varied(seed, scenes, plans, maps, geo, seeds, mask, bracket_full, keys,
+                                                frames_dtype)
+        else:
+            shading = self.shade(plans, maps, geo)
+            out = self.form_images(shading, seeds, bracket_full, keys, frames_dtype)
         out["truth/phase"] = shading.projector_x * (2 * math.pi / seq.period)
         out["truth/depth"] = geo.points[..., 2].reshape(B, H, W)
         out["truth/mask"] = mask
@@ -445,6 +511,24 @@ class TwinRenderer:
         out["family"] = torch.tensor([p.family for p in plans], device=self.device)
         out["index"] = torch.tensor(list(scenes), device=self.device)
         return out
+
+    def _capture_varied(self, seed, scenes, plans, maps, geo: Geometry, seeds, mask: Tensor, bracket_full: bool,
+                        keys, frames_dtype) -> tuple[Shading, dict]:
+        """Shading and captures of a varied config: each scene with its own draws (``variation.py``)."""
+        draws = [variation.draw_variation(self.config, seed, s, self.size) for s in scenes]
+        shading = self.shade(plans, maps, geo, draws)
+        # A period P0 * s at column x is the period P0 at x / s (variation.py): one pattern set and phase unit.
+        scale = torch.tensor([v.period_scale for v in draws], device=self.device, dtype=torch.float32)
+        shading.projector_x = shading.projector_x / scale[:, None, None]
+        parts = []
+        for b, v in enumerate(draws):
+            row = Shading(*(getattr(shading, f.name)[b:b + 1] for f in dataclasses.fields(Shading)))
+            camera = dataclasses.replace(v.camera, defocus_px=v.camera.defocus_px / v.period_scale)
+            parts.append(self.form_images(row, None if seeds is None else seeds[b:b + 1], bracket_full, keys,
+                                          frames_dtype, camera, v.effects, mask[b:b + 1]))
+        out = {k: parts[0][k] if len(parts) == 1 else torch.cat([p[k] for p in parts]) for k in parts[0]}
+        out["period_scale"] = scale
+        return shading, out
 
     def _scratch(self, shape: torch.Size) -> tuple[Tensor, Tensor]:
         """Two reusable buffers of ``shape`` (noise draws, noise deviation), kept between calls."""
