@@ -23,7 +23,7 @@ scene:
   object_size: [70.0, 140.0]     # longest horizontal extent, mm, >= 1
   object_height: [12.0, 50.0]    # tallest point above the plane, mm, >= 0.5
   volume_near: 300.0             # measurement volume along the camera axis, mm, 0 < near < far
-  volume_far: 520.0
+  volume_far: 520.0              # mm, > volume_near
   texels_per_pixel: 1.5          # height-map resolution, > 0
   march_steps: 28                # camera-ray samples through the height slab, >= 1
   refine_steps: 5                # >= 1

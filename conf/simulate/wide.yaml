@@ -13,14 +13,14 @@ material:
   lobe_weights: [2.0, 1.0, 1.0, 1.0]         # relative draw weights, one per lobe (>= 0, sum > 0)
   anisotropy: [0.3, 0.85]        # ward / brushed: alpha_x, alpha_y = alpha (1 +- a), range [0, 0.95]
 camera:
-  exposure: [0.5, 2.0]           # relative exposure time, > 0
-  gain: [1.0, 2.0]               # > 0; scales signal and both noises
+  exposure: [0.5, 1.6]           # relative exposure time, > 0
+  gain: [1.0, 1.5]               # > 0; scales signal and both noises
   gamma: [0.85, 1.35]            # residual projector gamma, > 0
   ambient: [0.0, 0.12]           # ambient light relative to the projector's white, range [0, 10]
   read_noise: [0.3, 2.0]         # grey levels, >= 0
   shot_noise: [0.01, 0.08]       # variance per grey level, >= 0
   defocus_px: [0.3, 2.5]         # projector defocus sigma, projector px, >= 0
-  camera_blur_px: [0.0, 1.2]     # camera lens blur sigma, camera px, >= 0
+  camera_blur_px: [0.0, 0.8]     # camera lens blur sigma, camera px, >= 0
   glare: [0.0, 0.08]             # share of the light spread into a veiling haze, range [0, 0.5]
   glare_radius: [0.05, 0.25]     # haze sigma, share of the image's longer side, range [0.005, 1]
   bloom: [0.0, 0.5]              # share of over-full charge spilled to neighbours, range [0, 1]

@@ -47,7 +47,9 @@ def to_scans(dataset: SyntheticFringeDataset, sample: dict) -> tuple[Scan, Scan]
     """``(shiny, diffuse)`` :class:`Scan` objects of one sample rendered with ``bracket_full=True``."""
     cfg = dataset.config
     steps = dataset.sequence_steps
-    sequences = {name: PhaseShiftSpec(period=dataset.period, offset=cfg.sequence.offset) for name in steps}
+    # a varied config projects its own period per scene (period x period_scale; src/simulate/variation.py)
+    period = dataset.period * float(sample["period_scale"]) if "period_scale" in sample else dataset.period
+    sequences = {name: PhaseShiftSpec(period=period, offset=cfg.sequence.offset) for name in steps}
     pw, ph = dataset.rig.projector.size
     truth = {
         "phase": sample["truth/phase"].cpu().numpy().astype(np.float32),

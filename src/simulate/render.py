@@ -59,6 +59,7 @@ __all__ = ["Geometry", "Shading", "TwinRenderer"]
 
 _CH = {name: i for i, name in enumerate(CHANNELS)}
 _FG_HEIGHT = 0.05  # mm: hits lower than this are the plane, whatever texel is nearest
+_MATTE_EXPOSURE = 1.0  # a varied config's matte twin: gain x exposure at most the bench default's
 
 
 @dataclass
@@ -368,7 +369,7 @@ class TwinRenderer:
     def form_images(self, shading: Shading, noise_seeds: Sequence[int] | None, bracket_full: bool = False,
                     keys: Collection[str] | None = None, frames_dtype: torch.dtype = torch.float32,
                     camera: CameraConfig | None = None, effects: Effects | None = None,
-                    objects: Tensor | None = None) -> dict[str, Tensor]:
+                    objects: Tensor | None = None, diffuse_exposure: float | None = None) -> dict[str, Tensor]:
         """The captures of both twins and the bracket, in [0, 1] (8-bit levels), as CONTRACTS keys.
 
         Args:
@@ -381,6 +382,7 @@ class TwinRenderer:
             camera: the camera of these scenes (None: the config's; a varied config's scene passes its own).
             effects: image-space effects (``effects.py``; formed by the torch stage), or None.
             objects: ``(B, H, W)`` object mask, the source of the interreflection (needed with ``effects``).
+            diffuse_exposure: the matte twin's exposure (None: the camera's).
 
         Returns ``{key: (B, n, H, W)}`` (bracket keys ``(B, E, n, H, W)``), views
         into one frame buffer.
@@ -415,7 +417,9 @@ class TwinRenderer:
         k = cam.sensitivity * cam.gain * cam.exposure
         shiny = split_black(shading.shiny, shading.shiny_ambient, cam)
         terms = {"shiny": exposure_terms(*shiny, k, cam),
-                 "diffuse": exposure_terms(*split_black(shading.diffuse, shading.diffuse_ambient, cam), k, cam)}
+                 "diffuse": exposure_terms(*split_black(shading.diffuse, shading.diffuse_ambient, cam),
+                                           k if diffuse_exposure is None else
+                                           cam.sensitivity * cam.gain * diffuse_exposure, cam)}
         for e, t in enumerate(cam.bracket):
             terms[e] = exposure_terms(*shiny, k * t, cam)
         # Exposure, noise and quantisation chunk by chunk: ~1 MB of frames at a
@@ -524,8 +528,10 @@ class TwinRenderer:
         for b, v in enumerate(draws):
             row = Shading(*(getattr(shading, f.name)[b:b + 1] for f in dataclasses.fields(Shading)))
             camera = dataclasses.replace(v.camera, defocus_px=v.camera.defocus_px / v.period_scale)
+            # The matte reference is exposed for matte: never brighter than the bench default (peaks ~225).
+            matte = min(camera.exposure, _MATTE_EXPOSURE / camera.gain)
             parts.append(self.form_images(row, None if seeds is None else seeds[b:b + 1], bracket_full, keys,
-                                          frames_dtype, camera, v.effects, mask[b:b + 1]))
+                                          frames_dtype, camera, v.effects, mask[b:b + 1], matte))
         out = {k: parts[0][k] if len(parts) == 1 else torch.cat([p[k] for p in parts]) for k in parts[0]}
         out["period_scale"] = scale
         return shading, out
