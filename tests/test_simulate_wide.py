@@ -260,3 +260,21 @@ def test_train_selects_the_wide_twin_with_simulate_wide():
     settings = plain_dict(wide)
     assert settings == wide_config()
     assert SyntheticScenes(n=2, size=(32, 32), cache="none", simulator=settings).renderer.varied
+
+
+def test_torch_image_stage_agrees_with_the_compiled_one_on_the_wide_twin():
+    """The torch stage is the GPU path: noise-free, it forms the same frames to a grey level."""
+    from src.simulate import sensor
+
+    if not sensor.native_available():
+        pytest.skip("the compiled sensor kernel is not built: nothing to compare the torch stage with")
+    settings = wide_config()
+    compiled = render(settings, scenes=(0, 1, 2))
+    previous = sensor.set_native_sensor(False)
+    try:
+        torch_stage = render(settings, scenes=(0, 1, 2))
+    finally:
+        sensor.set_native_sensor(previous)
+    for key in KEYS:
+        diff = (compiled[key] - torch_stage[key]).abs()
+        assert float(diff.max()) <= 1.5 / 255 and float((diff > 0).float().mean()) < 0.01, key

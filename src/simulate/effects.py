@@ -33,20 +33,21 @@ __all__ = ["Effects", "blooming", "interreflection", "smooth", "veiling_glare"]
 FULL_SCALE = 255.0
 
 
-def smooth(frames: Tensor, sigma: float) -> Tensor:
+def smooth(frames: Tensor, sigma: float, pooled: bool = True) -> Tensor:
     """Separable Gaussian blur of ``(B, F, H, W)`` frames, any ``sigma`` >= 0 (pixels).
 
     Edges are renormalised (the blur of a constant is that constant). A sigma
     above 1.5 pixels is applied on a pooled copy (each level halves the image)
     and upsampled bilinearly: these blurs only model smooth light (a bounce, a
     haze, spilled charge), and pooling keeps one as wide as the image cheap.
+    ``pooled=False``: the exact blur at full resolution (a lens blur).
     """
     if sigma <= 0:
         return frames
     B, Fr, H, W = frames.shape
     x = frames.reshape(B * Fr, 1, H, W)
     levels = 0
-    while sigma / 2 ** levels > 1.5 and min(H, W) // 2 ** (levels + 1) >= 8:
+    while pooled and sigma / 2 ** levels > 1.5 and min(H, W) // 2 ** (levels + 1) >= 8:
         levels += 1
     if levels:
         x = F.avg_pool2d(x, 2 ** levels, ceil_mode=True)

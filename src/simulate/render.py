@@ -43,7 +43,7 @@ from src.structured_light.geometry import camera_rays, project
 
 from . import heightfield, shading, shapes, variation
 from .config import CameraConfig, SimConfig
-from .effects import Effects
+from .effects import Effects, smooth
 from .draw import Draw
 from .heap import retain_freed_memory
 from .fringes import FrameLayout, blur_contrast, blur_sigma, frame_descriptors, fringe_phasor, pattern_stack
@@ -463,15 +463,15 @@ class TwinRenderer:
             buffer.copy_(float_buffer)
         return self._name_frames(buffer, groups, bracket_full)
 
-    @staticmethod
-    def _stages(signal: Tensor, lit: Tensor, group: FrameGroup, cam: CameraConfig, effects: Effects | None,
+    def _stages(self, signal: Tensor, lit: Tensor, group: FrameGroup, cam: CameraConfig, effects: Effects | None,
                 objects: Tensor | None) -> Tensor:
         """Image-space stages of noise-free frames ``signal (B, F, H, W)`` (grey levels): interreflection of
         the projector-lit radiance ``lit`` of the shiny objects, glare, camera blur, blooming."""
         if effects is not None:  # the bounce off the shiny objects only: the matte coating's is weak
             signal = effects.optics(signal, lit * objects if group.key.split("/")[0] != "diffuse" else None)
-        if cam.camera_blur_px > 0:
-            signal = gaussian_blur(signal, cam.camera_blur_px)
+        if cam.camera_blur_px > 0:  # a varied scene: the depthwise form (faster; edges renormalised, not reflected)
+            signal = smooth(signal, cam.camera_blur_px, pooled=False) if self.varied else \
+                gaussian_blur(signal, cam.camera_blur_px)
         return signal if effects is None else effects.sensor(signal)
 
     def _name_frames(self, buffer: Tensor, groups: list[FrameGroup], bracket_full: bool) -> dict[str, Tensor]:
