@@ -82,6 +82,13 @@ def test_wide_config_errors_name_the_key(bad, key):
         SimConfig.from_dict(bad)
 
 
+def test_config_takes_hydra_containers():
+    from omegaconf import OmegaConf  # what hydra.utils.instantiate hands a SyntheticScenes
+
+    cfg = SimConfig.from_dict(OmegaConf.create(wide_config()))
+    assert cfg == SimConfig.from_dict(wide_config()) and cfg.camera.exposure == (0.5, 1.6)
+
+
 def test_a_span_of_one_value_is_that_value_byte_for_byte():
     fixed = render({}, noise=True)
     span = render({"camera": {"exposure": [1.0, 1.0], "read_noise": [0.6, 0.6]}}, noise=True)

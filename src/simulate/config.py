@@ -14,13 +14,15 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 __all__ = [
     "CameraConfig",
     "ConfigError",
+    "LOBES",
     "MaterialConfig",
     "RigConfig",
+    "SPAN_KEYS",
     "SceneConfig",
     "SequenceConfig",
     "SimConfig",
@@ -35,6 +37,7 @@ Range = tuple[float, float]
 Span = float | tuple[float, float]  # a fixed value, or [low, high] drawn per scene (src/simulate/variation.py)
 
 LOBES = ("ggx", "blinn_phong", "ward", "brushed")  # highlight families (src/simulate/reflectance.py)
+SPAN_KEYS = ("exposure", "gain", "gamma", "read_noise", "shot_noise", "defocus_px", "camera_blur_px")  # camera spans
 
 
 @dataclass(frozen=True)
@@ -114,7 +117,9 @@ class CameraConfig:
     projector at the working distance at exposure 1, gain 1, projector full on.
     Noise variance (grey levels squared) is ``(gain*read_noise)**2 +
     gain*shot_noise*I``. ``bracket`` lists the shiny twin's other exposure
-    times (relative to ``exposure``).
+    times (relative to ``exposure``). The ``SPAN_KEYS`` take a value or a
+    ``(low, high)`` span drawn per scene; ``glare``, ``bloom`` and
+    ``interreflection`` switch on the image-space stages of ``effects.py``.
     """
 
     exposure: Span = 1.0
@@ -298,13 +303,18 @@ def _build(cls, data: dict, where: str):
     return cls(**values)
 
 
+def _is_list(value: Any) -> bool:
+    """A list, tuple or other sequence (Hydra hands over ``ListConfig``), not a string."""
+    return isinstance(value, Sequence) and not isinstance(value, (str, bytes))
+
+
 def _coerce(key: str, value: Any, default: Any) -> Any:
-    if key.split(".")[-1] in _SPANS and isinstance(value, (list, tuple)):  # a fixed value or [low, high]
+    if key.split(".")[-1] in _SPANS and _is_list(value):  # a fixed value or [low, high]
         if len(value) != 2:
             raise ConfigError(f"{key}: expected a number or [low, high], got {list(value)}")
         return tuple(_coerce(f"{key}[{i}]", v, 0.0) for i, v in enumerate(value))
     if isinstance(default, tuple):
-        if not isinstance(value, (list, tuple)):
+        if not _is_list(value):
             raise ConfigError(f"{key}: expected a list like {list(default)}, got {value!r}")
         if default and len(default) == 2 and isinstance(default[0], (int, float)) and len(value) != 2 and key.split(".")[-1] in _PAIRS:
             raise ConfigError(f"{key}: expected [low, high], got {list(value)}")
@@ -332,7 +342,7 @@ def _coerce(key: str, value: Any, default: Any) -> Any:
 _EFFECT_BOUNDS = {"glare": (0.0, 0.5), "glare_radius": (0.005, 1.0), "bloom": (0.0, 1.0), "bloom_px": (0.3, 20.0),
                   "interreflection": (0.0, 1.0), "interreflection_px": (0.5, 50.0),
                   "interreflection_shift": (0.0, 0.5)}
-_SPANS = {"exposure", "gain", "gamma", "read_noise", "shot_noise", "defocus_px", "camera_blur_px"}
+_SPANS = set(SPAN_KEYS)
 _PAIRS = {"albedo", "roughness", "specular", "f0", "coating_albedo", "background_albedo", "ambient", "objects",
           "plane_distance", "object_size", "object_height", "mesh_size", "scratches", "marks_slope", "sensor_size",
           "projector_size", "anisotropy", "period_scale", *_EFFECT_BOUNDS}

@@ -23,14 +23,13 @@ from dataclasses import dataclass
 
 import torch
 
-from .config import CameraConfig, SimConfig
+from .config import SPAN_KEYS, CameraConfig, SimConfig
 from .draw import Draw
 from .effects import Effects
 
 __all__ = ["SceneVariation", "draw_variation", "fixed_camera", "is_varied"]
 
 _LOG_SPANS = ("exposure", "gain")  # multiplicative knobs: drawn log-uniform
-_SPANS = ("exposure", "gain", "gamma", "read_noise", "shot_noise", "defocus_px", "camera_blur_px")
 
 
 @dataclass(frozen=True)
@@ -48,7 +47,7 @@ class SceneVariation:
 def fixed_camera(camera: CameraConfig) -> CameraConfig | None:
     """``camera`` with every ``[v, v]`` span as the value ``v``; None if a span is a real range."""
     values = {}
-    for name in _SPANS:
+    for name in SPAN_KEYS:
         v = getattr(camera, name)
         if isinstance(v, tuple):
             if v[0] != v[1]:
@@ -60,8 +59,7 @@ def fixed_camera(camera: CameraConfig) -> CameraConfig | None:
 def is_varied(config: SimConfig) -> bool:
     """Whether scenes of ``config`` draw a :class:`SceneVariation` (see the module docstring)."""
     c, m, q = config.camera, config.material, config.sequence
-    return (fixed_camera(c) is None or q.period_scale[0] != q.period_scale[1] or q.period_scale[0] != 1.0
-            or m.lobes != ("ggx",) or max(c.glare[1], c.bloom[1], c.interreflection[1]) > 0)
+    return (fixed_camera(c) is None or q.period_scale != (1.0, 1.0) or m.lobes != ("ggx",) or max(c.glare[1], c.bloom[1], c.interreflection[1]) > 0)
 
 
 def _seed(seed: int, scene: int) -> int:
@@ -79,7 +77,7 @@ def draw_variation(config: SimConfig, seed: int, scene: int, size: tuple[int, in
     d = Draw(torch.Generator().manual_seed(_seed(seed, scene)))
     c, m = config.camera, config.material
     values = {}
-    for name in _SPANS:  # every span draws, fixed or not: one knob's range never moves another's value
+    for name in SPAN_KEYS:  # every span draws, fixed or not: one knob's range never moves another's value
         v = getattr(c, name)
         pair = v if isinstance(v, tuple) else (v, v)
         values[name] = _log_span(d, pair) if name in _LOG_SPANS else d.span(pair)
