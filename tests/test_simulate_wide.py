@@ -285,3 +285,15 @@ def test_torch_image_stage_agrees_with_the_compiled_one_on_the_wide_twin():
     for key in KEYS:
         diff = (compiled[key] - torch_stage[key]).abs()
         assert float(diff.max()) <= 1.5 / 255 and float((diff > 0).float().mean()) < 0.01, key
+
+
+def test_shards_keep_the_projected_period(tmp_path):
+    from src.simulate.dataset import SyntheticFringeDataset
+    from src.simulate.shards import ShardDataset, write_shards
+
+    ds = SyntheticFringeDataset("train", seed=0, size=(16, 16), n=2, keys=["shiny/ps3"],
+                                config={"sequence": {"period_scale": [2.0, 8.0], "bits": 6}})
+    write_shards(tmp_path, [ds], shard_size=2, log=lambda _: None)
+    direct = ds.render_batch([0, 1])["truth/period_scale"]
+    stored = torch.stack([ShardDataset(tmp_path, "train")[i]["truth/period_scale"] for i in range(2)])
+    assert torch.equal(stored, direct) and 2.0 <= float(stored.min()) <= float(stored.max()) <= 8.0

@@ -48,7 +48,7 @@ def to_scans(dataset: SyntheticFringeDataset, sample: dict) -> tuple[Scan, Scan]
     cfg = dataset.config
     steps = dataset.sequence_steps
     # a varied config projects its own period per scene (period x period_scale; src/simulate/variation.py)
-    period = dataset.period * float(sample["period_scale"]) if "period_scale" in sample else dataset.period
+    period = dataset.period * float(sample["truth/period_scale"]) if "truth/period_scale" in sample else dataset.period
     sequences = {name: PhaseShiftSpec(period=period, offset=cfg.sequence.offset) for name in steps}
     pw, ph = dataset.rig.projector.size
     truth = {

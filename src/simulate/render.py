@@ -533,7 +533,7 @@ class TwinRenderer:
             parts.append(self.form_images(row, None if seeds is None else seeds[b:b + 1], bracket_full, keys,
                                           frames_dtype, camera, v.effects, mask[b:b + 1], matte))
         out = {k: parts[0][k] if len(parts) == 1 else torch.cat([p[k] for p in parts]) for k in parts[0]}
-        out["period_scale"] = scale
+        out["truth/period_scale"] = scale  # truth: shards keep it as float (frames become uint8)
         return shading, out
 
     def _scratch(self, shape: torch.Size) -> tuple[Tensor, Tensor]:
