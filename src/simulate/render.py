@@ -18,8 +18,9 @@ docs/CONTRACTS.md (``shiny/<seq>``, ``diffuse/<seq>``, ``bracket/*``,
 
 A *varied* config (``variation.py``: camera spans, per-scene projected
 period, other highlight families, image-space effects of ``effects.py``)
-draws per scene and forms each scene's images with its own camera in the
-torch image stage; a non-GGX scene is shaded by the torch code.
+draws per scene and forms each scene's images with its own camera: patterns
+and noise + quantisation in the compiled sensor kernel, the image-space
+stages between them in torch; a non-GGX scene is shaded by the torch code.
 
 On the CPU the per-pixel work runs in compiled kernels where they are built
 (docs/simulate.md, "Compiled CPU stages"): ray casting and the hit surface
