@@ -12,6 +12,7 @@ defaults:
   - paths: default
   - hydra: default
   - decode@evaluate.decode: paper   # conf/decode/: the test's decode rules (evaluate.decode.min_modulation=... to change one)
+  - simulate: null             # simulate=wide: train on the widened twin (conf/simulate/, docs/simulate.md)
   - _self_                     # after the groups: the settings below win over theirs
   - hparams_search: null       # after _self_: a search sets optimized_metric and evaluate
   # experiment/ is deliberately not listed: select one with +experiment=NAME
