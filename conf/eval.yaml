@@ -10,6 +10,7 @@ defaults:
   - hydra: default
 
 task_name: eval
+study: shinyscan               # the MLflow experiment the evaluation run goes into
 experiment_name: eval
 seed: 42
 ckpt_path: ???                 # a .ckpt, a training run folder, or "last" (newest training run)

@@ -16,7 +16,8 @@ defaults:
   # experiment/ is deliberately not listed: select one with +experiment=NAME
 
 task_name: train
-experiment_name: main          # experiment configs set their own; MLflow run name and tag
+study: shinyscan               # the MLflow experiment: one per study (study=ablations groups a sweep's runs)
+experiment_name: main          # experiment configs set their own; the run's name and `experiment` tag
 seed: 42
 threads: null                  # torch.set_num_threads; null = torch's default (all cores)
 train: true

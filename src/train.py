@@ -24,7 +24,7 @@ import src.utils.resolvers  # noqa: F401  (registers ${project_root:} and ${run_
 from src.utils.checkpoints import checkpoint_mlflow_run, resolve_checkpoint
 from src.utils.config import ConfigError, enabled
 from src.utils.instantiators import instantiate_callbacks, instantiate_loggers
-from src.utils.logging_utils import log_artifact, log_hyperparameters, log_metrics
+from src.utils.logging_utils import log_artifact, log_hyperparameters, log_metrics, run_tags, single_console
 
 log = logging.getLogger("src.train")
 
@@ -113,6 +113,7 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     import lightning as L
     import torch
 
+    single_console()
     started = time.perf_counter()
     ckpt = check_config(cfg)
     output_dir = Path(cfg.paths.output_dir)
@@ -128,9 +129,13 @@ def train(cfg: DictConfig) -> dict[str, Any]:
 
     model = hydra.utils.instantiate(cfg.model, _recursive_=False)
     check_model_fits_data(model, datamodule)
+    # The resolved config is logged once, flat (log_hyperparameters); Lightning would log the module's
+    # hyperparameters a second time under slash keys.
+    model._log_hyperparams = datamodule._log_hyperparams = False
 
     run_id = checkpoint_mlflow_run(ckpt) if ckpt is not None else None
-    loggers = instantiate_loggers(cfg.get("logger"), run_id)
+    loggers = instantiate_loggers(cfg.get("logger"), run_id, tags=run_tags(cfg))
+    monitor = start_system_metrics(loggers)
     callbacks = instantiate_callbacks(cfg.get("callbacks"), with_logger=bool(loggers))
     trainer = hydra.utils.instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
 
@@ -170,8 +175,12 @@ def train(cfg: DictConfig) -> dict[str, Any]:
         if trainer.is_global_zero and cfg.get("evaluate") and cfg.evaluate.get("enabled", True):
             from src.evaluation.pipeline import evaluate_pipeline
 
-            records = evaluate_pipeline(cfg.evaluate, datamodule, best if not trainer.fast_dev_run else None,
-                                        loggers, output_dir, fast=bool(trainer.fast_dev_run), module=model)
+            evaluate_cfg, baselines = split_baselines(cfg, datamodule, loggers, fast=bool(trainer.fast_dev_run))
+            records = evaluate_pipeline(evaluate_cfg, datamodule, best if not trainer.fast_dev_run else None,
+                                        loggers, output_dir, fast=bool(trainer.fast_dev_run), module=model,
+                                        baseline_loggers=baselines)
+            for lg in baselines or []:
+                lg.finalize("success")
             result["records"] = records
     total = time.perf_counter() - started
     timing = {"time/data_s": data_seconds, "time/fit_s": fit_seconds, "time/total_s": total}
@@ -179,9 +188,64 @@ def train(cfg: DictConfig) -> dict[str, Any]:
         log_metrics(loggers, timing)
         log.info("data %.0f s, fit %.0f s, total %.0f s; run folder %s", data_seconds, fit_seconds, total, output_dir)
     metrics.update(timing)
+    if monitor is not None:
+        monitor.finish()
+    if trainer.is_global_zero:
+        log_run_files(loggers, output_dir)
     for lg in loggers:
         lg.finalize("success")
     return result
+
+
+def split_baselines(cfg: DictConfig, datamodule, loggers: list, fast: bool = False) -> tuple[DictConfig, list | None]:
+    """What this run evaluates, and where the classic baselines' metrics go. With an MLflow logger the
+    classic methods are evaluated once per test set (``src.utils.baselines``): into a new ``baselines``
+    run when the study has none for this test set, else not at all. Returns ``(evaluate config, baseline
+    loggers or None: everything into this run)``; tags this run with the test set's digest."""
+    from src.evaluation.scenes import METHODS
+    from src.utils.baselines import find_baselines_run, open_baselines_run, test_set_digest
+    from src.utils.callbacks import mlflow_logger_of
+
+    logger = mlflow_logger_of(loggers)
+    classic = [m for m in cfg.evaluate.methods if m in METHODS and not METHODS[m].restore]
+    if logger is None or fast or not classic:
+        return cfg.evaluate, None
+    digest = test_set_digest(datamodule.test_scenes(), cfg.evaluate)
+    logger.experiment.set_tag(logger.run_id, "test_set", digest)
+    found = find_baselines_run(logger, digest)
+    if found is not None:
+        log.info("classic baselines of test set %s: MLflow run %s (not evaluated again)", digest, found.info.run_id)
+        logger.experiment.set_tag(logger.run_id, "baselines_run", found.info.run_id)
+        nets = [m for m in cfg.evaluate.methods if m not in classic]
+        return OmegaConf.merge(cfg.evaluate, {"methods": nets}), []
+    baseline = open_baselines_run(cfg.logger.mlflow, cfg, digest)
+    logger.experiment.set_tag(logger.run_id, "baselines_run", baseline.run_id)
+    log.info("classic baselines of test set %s go to MLflow run %s", digest, baseline.run_id)
+    return cfg.evaluate, [baseline]
+
+
+def start_system_metrics(loggers: list):
+    """MLflow's CPU, memory, disk (and GPU) sampler on the run, every 10 s, when ``psutil`` is installed
+    (MLflow needs it for these); None otherwise."""
+    import importlib.util
+
+    from src.utils.callbacks import mlflow_logger_of
+
+    logger = mlflow_logger_of(loggers)
+    if logger is None or logger.run_id is None or importlib.util.find_spec("psutil") is None:
+        return None
+    from mlflow.system_metrics.system_metrics_monitor import SystemMetricsMonitor
+
+    monitor = SystemMetricsMonitor(logger.run_id, tracking_uri=logger._tracking_uri)
+    monitor.start()
+    return monitor
+
+
+def log_run_files(loggers: list, output_dir: Path) -> None:
+    """The command line's overrides (Hydra's ``.hydra/overrides.yaml``) and the job's log (``train.log``)."""
+    for path in (output_dir / ".hydra" / "overrides.yaml", output_dir / "train.log"):
+        if path.is_file():
+            log_artifact(loggers, path)
 
 
 def validate_stopped_weights(trainer, model, datamodule) -> str | None:

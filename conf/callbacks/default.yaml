@@ -16,8 +16,8 @@ last_checkpoint:          # checkpoints/last.ckpt after every epoch: ckpt_path=l
   save_top_k: 1
   every_n_epochs: 1
   enable_version_counter: false
-rich_progress_bar:
-  _target_: lightning.pytorch.callbacks.RichProgressBar
+rich_progress_bar:         # a time-boxed fit (trainer.max_time) shows its progress against the budget
+  _target_: src.utils.callbacks.BudgetProgressBar
 lr_monitor:
   _target_: lightning.pytorch.callbacks.LearningRateMonitor
   logging_interval: epoch

@@ -48,10 +48,13 @@ def _restorer(ckpt: str | None, cfg: DictConfig, module=None):
 
 
 def evaluate_pipeline(cfg: DictConfig, datamodule, ckpt: str | None, loggers: list, output_dir: Path,
-                      fast: bool = False, title: str = "test split, full images", module=None) -> list[dict]:
+                      fast: bool = False, title: str = "test split, full images", module=None,
+                      baseline_loggers: list | None = None) -> list[dict]:
     """Evaluate ``cfg.methods`` on ``datamodule.test_scenes()``; print the
     table, write CSV/JSON/Markdown and figures under ``output_dir``, log it
-    all to the loggers. Returns the per-scene records."""
+    all to the loggers; with ``baseline_loggers``, the classic methods' metrics
+    go to those instead (the study's ``baselines`` run, ``src.utils.baselines``).
+    Returns the per-scene records."""
     names = list(cfg.methods)
     needs_net = any(METHODS[n].restore for n in names if n in METHODS)
     restorer = _restorer(ckpt, cfg, module) if needs_net else None
@@ -88,19 +91,28 @@ def evaluate_pipeline(cfg: DictConfig, datamodule, ckpt: str | None, loggers: li
         ensemble = ", model: mean over " + " x ".join(views)
     print_summary(summary, f"{title}: {len(scenes)} scenes ({seconds:.0f} s){ensemble}", SUMMARY_COLUMNS)
     written = write_results(output_dir, records, summary, by_family, kept, methods, source)
-    metrics = {}
+    metrics, classic = {}, {}
+
+    def route(method: str) -> dict:
+        return classic if baseline_loggers is not None and not METHODS[method].restore else metrics
+
     for method, values in summary.items():
         for key, value in values.items():
             if isinstance(value, float):
-                metrics[f"test_pipeline/{method}/{key}"] = value
+                route(method)[f"test_pipeline/{method}/{key}"] = value
     for family, per_method in by_family.items():
         for method, values in per_method.items():
             for key in ("aae_ref12", "coverage_raw", "coverage_accurate", "depth_mae", "depth_ssim"):
                 if key in values:
-                    metrics[f"test_pipeline/{method}/{family}/{key}"] = values[key]
+                    route(method)[f"test_pipeline/{method}/{family}/{key}"] = values[key]
     log_metrics(loggers, metrics)
     for path in written:
         log_artifact(loggers, path, "figures" if path.suffix == ".png" else "results" if path.suffix != ".ply" else "point_clouds")
+    if baseline_loggers:
+        log_metrics(baseline_loggers, classic)
+        for path in written:
+            if path.suffix in (".csv", ".json", ".md"):
+                log_artifact(baseline_loggers, path, "results")
     return records
 
 

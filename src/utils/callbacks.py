@@ -5,14 +5,17 @@ import math
 from typing import Any
 
 import lightning as L
+from lightning.pytorch.callbacks import RichProgressBar
 from lightning.pytorch.loggers import MLFlowLogger
 
 
+def mlflow_logger_of(loggers) -> MLFlowLogger | None:
+    """The first MLflow logger of ``loggers``, or None."""
+    return next((lg for lg in loggers if isinstance(lg, MLFlowLogger)), None)
+
+
 def mlflow_logger(trainer: L.Trainer) -> MLFlowLogger | None:
-    for logger in trainer.loggers:
-        if isinstance(logger, MLFlowLogger):
-            return logger
-    return None
+    return mlflow_logger_of(trainer.loggers)
 
 
 def budget_timer(trainer: L.Trainer):
@@ -86,3 +89,39 @@ class BudgetCosineLR(L.Callback):
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         self.base_lrs = state_dict.get("base_lrs")
+
+
+def _clock(seconds: float) -> str:
+    minutes, secs = divmod(int(seconds), 60)
+    hours, minutes = divmod(minutes, 60)
+    return f"{hours}:{minutes:02d}:{secs:02d}" if hours else f"{minutes}:{secs:02d}"
+
+
+def budget_progress(trainer: L.Trainer) -> str | None:
+    """``"1:30 of 8:15 budget (18%)"`` for a fit bounded by ``trainer.max_time``, else None."""
+    timer = budget_timer(trainer)
+    if timer is None or not timer._duration:
+        return None
+    spent = min(timer.time_elapsed("train"), timer._duration)
+    return f"{_clock(spent)} of {_clock(timer._duration)} budget ({100 * spent / timer._duration:.0f}%)"
+
+
+class BudgetProgressBar(RichProgressBar):
+    """Lightning's Rich progress bar, with the training bar's title measuring a time-boxed fit
+    against its budget (``Epoch 34 · 3:05 of 8:15 budget (37%)``) rather than against
+    ``max_epochs``, which a ``max_time`` fit never reaches. Epoch-bounded fits keep ``Epoch 3/99``."""
+
+    def _get_train_description(self, current_epoch: int) -> str:
+        progress = budget_progress(self.trainer)
+        if progress is None:
+            return super()._get_train_description(current_epoch)
+        return f"Epoch {current_epoch} · {progress}"
+
+    def on_train_batch_end(self, trainer: L.Trainer, pl_module: L.LightningModule, outputs: Any, batch: Any,
+                           batch_idx: int) -> None:
+        super().on_train_batch_end(trainer, pl_module, outputs, batch, batch_idx)
+        if self.progress is not None and self.train_progress_bar_id is not None and budget_timer(trainer) is not None:
+            description = self._get_train_description(trainer.current_epoch)
+            if self.theme.description:
+                description = f"[{self.theme.description}]{description}"
+            self.progress.update(self.train_progress_bar_id, description=description)

@@ -115,16 +115,25 @@ def point_cloud_figure(points: torch.Tensor, path: str | Path, max_points: int =
     return _save(fig, path)
 
 
-def bar_plot(values: Mapping[str, Mapping[str, float]], path: str | Path, ylabel: str) -> Path:
-    """Grouped bars: ``values[group][method]`` (e.g. family -> method -> coverage)."""
+def bar_plot(values: Mapping[str, Mapping[str, float]], path: str | Path, ylabel: str,
+             order: Sequence[str] | None = None, errors: Mapping[str, Mapping[str, float]] | None = None,
+             better: str | None = None) -> Path:
+    """Grouped bars: ``values[group][method]`` (e.g. family -> method -> coverage), methods in ``order``
+    (the table's row order; default: first seen), ``errors[group][method]`` as error bars (e.g. the std
+    over seeds), the legend outside the axes so it hides no bar, and ``better`` ("lower" / "higher")
+    said on the value axis."""
     groups = list(values)
-    methods = sorted({m for g in values.values() for m in g})
+    seen = list(dict.fromkeys(m for g in values.values() for m in g))
+    methods = [m for m in order if m in seen] + [m for m in seen if m not in order] if order else seen
     width = 0.8 / max(1, len(methods))
-    fig, ax = plt.subplots(figsize=(max(5, 1.4 * len(groups) + 2), 3.5))
+    fig, ax = plt.subplots(figsize=(max(5, 1.4 * len(groups) + 2) + 2.5, 3.5))
     for k, method in enumerate(methods):
         ys = [values[g].get(method, math.nan) for g in groups]
-        ax.bar(np.arange(len(groups)) + k * width, ys, width, label=method)
+        err = [(errors or {}).get(g, {}).get(method, math.nan) for g in groups] if errors else None
+        ax.bar(np.arange(len(groups)) + k * width, ys, width, label=method,
+               yerr=None if err is None or all(math.isnan(e) for e in err) else np.nan_to_num(err), capsize=2)
     ax.set_xticks(np.arange(len(groups)) + 0.4 - width / 2, groups)
-    ax.set_ylabel(ylabel)
-    ax.legend(fontsize=8, ncol=2)
+    ax.set_ylabel(f"{ylabel}, {better} is better" if better else ylabel)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+    fig.tight_layout()
     return _save(fig, path)

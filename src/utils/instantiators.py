@@ -9,15 +9,24 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 
-def instantiate_loggers(logger_cfg: Mapping | None, run_id: str | None = None) -> list:
+def instantiate_loggers(logger_cfg: Mapping | None, run_id: str | None = None,
+                        tags: Mapping[str, str] | None = None) -> list:
     """One logger per ``_target_`` node of ``logger_cfg``; the MLflow logger reopens ``run_id`` when given
-    (a resumed fit logs into its first run)."""
+    (a resumed fit logs into its first run) and adds ``tags`` to the node's own. Its experiment is created
+    (model-training kind, ``src.utils.mlflow_store``) before the logger opens it."""
     loggers = []
     for name, node in (logger_cfg or {}).items():
         if not isinstance(node, DictConfig) or "_target_" not in node:
             continue
-        if name == "mlflow" and run_id is not None:
-            node = OmegaConf.merge(node, {"run_id": run_id})
+        if name == "mlflow":
+            from src.utils.mlflow_store import ensure_store
+
+            node = OmegaConf.to_container(node, resolve=True)
+            if run_id is not None:
+                node["run_id"] = run_id
+            node["tags"] = {**(node.get("tags") or {}), **(tags or {})}
+            if node.get("tracking_uri"):
+                ensure_store(node["tracking_uri"], node.get("experiment_name"), node.get("artifact_location"))
         loggers.append(hydra.utils.instantiate(node))
     return loggers
 

@@ -19,6 +19,10 @@ from omegaconf import DictConfig, OmegaConf
 
 log = logging.getLogger(__name__)
 
+# The experiment tag MLflow 3's UI reads to open an experiment on the model-training view
+# (runs table, metric charts) instead of the GenAI traces view.
+EXPERIMENT_KIND = {"mlflow.experimentKind": "custom_model_development"}
+
 
 def sqlite_path(tracking_uri: str) -> Path | None:
     """Database file of a ``sqlite:///`` URI (None for servers and others)."""
@@ -53,18 +57,33 @@ def ensure_store(tracking_uri: str, experiment_name: str | None = None,
         if experiment_name is None:
             client.search_experiments(max_results=1)
             return None
+        _hide_empty_default(client, experiment_name)
         found = client.get_experiment_by_name(experiment_name)
         if found is not None:
+            for key, value in EXPERIMENT_KIND.items():
+                if found.tags.get(key) != value:
+                    client.set_experiment_tag(found.experiment_id, key, value)
             return found.experiment_id
         location = None
         if artifact_location:
             location = Path(artifact_location).resolve().as_uri() if "://" not in artifact_location else artifact_location
-        return client.create_experiment(experiment_name, artifact_location=location)
+        return client.create_experiment(experiment_name, artifact_location=location, tags=EXPERIMENT_KIND)
 
     if db is None:
         return work()
     with _locked(db):
         return work()
+
+
+def _hide_empty_default(client, experiment_name: str) -> None:
+    """Delete (soft: ``mlflow gc`` purges it) the ``Default`` experiment every new store creates,
+    while it holds no run, so the UI lists the studies alone."""
+    if experiment_name == "Default":
+        return
+    default = client.get_experiment_by_name("Default")
+    if default is not None and default.lifecycle_stage == "active" and \
+            not client.search_runs([default.experiment_id], max_results=1):
+        client.delete_experiment(default.experiment_id)
 
 
 def mlflow_settings(cfg: DictConfig) -> dict[str, Any] | None:
