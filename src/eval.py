@@ -45,7 +45,7 @@ def run(cfg: DictConfig) -> list[dict]:
             raise ConfigError(str(err)) from err
     datamodule = hydra.utils.instantiate(cfg.data, mgaf=None)
     datamodule.setup("test")
-    loggers = instantiate_loggers(cfg.get("logger"))
+    loggers = instantiate_loggers(cfg.get("logger"), tags={"role": "eval", "study": str(cfg.get("study", ""))})
     log_hyperparameters(loggers, cfg)
     records = evaluate_pipeline(cfg.evaluate, datamodule, str(ckpt) if ckpt else None, loggers, Path(cfg.paths.output_dir))
     for lg in loggers:
