@@ -1,0 +1,50 @@
+"""What a run tells MLflow and the console, without training: tags, params,
+one console handler, the budget line (the whole sweep: test_train_runs)."""
+import logging
+from types import SimpleNamespace
+
+from tests._train_helpers import TINY, compose_train
+
+
+def test_tags_name_switches_model_and_budget_and_params_leave_out_file_groups(tmp_path):
+    from src.utils.logging_utils import run_params, run_tags
+
+    cfg = compose_train(["+experiment=ablation_noDC", *TINY, "study=s", "trainer.max_time=00:00:02:00"], tmp_path)
+    tags = run_tags(cfg)
+    assert {k: tags[k] for k in ("role", "study", "experiment", "model", "module", "mgaf", "dc", "rama", "budget")} == {
+        "role": "train", "study": "s", "experiment": "ablation_noDC", "model": "MAFusionNet",
+        "module": "RestorationModule", "mgaf": "true", "dc": "false", "rama": "true",
+        "budget": "max_time 00:00:02:00, max_epochs 300"}
+    assert run_tags(compose_train(["+experiment=baseline_unet", *TINY], tmp_path))["dc"] == "n/a"
+    params = run_params(cfg)
+    assert params["model.net.use_dc"] == "False" and "seed" in params
+    assert not [k for k in params if k.split(".")[0] in ("hydra", "paths", "logger", "callbacks")]
+    assert cfg.logger.mlflow.experiment_name == "s" and cfg.logger.mlflow.run_name.startswith("ablation_noDC-s42-")
+
+
+def test_lightning_lines_reach_the_console_once(monkeypatch):
+    import lightning  # noqa: F401  (adds its own console handler)
+
+    from src.utils.logging_utils import single_console
+
+    root, records = logging.getLogger(), []
+    handler = logging.Handler()
+    handler.emit = records.append
+    monkeypatch.setattr(root, "handlers", [handler])
+    own = logging.getLogger("lightning")
+    monkeypatch.setattr(own, "handlers", list(own.handlers) or [logging.StreamHandler()])
+    single_console()
+    assert not [h for h in own.handlers if type(h) is logging.StreamHandler]
+    logging.getLogger("lightning.pytorch.utilities.rank_zero").info("GPU available: False")
+    assert [r.getMessage() for r in records] == ["GPU available: False"]
+
+
+def test_budget_line_of_a_time_boxed_fit():
+    from lightning.pytorch.callbacks import Timer
+
+    from src.utils.callbacks import budget_progress
+
+    timer = Timer(duration="00:00:08:15")
+    timer.time_elapsed = lambda stage="train": 185.0
+    assert budget_progress(SimpleNamespace(callbacks=[timer])) == "3:05 of 8:15 budget (37%)"
+    assert budget_progress(SimpleNamespace(callbacks=[])) is None
