@@ -16,6 +16,7 @@ def test_tags_name_switches_model_and_budget_and_params_leave_out_file_groups(tm
         "module": "RestorationModule", "mgaf": "true", "dc": "false", "rama": "true",
         "budget": "max_time 00:00:02:00, max_epochs 300"}
     assert run_tags(compose_train(["+experiment=baseline_unet", *TINY], tmp_path))["dc"] == "n/a"
+    assert run_tags(compose_train(["optimized_metric=val/loss", *TINY], tmp_path))["role"] == "search"  # a trial
     params = run_params(cfg)
     assert params["model.net.use_dc"] == "False" and "seed" in params
     assert not [k for k in params if k.split(".")[0] in ("hydra", "paths", "logger", "callbacks")]

@@ -41,9 +41,12 @@ def budget_of(cfg: DictConfig) -> str:
     return ", ".join(parts) or "unbounded"
 
 
-def run_tags(cfg: DictConfig, role: str = "train") -> dict[str, str]:
-    """What tells runs of a study apart in the MLflow runs table: role, study, experiment, seed, the
-    net's and the Lightning module's classes, the ablation switches (MGAF, DC, RAMA; ``n/a`` where the net has none) and budget."""
+def run_tags(cfg: DictConfig, role: str | None = None) -> dict[str, str]:
+    """What tells runs of a study apart in the MLflow runs table: role (default ``train``, or ``search``
+    for a hyperparameter-search trial, which ``src.report`` leaves out), study, experiment, seed, the
+    net's and the Lightning module's classes, the ablation switches (MGAF, DC, RAMA; ``n/a`` where the
+    net has none) and budget."""
+    role = role or ("search" if cfg.get("optimized_metric") else "train")
     net = OmegaConf.select(cfg, "model.net._target_", default=None) or OmegaConf.select(cfg, "model._target_", default="")
 
     def switch(key: str) -> str:
