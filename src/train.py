@@ -175,10 +175,10 @@ def train(cfg: DictConfig) -> dict[str, Any]:
         if trainer.is_global_zero and cfg.get("evaluate") and cfg.evaluate.get("enabled", True):
             from src.evaluation.pipeline import evaluate_pipeline
 
-            evaluate_cfg, baselines = split_baselines(cfg, datamodule, loggers, fast=bool(trainer.fast_dev_run))
+            evaluate_cfg, baselines, shown = split_baselines(cfg, datamodule, loggers, fast=bool(trainer.fast_dev_run))
             records = evaluate_pipeline(evaluate_cfg, datamodule, best if not trainer.fast_dev_run else None,
                                         loggers, output_dir, fast=bool(trainer.fast_dev_run), module=model,
-                                        baseline_loggers=baselines)
+                                        baseline_loggers=baselines, shown=shown)
             for lg in baselines or []:
                 lg.finalize("success")
             result["records"] = records
@@ -197,31 +197,35 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     return result
 
 
-def split_baselines(cfg: DictConfig, datamodule, loggers: list, fast: bool = False) -> tuple[DictConfig, list | None]:
+def split_baselines(cfg: DictConfig, datamodule, loggers: list,
+                    fast: bool = False) -> tuple[DictConfig, list | None, dict]:
     """What this run evaluates, and where the classic baselines' metrics go. With an MLflow logger the
     classic methods are evaluated once per test set (``src.utils.baselines``): into a new ``baselines``
-    run when the study has none for this test set, else not at all. Returns ``(evaluate config, baseline
-    loggers or None: everything into this run)``; tags this run with the test set's digest."""
+    run when the study has none for this test set, else not at all (their means, read back from that
+    run, are only printed). Returns ``(evaluate config, baseline loggers or None: everything into this
+    run, means to print)``; tags this run with the test set's digest."""
     from src.evaluation.scenes import METHODS
-    from src.utils.baselines import find_baselines_run, open_baselines_run, test_set_digest
+    from src.utils.baselines import baselines_means, find_baselines_run, open_baselines_run, test_set_digest
     from src.utils.callbacks import mlflow_logger_of
 
     logger = mlflow_logger_of(loggers)
     classic = [m for m in cfg.evaluate.methods if m in METHODS and not METHODS[m].restore]
     if logger is None or fast or not classic:
-        return cfg.evaluate, None
+        return cfg.evaluate, None, {}
     digest = test_set_digest(datamodule.test_scenes(), cfg.evaluate)
     logger.experiment.set_tag(logger.run_id, "test_set", digest)
     found = find_baselines_run(logger, digest)
     if found is not None:
-        log.info("classic baselines of test set %s: MLflow run %s (not evaluated again)", digest, found.info.run_id)
+        log.info("classic baselines of test set %s: MLflow run %s (not evaluated again; its means are printed)",
+                 digest, found.info.run_id)
         logger.experiment.set_tag(logger.run_id, "baselines_run", found.info.run_id)
         nets = [m for m in cfg.evaluate.methods if m not in classic]
-        return OmegaConf.merge(cfg.evaluate, {"methods": nets}), []
+        shown = baselines_means(found, classic)
+        return OmegaConf.merge(cfg.evaluate, {"methods": nets}), [], shown
     baseline = open_baselines_run(cfg.logger.mlflow, cfg, digest)
     logger.experiment.set_tag(logger.run_id, "baselines_run", baseline.run_id)
     log.info("classic baselines of test set %s go to MLflow run %s", digest, baseline.run_id)
-    return cfg.evaluate, [baseline]
+    return cfg.evaluate, [baseline], {}
 
 
 def start_system_metrics(loggers: list):

@@ -49,6 +49,8 @@ def test_multirun_jobs_share_one_store_and_get_their_own_folders(multirun_store)
         figures = {Path(a.path).name for a in client.list_artifacts(run.info.run_id, "figures")}
         assert {"mgaf_samples.png", "aae_per_scene.png", "restored_fringes.png"} <= figures
     assert "MA-FusionNet" in done.stdout and "3-step" in done.stdout  # the results table
+    # the second job prints the classic rows of the first's baselines run
+    assert done.stdout.count("4-step") == 2 and "not evaluated again" in done.stdout
 
 
 def test_a_study_reads_at_a_glance_in_mlflow(multirun_store):

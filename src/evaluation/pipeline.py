@@ -49,12 +49,13 @@ def _restorer(ckpt: str | None, cfg: DictConfig, module=None):
 
 def evaluate_pipeline(cfg: DictConfig, datamodule, ckpt: str | None, loggers: list, output_dir: Path,
                       fast: bool = False, title: str = "test split, full images", module=None,
-                      baseline_loggers: list | None = None) -> list[dict]:
+                      baseline_loggers: list | None = None, shown: dict | None = None) -> list[dict]:
     """Evaluate ``cfg.methods`` on ``datamodule.test_scenes()``; print the
     table, write CSV/JSON/Markdown and figures under ``output_dir``, log it
     all to the loggers; with ``baseline_loggers``, the classic methods' metrics
-    go to those instead (the study's ``baselines`` run, ``src.utils.baselines``).
-    Returns the per-scene records."""
+    go to those instead (the study's ``baselines`` run, ``src.utils.baselines``);
+    ``shown``: ``{method: {metric: mean}}`` of methods not evaluated here (from the
+    baselines run of the same test scenes), printed under this run's rows and nowhere else. Returns the per-scene records."""
     names = list(cfg.methods)
     needs_net = any(METHODS[n].restore for n in names if n in METHODS)
     restorer = _restorer(ckpt, cfg, module) if needs_net else None
@@ -89,7 +90,9 @@ def evaluate_pipeline(cfg: DictConfig, datamodule, ckpt: str | None, loggers: li
         views = (["4 mirror images"] if restorer.self_ensemble else []) + \
                 ([f"{len(restorer.orderings)} frame orderings"] if restorer.order_ensemble else [])
         ensemble = ", model: mean over " + " x ".join(views)
-    print_summary(summary, f"{title}: {len(scenes)} scenes ({seconds:.0f} s){ensemble}", SUMMARY_COLUMNS)
+    printed = {**summary, **{m: {"label": METHODS[m].label, "scenes": len(scenes), **values}
+                             for m, values in (shown or {}).items() if m not in summary and m in METHODS}}
+    print_summary(printed, f"{title}: {len(scenes)} scenes ({seconds:.0f} s){ensemble}", SUMMARY_COLUMNS)
     written = write_results(output_dir, records, summary, by_family, kept, methods, source)
     metrics, classic = {}, {}
 

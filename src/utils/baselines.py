@@ -8,14 +8,11 @@ from __future__ import annotations
 
 import hashlib
 import json
-import logging
 from collections.abc import Mapping, Sequence
 
 from omegaconf import DictConfig, OmegaConf
 
 from src.utils.config import flatten, to_container
-
-log = logging.getLogger(__name__)
 
 # Evaluation settings that change a classic method's numbers on given scenes.
 DIGEST_KEYS = ("decode", "validity", "max_scenes")
@@ -56,3 +53,15 @@ def open_baselines_run(logger_node: DictConfig, cfg: DictConfig, digest: str):
     logger = hydra.utils.instantiate(node)
     logger.log_hyperparams(flatten({"data": cfg.data, "evaluate": cfg.evaluate}))
     return logger
+
+
+
+def baselines_means(run, methods: Sequence[str]) -> dict[str, dict[str, float]]:
+    """``{method: {metric: mean over the test scenes}}`` of ``methods`` from a ``baselines`` run's
+    ``test_pipeline/<method>/<metric>`` values (per-family values left out)."""
+    out: dict[str, dict[str, float]] = {}
+    for key, value in run.data.metrics.items():
+        parts = key.split("/")
+        if len(parts) == 3 and parts[0] == "test_pipeline" and parts[1] in methods:
+            out.setdefault(parts[1], {})[parts[2]] = float(value)
+    return {m: out[m] for m in methods if m in out}
