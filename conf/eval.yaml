@@ -11,6 +11,7 @@ defaults:
   - decode@evaluate.decode: paper   # conf/decode/: one decode for every method (decode@evaluate.decode=strict: drop clipped pixels)
 
 task_name: eval
+study: shinyscan               # the MLflow experiment the evaluation run goes into
 experiment_name: eval
 seed: 42
 ckpt_path: ???                 # a .ckpt, a training run folder, or "last" (newest training run)
