@@ -164,8 +164,15 @@ def test_refuses_non_empty_out_and_overwrite_swaps(tmp_path: Path) -> None:
     with pytest.raises(ReconstructError, match="not empty"):
         reconstruct(EXAMPLE_HDR, out)
     assert [p.name for p in out.iterdir()] == ["keep.txt"]
+    # overwrite replaces only a previous reconstruct output (its summary.json says so), never other data
+    with pytest.raises(ReconstructError, match="replaces only a previous reconstruct output"):
+        reconstruct(EXAMPLE_HDR, out, overwrite=True)
+    assert [p.name for p in out.iterdir()] == ["keep.txt"]
+    (out / "keep.txt").unlink()
+    reconstruct(EXAMPLE_HDR, out)
+    (out / "extra.txt").write_text("written into a previous result")
     reconstruct(EXAMPLE_HDR, out, overwrite=True)
-    assert (out / "summary.json").is_file() and not (out / "keep.txt").exists()
+    assert (out / "summary.json").is_file() and not (out / "extra.txt").exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # no temp or old folder left
     empty = tmp_path / "empty"
     empty.mkdir()
