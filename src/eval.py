@@ -40,9 +40,9 @@ def _restorer(ckpt: str | None, cfg: DictConfig, module=None):
     ensemble = bool(cfg.get("self_ensemble", False))
     views = {"self_ensemble": ensemble, "order_ensemble": bool(cfg.get("order_ensemble", False))}
     if ckpt is not None:
-        from src.models.restorer import _load_checkpoint, build_net
+        from src.models.restorer import build_net, load_checkpoint
 
-        checkpoint = _load_checkpoint(Path(ckpt))
+        checkpoint = load_checkpoint(Path(ckpt))
         hp = dict(checkpoint["hyper_parameters"])
         if hp.get("model_kind") == "gan":  # the restorer takes restoration kinds only; a GAN's generator restores too
             net = build_net(Path(ckpt), hp, checkpoint["state_dict"])

@@ -39,7 +39,10 @@ import torch
 import torch.nn.functional as F
 from omegaconf import DictConfig
 
+from src.models.checkpoints import DIGEST_KEY, TORCHSCRIPT_META, load_onnx, load_torchscript, onnx_digest, weights_digest
 from src.models.restorer import CheckpointError, FringeRestorer
+from src.utils.cli import fail, run_hydra_cli
+from src.utils.output_dirs import OutputPathError, check_output_path
 
 log = logging.getLogger(__name__)
 
@@ -124,6 +127,7 @@ def _export_onnx(module: torch.nn.Module, example: torch.Tensor, path: Path, met
     model = onnx.load(str(path))
     for key, value in meta.items():
         model.metadata_props.add(key=key, value=str(value))
+    model.metadata_props.add(key=DIGEST_KEY, value=onnx_digest(model))  # load_onnx verifies it
     onnx.save(model, str(path))
 
 
@@ -131,24 +135,33 @@ def _export_torchscript(module: torch.nn.Module, example: torch.Tensor, path: Pa
     # check_trace re-runs the trace and compares graphs, which differ by node names
     # only; the numeric check after export is the real test
     traced = torch.jit.trace(module, (example,), check_trace=False)
-    torch.jit.save(traced, str(path), _extra_files={"restorer.json": json.dumps(meta)})
+    meta = {**meta, DIGEST_KEY: weights_digest(traced.state_dict())}  # load_torchscript verifies it
+    torch.jit.save(traced, str(path), _extra_files={TORCHSCRIPT_META: json.dumps(meta)})
 
 
 def run_exported(path: Path, fmt: str, x: torch.Tensor) -> torch.Tensor:
-    """Run an exported model file on `(B, C, H, W)` (onnxruntime on the CPU / torch.jit)."""
+    """Run an exported model file on `(B, C, H, W)` (onnxruntime on the CPU / torch.jit); its digest is
+    verified first (``CheckpointError`` for a damaged or foreign file)."""
     if fmt == "onnx":
         import onnxruntime as ort
 
-        session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+        model = load_onnx(path)
+        session = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
         return torch.from_numpy(session.run(None, {"fringe": x.numpy()})[0])
-    return torch.jit.load(str(path), map_location="cpu")(x)
+    return load_torchscript(path)[0](x)
 
 
 def export(ckpt: str | os.PathLike, fmt: str = "onnx", out: str | os.PathLike | None = None,
            tile: int | None = None, opset: int = 17, check_tol: float = 1e-4) -> dict:
     """Export the net of ``ckpt`` -> report dict (path, max abs error against PyTorch)."""
-    if fmt not in FORMATS:
-        raise ExportError(f"format={fmt!r}: expected one of {sorted(FORMATS)}")
+    check_options(fmt, tile, opset, check_tol)
+    path = Path(out) if out else Path(ckpt).with_suffix(FORMATS[fmt])
+    try:
+        check_output_path(path, [ckpt], key="out", folder=False)
+    except OutputPathError as err:
+        raise ExportError(str(err)) from None
+    if path.exists():
+        raise FileExistsError(f"{path}: exists; exports are never overwritten (pass out=NEW_PATH)")
     restorer = FringeRestorer.from_checkpoint(ckpt, device="cpu", amp=False)
     if restorer.phase_input == "always":
         raise ExportError(f"{ckpt}: the net was trained with phase_input='always' and needs the decoded phase "
@@ -156,9 +169,6 @@ def export(ckpt: str | os.PathLike, fmt: str = "onnx", out: str | os.PathLike | 
     tile = int(tile or restorer.crop_size or restorer.tile)
     if tile % restorer.size_multiple:
         raise ExportError(f"tile={tile}: must be a multiple of the net's size multiple {restorer.size_multiple}")
-    path = Path(out) if out else Path(ckpt).with_suffix(FORMATS[fmt])
-    if path.exists():
-        raise FileExistsError(f"{path}: exists; exports are never overwritten (pass out=NEW_PATH)")
     path.parent.mkdir(parents=True, exist_ok=True)
     net = restorer.net.eval()
     inputs = check_inputs(restorer.frames, tile)
@@ -191,17 +201,31 @@ def export(ckpt: str | os.PathLike, fmt: str = "onnx", out: str | os.PathLike | 
     return report
 
 
+def check_options(fmt, tile, opset, check_tol) -> None:
+    """Every export option, before the checkpoint is read; ``ExportError`` names the key."""
+    if fmt not in FORMATS:
+        raise ExportError(f"format={fmt!r}: expected one of {sorted(FORMATS)}")
+    if tile is not None and (isinstance(tile, bool) or not isinstance(tile, int) or tile < 1):
+        raise ExportError(f"tile={tile!r}: expected a positive number of pixels or null")
+    if isinstance(opset, bool) or not isinstance(opset, int) or opset < 16:
+        raise ExportError(f"opset={opset!r}: expected an ONNX opset >= 16 (GridSample)")
+    if isinstance(check_tol, bool) or not isinstance(check_tol, (int, float)) or not 0 < check_tol < float("inf"):
+        raise ExportError(f"check_tol={check_tol!r}: expected a tolerance > 0")
+
+
 @hydra.main(version_base="1.3", config_path="../conf", config_name="export")
 def main(cfg: DictConfig) -> None:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    if cfg.get("ckpt") in (None, "???"):
-        raise SystemExit("export: ckpt=PATH is required")
     try:
-        report = export(cfg.ckpt, cfg.format, cfg.get("out"), cfg.get("tile"), int(cfg.opset), float(cfg.check_tol))
+        if cfg.get("ckpt") in (None, "???") or not isinstance(cfg.ckpt, str):
+            raise ExportError(f"ckpt={cfg.get('ckpt')!r}: ckpt=PATH of a restoration checkpoint is required")
+        if cfg.get("out") is not None and not isinstance(cfg.out, str):
+            raise ExportError(f"out={cfg.out!r}: expected a file path or null")
+        report = export(cfg.ckpt, cfg.format, cfg.get("out"), cfg.get("tile"), cfg.opset, cfg.check_tol)
     except (CheckpointError, ExportError, FileExistsError) as err:
-        raise SystemExit(f"export: {err}") from None
+        fail("export", err)
     print(json.dumps(report, indent=2))
 
 
 if __name__ == "__main__":
-    main()
+    run_hydra_cli("export", "export", main)

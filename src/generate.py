@@ -13,7 +13,6 @@ conf/simulate/default.yaml; documentation: docs/simulate.md.
 
 from __future__ import annotations
 
-import sys
 import time
 from pathlib import Path
 
@@ -27,6 +26,8 @@ from src.simulate.mesh import MeshError
 from src.simulate.realism import format_report, realism_report
 from src.simulate.seeding import SceneIndex, SplitError
 from src.simulate.shards import ShardError
+from src.utils.cli import fail, run_hydra_cli
+from src.utils.output_dirs import OutputPathError, check_output_path
 
 CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 
@@ -55,16 +56,47 @@ def realism(cfg: DictConfig, sim: SimConfig, scenes: int) -> dict:
     return report
 
 
+def _integer(cfg: DictConfig, key: str, low: int) -> None:
+    value = cfg[key]
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise GenerateError(f"{key}={value!r}: expected a whole number >= {low}")
+
+
+def check_options(cfg: DictConfig) -> None:
+    """Every option and the output path of the chosen mode, before anything is rendered."""
+    for key, low in (("n", 0), ("seed", 0), ("shard_size", 1), ("render_batch", 1), ("realism", 0)):
+        _integer(cfg, key, low)
+    size = cfg["size"]
+    if not OmegaConf.is_list(size) or len(size) != 2 or any(isinstance(v, bool) or not isinstance(v, int) or v < 8
+                                                          for v in size):
+        raise GenerateError(f"size={size!r}: expected [H, W] in pixels, each >= 8")
+    if cfg.split not in ("train", "val", "test", "all"):
+        raise GenerateError(f"split={cfg.split!r}: expected train, val, test or all")
+    if cfg.mesh_pose not in ("random", "as_is"):
+        raise GenerateError(f"mesh_pose={cfg.mesh_pose!r}: expected random or as_is")
+    if cfg.threads is not None:
+        _integer(cfg, "threads", 1)
+    if cfg.scans is not None and cfg.sheet is not None:
+        raise GenerateError("scans= and sheet= are separate modes; give one of them")
+    meshes = [str(m) for m in cfg.meshes]
+    try:
+        if cfg.sheet is not None:
+            check_output_path(str(cfg.sheet), meshes, key="sheet", folder=False)
+        elif cfg.scans is not None:
+            check_output_path(str(cfg.scans), meshes, key="scans")
+        elif int(cfg.n) > 0:
+            check_output_path(str(cfg.out), meshes, key="out")
+    except OutputPathError as err:
+        raise GenerateError(str(err)) from None
+
+
 def run(cfg: DictConfig) -> None:
     """Everything ``main`` does, raising instead of exiting."""
     if cfg.threads is not None:
         torch.set_num_threads(int(cfg.threads))
     sim = SimConfig.from_dict(OmegaConf.to_container(cfg.simulate, resolve=True))
+    check_options(cfg)
     n = int(cfg.n)
-    if n < 0:
-        raise GenerateError(f"n={n}: expected a number of samples >= 0")
-    if cfg.scans is not None and cfg.sheet is not None:
-        raise GenerateError("scans= and sheet= are separate modes; give one of them")
     start = time.perf_counter()
     if cfg.sheet is not None:
         from src.simulate.sheet import contact_sheet
@@ -99,9 +131,8 @@ def main(cfg: DictConfig) -> None:
     try:
         run(cfg)
     except (ConfigError, SplitError, MeshError, ShardError, GenerateError, FileExistsError, ValueError) as err:
-        print(f"generate: error: {err}", file=sys.stderr)
-        sys.exit(2)
+        fail("generate", err)
 
 
 if __name__ == "__main__":
-    main()
+    run_hydra_cli("generate", "generate", main)

@@ -48,18 +48,6 @@ def load_config(**overrides: Any) -> DictConfig:
 
 
 
-def _number(cfg: DictConfig, key: str, low: float, high: float = math.inf, *, null: bool = False,
-            closed_high: bool = True, what: str = "a number") -> None:
-    value = cfg[key]
-    if value is None and null:
-        return
-    ok = not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value) and value >= low
-    ok = ok and (value <= high if closed_high else value < high)
-    if not ok:
-        span = f">= {low:g}" if high == math.inf else f"in [{low:g}, {high:g}{']' if closed_high else ')'}"
-        raise ReconstructError(f"{key}: expected {what} {span}{' or null' if null else ''}, got {value!r}")
-
-
 def _check_options(cfg: DictConfig) -> None:
     known = set(load_config())
     unknown = sorted(set(cfg) - known)
@@ -96,8 +84,13 @@ def _check_options(cfg: DictConfig) -> None:
     for key in ("sequence", "ckpt", "device"):
         if cfg[key] is not None and not isinstance(cfg[key], str):
             raise ReconstructError(f"{key}: expected a name or null, got {cfg[key]!r}")
-    _number(cfg, "reference_min_modulation", 0, what="a grey level")
-    _number(cfg, "confidence_floor", 0, 1, null=True, closed_high=False, what="a share of the ideal amplitude")
+    ref = cfg.reference_min_modulation
+    if isinstance(ref, bool) or not isinstance(ref, (int, float)) or not math.isfinite(ref) or ref < 0:
+        raise ReconstructError(f"reference_min_modulation: expected a grey level >= 0, got {ref!r}")
+    floor = cfg.confidence_floor
+    if floor is not None and (isinstance(floor, bool) or not isinstance(floor, (int, float)) or not 0 <= floor < 1):
+        raise ReconstructError(f"confidence_floor must be in [0, 1) (a share of the ideal amplitude) or null, "
+                               f"got {floor!r}")
 
 
 def run(cfg: DictConfig) -> dict:

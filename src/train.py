@@ -23,16 +23,49 @@ from omegaconf import DictConfig, OmegaConf
 
 import src.utils.resolvers  # noqa: F401  (registers ${project_root:} and ${run_stamp:})
 from src.utils.checkpoints import checkpoint_mlflow_run, resolve_checkpoint
-from src.utils.config import ConfigError, enabled, flatten
+from src.utils.cli import fail, run_hydra_cli
+from src.utils.config import ConfigError, enabled, flatten, require_choice, require_number
 
 log = logging.getLogger("src.train")
 
 
 # ----------------------------------------------------------------- checks
+def check_options(cfg: DictConfig) -> None:
+    """Types and ranges of the options, on the composed config, before anything is built (< 1 s)."""
+    for key in ("data.batch_size", "data.eval_batch_size", "trainer.check_val_every_n_epoch",
+                "trainer.log_every_n_steps", "evaluate.tile", "evaluate.max_scenes", "threads", "data.crop_size"):
+        require_number(cfg, key, 1, integer=True, null=key not in ("data.batch_size", "data.eval_batch_size"))
+    for key in ("trainer.max_epochs", "trainer.max_steps"):
+        require_number(cfg, key, -1, integer=True, null=True)  # -1: no limit
+    for key in ("trainer.min_epochs", "data.num_workers", "evaluate.overlap", "evaluate.figure_scenes", "seed"):
+        require_number(cfg, key, 0, integer=True, null=key != "seed")
+    require_number(cfg, "model.optimizer.lr", 0, null=True)
+    require_number(cfg, "trainer.gradient_clip_val", 0, null=True)
+    require_choice(cfg, "monitor.mode", ("min", "max"))
+    for key in ("train", "test", "lightning_test"):
+        require_choice(cfg, key, (True, False))
+    max_time = OmegaConf.select(cfg, "trainer.max_time")
+    if max_time is not None and not (isinstance(max_time, str) and len(max_time.split(":")) == 4
+                                     and all(p.isdigit() for p in max_time.split(":"))):
+        raise ConfigError(f"trainer.max_time={max_time!r}: expected \"DD:HH:MM:SS\" or null")
+    ckpt_path = cfg.get("ckpt_path")
+    if ckpt_path is not None and not isinstance(ckpt_path, str):
+        raise ConfigError(f"ckpt_path={ckpt_path!r}: expected a .ckpt file, a run folder, 'last' or null")
+
+
 def check_config(cfg: DictConfig) -> Path | None:
-    """Fail before any data is rendered: checkpoint path, sequence/channel
-    agreement between data and model. Returns the resolved checkpoint."""
-    ckpt = resolve_checkpoint(cfg.get("ckpt_path"), cfg.paths.log_dir, cfg.task_name)
+    """Fail before any data is rendered: option types and ranges, checkpoint path and integrity,
+    sequence/channel agreement between data and model. Returns the resolved checkpoint."""
+    check_options(cfg)
+    ckpt = resolve_checkpoint(cfg.get("ckpt_path"), cfg.paths.log_dir, cfg.task_name,
+                              exclude=OmegaConf.select(cfg, "paths.output_dir", throw_on_resolution_failure=False))
+    if ckpt is not None:
+        from src.models.checkpoints import CheckpointError, load_checkpoint
+
+        try:
+            load_checkpoint(ckpt)
+        except CheckpointError as err:
+            raise ConfigError(f"ckpt_path: {err}") from None
     data_seq = OmegaConf.select(cfg, "data.sequence")
     model_seq = OmegaConf.select(cfg, "model.sequence")
     if data_seq and model_seq and data_seq != model_seq:
@@ -143,11 +176,11 @@ def mgaf_examples(datamodule, count: int) -> list[dict]:
 # ----------------------------------------------------------------- main
 def train(cfg: DictConfig) -> dict[str, Any]:
     """Fit, test and evaluate; returns ``{"metrics", "best_ckpt", "output_dir", "records"}``."""
+    started = time.perf_counter()
+    ckpt = check_config(cfg)
     import lightning as L
     import torch
 
-    started = time.perf_counter()
-    ckpt = check_config(cfg)
     output_dir = Path(cfg.paths.output_dir)
     if cfg.get("threads"):
         torch.set_num_threads(int(cfg.threads))
@@ -272,10 +305,9 @@ def main(cfg: DictConfig) -> float | None:
     try:
         result = train(cfg)
     except ConfigError as err:
-        log.error("%s", err)
-        raise
+        fail("train", err)
     return optimized_value(cfg, result)
 
 
 if __name__ == "__main__":
-    main()
+    run_hydra_cli("train", "train", main, check=check_options)

@@ -15,6 +15,7 @@ last_checkpoint:          # checkpoints/last.ckpt after every epoch: ckpt_path=l
   monitor: null
   save_top_k: 1
   every_n_epochs: 1
+  save_on_train_epoch_end: true  # at every epoch's end, even when validation runs only every n epochs
   enable_version_counter: false
 rich_progress_bar:
   _target_: lightning.pytorch.callbacks.RichProgressBar

@@ -16,10 +16,10 @@ import torch.nn.functional as F
 
 def load_segmenter(path: str | Path):
     """``(net, hparams)`` of a segmenter checkpoint; errors name the file and what was found."""
-    from src.models.restorer import CheckpointError, _load_checkpoint, build_net
+    from src.models.restorer import CheckpointError, build_net, load_checkpoint
 
     path = Path(path)
-    ckpt = _load_checkpoint(path)
+    ckpt = load_checkpoint(path)
     hp = dict(ckpt["hyper_parameters"])
     if hp.get("model_kind") != "segmenter":
         raise CheckpointError(f"{path}: hyper_parameters.model_kind is {hp.get('model_kind')!r}; "

@@ -10,6 +10,7 @@ import torch
 
 from src.models.components.fringe_space import ideal_fringes, stack_orderings
 from src.structured_light.decode import phase_usable
+from src.models.checkpoints import add_weights_digest
 from src.models.common import (
     build_loss,
     build_net,
@@ -297,3 +298,6 @@ class RestorationModule(L.LightningModule):
 
     def configure_optimizers(self):
         return configure_optimizers(self, self.optimizer_config, self.scheduler_config)
+
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        add_weights_digest(checkpoint)  # load_checkpoint refuses the file if its weights change later

@@ -1,7 +1,7 @@
 """Restore captured phase-shift frames with a trained restoration checkpoint.
 
 ``FringeRestorer`` is the deployment face of a restoration model: it loads a
-Lightning checkpoint without Lightning (``torch.load(weights_only=True)``,
+Lightning checkpoint without Lightning (``load_checkpoint``: ``torch.load(weights_only=True)``, digest checked,
 net rebuilt from ``hyper_parameters['net']`` with ``hydra.utils.instantiate``),
 checks a scan against what the model was trained on, and restores full camera
 frames tile by tile (:mod:`src.models.tiling`) with autocast on GPU.
@@ -26,6 +26,7 @@ from pathlib import Path
 
 import torch
 
+from .checkpoints import CheckpointError, load_checkpoint
 from .components.fringe_space import gate_by_amplitude, stack_orderings
 from .tiling import tiled_apply
 
@@ -33,24 +34,6 @@ from .tiling import tiled_apply
 RESTORATION_KINDS = ("restoration", "gan")
 DEFAULT_SIZE_MULTIPLE = 32
 NET_PREFIX = "net."
-
-
-class CheckpointError(ValueError):
-    """A checkpoint that cannot restore this scan; the message names the file and what was expected."""
-
-
-def _load_checkpoint(path: Path) -> dict:
-    if not path.is_file():
-        raise CheckpointError(f"{path}: checkpoint file not found")
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:  # pickle/zip errors have many types; all mean "not a usable checkpoint"
-        raise CheckpointError(f"{path}: cannot load as a torch checkpoint with weights_only=True ({err})") from None
-    if not isinstance(ckpt, dict) or "state_dict" not in ckpt or "hyper_parameters" not in ckpt:
-        found = sorted(ckpt)[:8] if isinstance(ckpt, dict) else type(ckpt).__name__
-        raise CheckpointError(f"{path}: not a Lightning checkpoint (need 'state_dict' and 'hyper_parameters', "
-                              f"found {found})")
-    return ckpt
 
 
 def _hparam(path: Path, hp: dict, key: str):
@@ -164,7 +147,7 @@ class FringeRestorer:
         """Load a restoration checkpoint; ``CheckpointError`` for a missing file,
         a checkpoint of another model kind, or weights that do not fit the net."""
         path = Path(path)
-        ckpt = _load_checkpoint(path)
+        ckpt = load_checkpoint(path)
         hp = dict(ckpt["hyper_parameters"])
         kind = hp.get("model_kind")
         if kind not in RESTORATION_KINDS:

@@ -9,6 +9,7 @@ import lightning as L
 import torch
 from torchmetrics.classification import BinaryJaccardIndex
 
+from src.models.checkpoints import add_weights_digest
 from src.models.common import build_loss, build_net, checkpoint_hparams, configure_optimizers, net_config, plain, sequence_steps
 from src.models.losses import SegmentationLoss
 
@@ -116,3 +117,6 @@ class SegmenterModule(L.LightningModule):
 
     def configure_optimizers(self):
         return configure_optimizers(self, self.optimizer_config, self.scheduler_config)
+
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        add_weights_digest(checkpoint)  # load_checkpoint refuses the file if its weights change later

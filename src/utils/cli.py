@@ -35,31 +35,53 @@ def fail(tool: str, err: BaseException | str) -> NoReturn:
     sys.exit(EXIT_BAD_INPUT)
 
 
-def override_error(config_name: str, overrides: Sequence[str], config_dir: Path = CONFIG_DIR) -> str | None:
-    """Why Hydra would refuse ``overrides`` for ``config_name``, on one line, or None."""
+def compose_overrides(config_name: str, overrides: Sequence[str], config_dir: Path = CONFIG_DIR):
+    """The config Hydra will compose from ``overrides`` (not resolved); Hydra's own errors propagate."""
     from hydra import compose, initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
-    from hydra.errors import HydraException
-    from omegaconf.errors import OmegaConfBaseException
 
-    import src.utils.resolvers  # noqa: F401  (the configs' resolvers; compose does not resolve, but keeps them)
+    import src.utils.resolvers  # noqa: F401  (the configs' resolvers)
 
     GlobalHydra.instance().clear()
     try:
         with initialize_config_dir(config_dir=str(config_dir), version_base="1.3"):
-            compose(config_name=config_name, overrides=list(overrides))
-    except (HydraException, OmegaConfBaseException, ValueError) as err:
-        return one_line(err)
+            return compose(config_name=config_name, overrides=list(overrides))
     finally:
         GlobalHydra.instance().clear()
+
+
+def override_error(config_name: str, overrides: Sequence[str], config_dir: Path = CONFIG_DIR) -> str | None:
+    """Why Hydra would refuse ``overrides`` for ``config_name``, on one line, or None."""
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    try:
+        compose_overrides(config_name, overrides, config_dir)
+    except (HydraException, OmegaConfBaseException, ValueError) as err:
+        return one_line(err)
     return None
 
 
-def run_hydra_cli(tool: str, config_name: str, main: Callable[[], None], argv: Sequence[str] | None = None) -> None:
-    """Check the command line's overrides (module docstring), then run the ``@hydra.main`` function ``main``."""
+def run_hydra_cli(tool: str, config_name: str, main: Callable[[], None], argv: Sequence[str] | None = None,
+                  check: Callable[[object], None] | None = None) -> None:
+    """Check the command line's overrides (module docstring), then run the ``@hydra.main`` function ``main``.
+
+    ``check(cfg)``: the tool's option checks on the composed config, run here too so that a bad
+    value is refused before Hydra's own start-up work (run folders, callbacks); a ``ValueError`` it
+    raises becomes the one-line error.
+    """
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
     args = list(sys.argv[1:] if argv is None else argv)
     if not any(a.startswith("-") for a in args):
-        reason = override_error(config_name, args)
-        if reason is not None:
-            fail(tool, reason)
+        try:
+            cfg = compose_overrides(config_name, args)
+        except (HydraException, OmegaConfBaseException, ValueError) as err:
+            fail(tool, err)
+        if check is not None:
+            try:
+                check(cfg)
+            except ValueError as err:
+                fail(tool, err)
     main()

@@ -48,3 +48,32 @@ def enabled(node: Any) -> bool:
     if isinstance(node, (DictConfig, Mapping)):
         return bool(node.get("enabled", True)) and len(node) > 0
     return bool(node)
+
+
+_UNSET = object()
+
+
+def require_number(cfg: Any, key: str, low: float, *, integer: bool = False, null: bool = False,
+                   high: float | None = None) -> None:
+    """Raise ``ConfigError`` naming ``key`` unless ``cfg.<key>`` is a number in [low, high] (or null when allowed).
+
+    An absent key passes (the group does not have it); so does a value whose interpolation
+    resolves only inside a Hydra run.
+    """
+    value = OmegaConf.select(cfg, key, default=_UNSET, throw_on_resolution_failure=False)
+    if value is _UNSET or (value is None and not OmegaConf.is_missing(cfg, key) and null):
+        return
+    kinds = (int,) if integer else (int, float)
+    ok = isinstance(value, kinds) and not isinstance(value, bool) and value == value and value >= low
+    ok = ok and (high is None or value <= high)
+    if not ok:
+        what = "a whole number" if integer else "a number"
+        span = f">= {low:g}" if high is None else f"in [{low:g}, {high:g}]"
+        raise ConfigError(f"{key}={value!r}: expected {what} {span}{' or null' if null else ''}")
+
+
+def require_choice(cfg: Any, key: str, choices: tuple) -> None:
+    """Raise ``ConfigError`` naming ``key`` unless ``cfg.<key>`` (when present) is one of ``choices``."""
+    value = OmegaConf.select(cfg, key, default=_UNSET, throw_on_resolution_failure=False)
+    if value is not _UNSET and value not in choices:
+        raise ConfigError(f"{key}={value!r}: expected one of {list(choices)}")

@@ -34,6 +34,10 @@ class OutputPathError(ValueError):
     """An output path that would harm an input or cannot be written; the message names the key."""
 
 
+class OutputExistsError(OutputPathError, FileExistsError):
+    """``out`` holds something that may not be replaced (a file, a non-empty folder, another tool's output)."""
+
+
 def _resolved(path: str | os.PathLike) -> Path:
     return Path(os.path.abspath(os.path.expanduser(str(path)))).resolve(strict=False)
 
@@ -68,7 +72,7 @@ def check_output_path(out: str | os.PathLike, inputs: Iterable[str | os.PathLike
         raise OutputPathError(f"{key}={out}: {existing} is a file, not a folder, so nothing can be created below it")
     if existing == target:
         if folder and not target.is_dir():
-            raise OutputPathError(f"{key}={out}: exists and is not a folder")
+            raise OutputExistsError(f"{key}={out}: exists and is not a folder")
         if not folder and target.is_dir():
             raise OutputPathError(f"{key}={out}: is a folder; expected a file path")
     writable_dir = existing if existing != target else target.parent
@@ -112,12 +116,12 @@ def check_output_dir(out: str | os.PathLike, tool: str, marker: str, inputs: Ite
     target = check_output_path(out, inputs, key=key, folder=True)
     if target.is_dir() and any(target.iterdir()):
         if not overwrite:
-            raise OutputPathError(f"{key}={out}: output folder is not empty (pass overwrite=true to replace a "
+            raise OutputExistsError(f"{key}={out}: output folder is not empty (pass overwrite=true to replace a "
                                   f"previous {tool} output)")
         owner = written_by(target, marker)
         if owner != tool:
             found = f"its {marker} says {owner!r}" if owner else f"it has no {marker} written by {tool}"
-            raise OutputPathError(f"{key}={out}: overwrite=true replaces only a previous {tool} output, and {found}; "
+            raise OutputExistsError(f"{key}={out}: overwrite=true replaces only a previous {tool} output, and {found}; "
                                   "choose another folder")
     return target
 
