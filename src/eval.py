@@ -23,7 +23,8 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 import src.utils.resolvers  # noqa: F401
-from src.utils.config import ConfigError, flatten
+from src.utils.cli import fail, run_hydra_cli
+from src.utils.config import ConfigError, flatten, require_number
 
 log = logging.getLogger("src.eval")
 
@@ -168,12 +169,30 @@ def _restoration_figures(restored, figures: Path, source, kept) -> list[Path]:
     return written
 
 
+def check_options(cfg: DictConfig) -> None:
+    """Types and ranges of the evaluation options, before any data is built."""
+    for key in ("evaluate.tile", "evaluate.max_scenes", "data.eval_batch_size"):
+        require_number(cfg, key, 1, integer=True, null=key == "evaluate.max_scenes")
+    for key in ("evaluate.overlap", "evaluate.figure_scenes"):
+        require_number(cfg, key, 0, integer=True)
+    ckpt_path = OmegaConf.select(cfg, "ckpt_path", default=None)  # None too while it is still ??? (eval)
+    if ckpt_path is not None and not isinstance(ckpt_path, str):
+        raise ConfigError(f"ckpt_path={ckpt_path!r}: expected a .ckpt file, a run folder, 'last' or null")
+
+
 def run(cfg: DictConfig) -> list[dict]:
     """Build the test split of ``cfg.data`` and evaluate ``cfg.evaluate`` on it."""
     from src.utils.checkpoints import resolve_checkpoint
+    from src.utils.output_dirs import OutputPathError, check_output_path
     from src.train import build_loggers
 
+    check_options(cfg)
     ckpt = resolve_checkpoint(cfg.get("ckpt_path"), cfg.paths.log_dir, "train")
+    inputs = [ckpt, OmegaConf.select(cfg, "data.scenes.root", throw_on_resolution_failure=False)]
+    try:  # the results go to <output_dir>/test: never into the data or next to the checkpoint's own files
+        check_output_path(Path(cfg.paths.output_dir) / "test", inputs, key="paths.output_dir")
+    except OutputPathError as err:
+        raise ConfigError(str(err)) from None
     if any(str(m).startswith("model") for m in cfg.evaluate.methods) and ckpt is None:
         raise ConfigError("evaluate.methods has 'model' but ckpt_path is null: pass ckpt_path=<.ckpt>, or "
                           "evaluate.methods=[ps3,ps4,ps12,ps12_sat,me] for the classic baselines alone")
@@ -197,8 +216,13 @@ def run(cfg: DictConfig) -> list[dict]:
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="eval")
 def main(cfg: DictConfig) -> None:
-    run(cfg)
+    from src.models.checkpoints import CheckpointError
+
+    try:
+        run(cfg)
+    except (ConfigError, CheckpointError) as err:
+        fail("eval", err)
 
 
 if __name__ == "__main__":
-    main()
+    run_hydra_cli("eval", "eval", main, check=check_options)

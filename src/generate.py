@@ -70,8 +70,6 @@ def check_options(cfg: DictConfig) -> None:
     if not OmegaConf.is_list(size) or len(size) != 2 or any(isinstance(v, bool) or not isinstance(v, int) or v < 8
                                                           for v in size):
         raise GenerateError(f"size={size!r}: expected [H, W] in pixels, each >= 8")
-    if cfg.split not in ("train", "val", "test", "all"):
-        raise GenerateError(f"split={cfg.split!r}: expected train, val, test or all")
     if cfg.mesh_pose not in ("random", "as_is"):
         raise GenerateError(f"mesh_pose={cfg.mesh_pose!r}: expected random or as_is")
     if cfg.threads is not None:

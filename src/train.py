@@ -48,7 +48,7 @@ def check_options(cfg: DictConfig) -> None:
     if max_time is not None and not (isinstance(max_time, str) and len(max_time.split(":")) == 4
                                      and all(p.isdigit() for p in max_time.split(":"))):
         raise ConfigError(f"trainer.max_time={max_time!r}: expected \"DD:HH:MM:SS\" or null")
-    ckpt_path = cfg.get("ckpt_path")
+    ckpt_path = OmegaConf.select(cfg, "ckpt_path", default=None)  # None too while it is still ??? (eval)
     if ckpt_path is not None and not isinstance(ckpt_path, str):
         raise ConfigError(f"ckpt_path={ckpt_path!r}: expected a .ckpt file, a run folder, 'last' or null")
 

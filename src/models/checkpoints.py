@@ -57,16 +57,13 @@ def add_weights_digest(checkpoint: dict) -> dict:
 
 def _unreadable(path: Path, err: BaseException) -> CheckpointError:
     """A one-line error for a file torch cannot load safely, without torch's advice to lower weights_only."""
-    text = str(err)
-    if isinstance(err, pickle.UnpicklingError):
-        unsupported = re.search(r"GLOBAL (\S+)", text)
-        reason = (f"it holds Python objects that a safe load refuses ({unsupported.group(1)})"
-                  if unsupported else "its pickle data is damaged or not a torch checkpoint")
-    elif isinstance(err, (zipfile.BadZipFile, EOFError)) or "zip archive" in text or "central directory" in text:
-        reason = "the archive is damaged or truncated, or the file is not a torch checkpoint"
+    unsupported = re.search(r"GLOBAL (\S+)", str(err)) if isinstance(err, pickle.UnpicklingError) else None
+    if unsupported:
+        reason = f"it holds Python objects that a safe load refuses ({unsupported.group(1)})"
+    elif not zipfile.is_zipfile(path):
+        reason = "not a torch checkpoint archive (damaged, or another kind of file)"
     else:
-        first = text.strip().splitlines()[0] if text.strip() else ""
-        reason = f"{type(err).__name__}: {first[:160]}" if first and "weights_only" not in first else type(err).__name__
+        reason = "the archive is damaged or truncated"
     return CheckpointError(f"{path}: cannot load as a checkpoint: {reason}")
 
 

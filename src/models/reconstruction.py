@@ -3,7 +3,7 @@
 The library behind ``python -m src.reconstruct`` (options: docs/reconstruct.md):
 ``reconstruct(cfg)`` computes a ``Reconstruction`` from a scan folder without
 writing anything, ``write_reconstruction(folder, rec)`` writes its files. Coverage
-and accuracy follow docs/scan_format.md "Coverage": a reference point is accurate
+and accuracy follow the scan format's "Coverage" rule: a reference point is accurate
 when its phase is within ``ACCURATE_TOL`` of the reference.
 """
 

@@ -110,6 +110,15 @@ class FringeRestorer:
         self.period = hparams.get("period")
         if self.frames not in (1, self.steps):
             raise CheckpointError(f"{path}: hyper_parameters.frames={self.frames}; expected 1 or steps={self.steps}")
+        named = self.sequence[2:] if self.sequence.startswith("ps") else ""
+        if named.isdigit() and int(named) != self.steps:
+            raise CheckpointError(f"{path}: hyper_parameters.sequence={self.sequence!r} but steps={self.steps}; "
+                                  "the checkpoint contradicts itself")
+        channels = net_spec.get("channels")
+        if isinstance(channels, int) and channels != self.frames:
+            raise CheckpointError(f"{path}: hyper_parameters.net.channels={channels} but the checkpoint restores "
+                                  f"{self.frames} frame(s) per call ({self.sequence!r}, {self.steps}-step, "
+                                  f"frames={self.frames}); the net cannot take that input")
         # nets that pad internally say by how much (MAFusionNet.multiple); tiles must be divisible by it
         self.size_multiple = int(getattr(net, "multiple", None) or getattr(net, "size_multiple", None)
                                  or DEFAULT_SIZE_MULTIPLE)
