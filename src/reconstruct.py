@@ -14,7 +14,6 @@ nothing written. Options, outputs and ``summary.json``: docs/reconstruct.md.
 from __future__ import annotations
 
 import math
-import sys
 from pathlib import Path
 from typing import Any
 

@@ -209,7 +209,6 @@ def test_output_directory_cleans_up_after_a_failure(tmp_path: Path) -> None:
 
 def test_generate_export_calibrate_eval_refuse_outputs_over_their_inputs(tmp_path: Path) -> None:
     from hydra import compose, initialize_config_dir
-    from omegaconf import OmegaConf
 
     from src.calibrate import calibrate
     from src.export import ExportError, export
@@ -248,7 +247,6 @@ def test_generate_export_calibrate_eval_refuse_outputs_over_their_inputs(tmp_pat
     with pytest.raises(ConfigError, match="paths.output_dir=.*lies inside the input"):
         evaluate(cfg)
     assert checksums(meshes, ckpt, capture) == before
-    assert OmegaConf.is_config(gen)
 
 
 # ----------------------------------------------------------------------------- checkpoints carry a digest
