@@ -29,7 +29,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -42,7 +41,7 @@ from omegaconf import DictConfig
 from src.models.checkpoints import DIGEST_KEY, TORCHSCRIPT_META, load_onnx, load_torchscript, onnx_digest, weights_digest
 from src.models.restorer import CheckpointError, FringeRestorer
 from src.utils.cli import fail, run_hydra_cli
-from src.utils.output_dirs import OutputPathError, check_output_path
+from src.utils.output_dirs import OutputPathError, check_output_path, temporary_file
 
 log = logging.getLogger(__name__)
 
@@ -175,8 +174,7 @@ def export(ckpt: str | os.PathLike, fmt: str = "onnx", out: str | os.PathLike | 
     with torch.no_grad():
         reference = [net(x) for x in inputs]  # the PyTorch net as it restores (its own deform kernel)
     meta = _metadata(restorer, fmt, tile)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
+    tmp = str(temporary_file(path, "export"))  # a killed export's leftover is removed by the next one
     try:
         with torch.no_grad(), exportable(net):
             module = NetForExport(net).eval()
@@ -189,9 +187,6 @@ def export(ckpt: str | os.PathLike, fmt: str = "onnx", out: str | os.PathLike | 
         if max(errors) > check_tol:
             raise ExportError(f"{path}: exported {fmt} model differs from PyTorch by {max(errors):.3g} "
                               f"(> check_tol={check_tol:g}); not written")
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; the export is an ordinary file
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):

@@ -368,7 +368,13 @@ def test_exported_models_carry_and_verify_a_digest(tmp_path: Path, fmt: str) -> 
     from src.export import export, run_exported
 
     ckpt = make_checkpoint(tmp_path / "m.ckpt", randomize=True, seed=3)
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    name = "m.onnx" if fmt == "onnx" else "m.ts.pt"
+    stale = tmp_path / f".{name}.export-tmp-{dead.pid}-0a1b2c3d"  # what a killed export leaves
+    stale.write_bytes(b"half an export")
     path = Path(export(ckpt, fmt, tile=32)["path"])
+    assert not stale.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["m.ckpt", name]
     x = torch.rand(1, 1, 32, 32)
     run_exported(path, fmt, x)  # verified and runs
     if fmt == "onnx":

@@ -137,7 +137,7 @@ def _pid_alive(pid: int) -> bool:
 
 
 def stale_temporaries(target: Path, tool: str) -> list[Path]:
-    """Temporary and half-swapped folders of ``target`` left by killed ``tool`` runs."""
+    """Temporary and half-swapped folders (or files) of ``target`` left by killed ``tool`` runs."""
     stale = []
     for tag in (TMP_TAG, OLD_TAG):
         for path in target.parent.glob(f".{target.name}.{tool}{tag}*"):
@@ -145,7 +145,7 @@ def stale_temporaries(target: Path, tool: str) -> list[Path]:
                 pid = int(path.name[len(f".{target.name}.{tool}{tag}"):].split("-")[0])
             except ValueError:
                 continue
-            if path.is_dir() and not path.is_symlink() and not _pid_alive(pid):
+            if not path.is_symlink() and not _pid_alive(pid):
                 stale.append(path)
     return stale
 
@@ -153,12 +153,25 @@ def stale_temporaries(target: Path, tool: str) -> list[Path]:
 def remove_stale_temporaries(target: Path, tool: str) -> list[Path]:
     removed = stale_temporaries(target, tool)
     for path in removed:
-        shutil.rmtree(path, ignore_errors=True)
+        if path.is_dir():
+            shutil.rmtree(path, ignore_errors=True)
+        else:
+            path.unlink(missing_ok=True)
     return removed
 
 
 def _sibling(target: Path, tool: str, tag: str) -> Path:
     return target.parent / f".{target.name}.{tool}{tag}{os.getpid()}-{secrets.token_hex(4)}"
+
+
+def temporary_file(target: str | os.PathLike, tool: str) -> Path:
+    """A fresh temporary file path next to ``target`` named as ``stale_temporaries`` recognises (created empty);
+    stale ones of killed ``tool`` runs are removed first."""
+    target = Path(os.path.abspath(target))
+    remove_stale_temporaries(target, tool)
+    tmp = _sibling(target, tool, TMP_TAG)
+    tmp.touch(exist_ok=False)
+    return tmp
 
 
 @contextmanager
