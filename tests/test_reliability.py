@@ -395,7 +395,7 @@ def test_exported_models_carry_and_verify_a_digest(tmp_path: Path, fmt: str) -> 
     with pytest.raises(CheckpointError, match="do not match the digest recorded at export|graph does not match"):
         run_exported(bad, fmt, x)
     junk = tmp_path / f"junk.{fmt}"
-    junk.write_bytes(os.urandom(2048))
+    junk.write_bytes(random.Random(0).randbytes(2048))  # fixed bytes: neither protobuf nor zip
     with pytest.raises(CheckpointError, match=f"junk.{fmt}: not a readable"):
         run_exported(junk, fmt, x)
 
