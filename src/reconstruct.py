@@ -83,6 +83,8 @@ def _check_options(cfg: DictConfig) -> None:
     for key in ("sequence", "ckpt", "device"):
         if cfg[key] is not None and not isinstance(cfg[key], str):
             raise ReconstructError(f"{key}: expected a name or null, got {cfg[key]!r}")
+    if cfg.fuse_exposures is True and cfg.ckpt is not None:
+        raise ReconstructError("fuse_exposures=true and ckpt=...: choose one (the model replaces exposure fusion)")
     ref = cfg.reference_min_modulation
     if isinstance(ref, bool) or not isinstance(ref, (int, float)) or not math.isfinite(ref) or ref < 0:
         raise ReconstructError(f"reference_min_modulation: expected a grey level >= 0, got {ref!r}")

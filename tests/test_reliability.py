@@ -414,6 +414,8 @@ def test_exported_models_carry_and_verify_a_digest(tmp_path: Path, fmt: str) -> 
     ("src.calibrate", ["capture=/nowhere", "out=/tmp/none", "window=0"], "window=0: expected a number >= 1"),
     ("src.reconstruct", ["scan=/nowhere", "out=/tmp/none", "progress=maybe"], "progress: expected auto, true or false"),
     ("src.reconstruct", ["scan=/nowhere", "out=/tmp/none", "self_ensemble=3"], "self_ensemble: expected true or false"),
+    ("src.reconstruct", ["scan=/nowhere", "out=/tmp/none", "fuse_exposures=true", "ckpt=/nowhere.ckpt"],
+     "fuse_exposures=true and ckpt=...: choose one"),  # a combination, refused before the scan is read
 ])
 def test_bad_options_are_refused_before_any_work(tmp_path: Path, monkeypatch, module: str, args: list[str],
                                                  message: str) -> None:
