@@ -10,8 +10,8 @@ noise), then times, per scan:
     (``_decode_kernel.c``, what 8-bit CPU scans use), its torch path (what float, 16-bit and
     GPU input use; ``set_native_decode(False)``), and with the Gray-code reliability rule and
     spatial order repair that training and eval use (``min_gray_contrast=2, order_repair=True``;
-    not part of the floor, which is plain SCAN_FORMAT decoding);
-(b) a plain numpy implementation of the same SCAN_FORMAT decoding (written below);
+    not part of the floor, which is plain docs/scan_format.md decoding);
+(b) a plain numpy implementation of the same docs/scan_format.md decoding (written below);
 (c) OpenCV-contrib ``cv2.structured_light`` where it has an equivalent:
     - ``SinusoidalPattern`` PSP (3-step only) ``computePhaseMap``: wrapped phase + shadow mask,
       compared with (a)'s wrapped phase + modulation of a 3-step sequence of the same size;
@@ -39,6 +39,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from src.structured_light import (  # noqa: E402
+    DecodeOptions,
     PinholeModel,
     Rig,
     camera_rays,
@@ -126,7 +127,7 @@ def make_scan(seed: int = 0) -> dict[str, np.ndarray]:
 
 # ----------------------------------------------------------------------------- numpy reference
 def numpy_decode(ps: np.ndarray, gray: np.ndarray, comp: np.ndarray, min_modulation=1.5, saturated_at=254):
-    """Plain numpy SCAN_FORMAT decoding in grey levels.
+    """Plain numpy decoding of docs/scan_format.md in grey levels.
 
     (N,H,W), (bits,H,W), (1,H,W) uint8 -> absolute phase (NaN where invalid), valid.
     """
@@ -256,10 +257,10 @@ def main() -> None:
     psf, grayf, compf = ps.float() / 255, gray.float() / 255, comp.float() / 255
     t = timed(lambda: decode_sequence(psf, grayf, period=PERIOD, complementary=compf), args.repeat)
     rows.append((f"(a) project, float32 in [0,1], {args.threads} thread(s)", "1624x1240", *t))
-    t = timed(lambda: decode_sequence(ps, gray, period=PERIOD, complementary=comp, saturation_aware=True), max(3, args.repeat // 3))
+    t = timed(lambda: decode_sequence(ps, gray, period=PERIOD, complementary=comp, options=DecodeOptions(saturated="fit")), max(3, args.repeat // 3))
     rows.append((f"(a) project, saturation-aware LS, {args.threads} thread(s)", "1624x1240", *t))
-    repair = dict(min_gray_contrast=2.0, order_repair=True)
-    t = timed(lambda: decode_sequence(ps, gray, period=PERIOD, complementary=comp, **repair), max(3, args.repeat // 3))
+    repair = DecodeOptions(min_gray_contrast=2.0, order_repair=True)
+    t = timed(lambda: decode_sequence(ps, gray, period=PERIOD, complementary=comp, options=repair), max(3, args.repeat // 3))
     rows.append((f"(a) project + Gray reliability + order repair, {args.threads} thread(s)", "1624x1240", *t))
     # Order repair's own worst shape: two large unreliable regions far apart (highlights at
     # opposite corners), every pixel of them repaired ring by ring.

@@ -1,16 +1,13 @@
 # python -m src.reconstruct scan=DIR out=DIR [sequence=ps4] [key=value ...]
-# Decodes one scan folder (../shared/SCAN_FORMAT.md) into phase, validity,
+# Decodes one scan folder (docs/scan_format.md) into phase, validity,
 # depth and a point cloud. Documentation: docs/reconstruct.md.
 
 scan: ???                # scan folder (with scan.yaml)
-out: ???                 # output folder: created; a non-empty one is refused unless overwrite=true
+out: ???                 # output folder: created; a non-empty one is refused unless overwrite=true; never the scan folder, inside it or around it
 sequence: null           # phase-shift sequence to decode; null: the model's sequence with ckpt, else ps4 if present, else the first listed
-min_modulation: 1.5      # validity threshold on the modulation B, in 8-bit grey levels (paper: B = 1.5)
-saturation_aware: false  # phase from the unsaturated frames only (least squares, needs >= 3 of them)
-min_gray_contrast: null  # grey levels; > 0: Gray bits whose pattern and inverse differ less are unreliable (clipped highlights, dark);
-                         # null: the checkpoint's training decode with ckpt, else 0 (off)
-order_repair: null       # with min_gray_contrast: unreliable pixels take their fringe order from reliable neighbours (else dropped); null as above
-saturation_level: null   # fraction of full scale counted as saturated; null: (full - 1) / full, i.e. 254/255 for 8 bit
+                         # decode rules: the conf/decode/ group (decode=strict, decode.min_modulation=3, ...)
+ckpt_gray_rule: true     # with ckpt: decode.min_gray_contrast / order_repair as the checkpoint was trained with
+                         # (main job: 2 grey levels, repair); false: as decode says
 fuse_exposures: null     # per-pixel multi-exposure fusion (ME baseline); null: on when the scan has exposures and no ckpt
 reference_min_modulation: 10.0  # scans without truth: ps12 pixels with B >= this (grey levels) are the coverage reference
 depth: auto              # auto: depth.npy + points.ply when the scan has a calibration; true: require one (an error
@@ -19,15 +16,16 @@ ckpt: null               # restoration checkpoint: restore the sequence's frames
 confidence_floor: null   # fringe-head nets: restored pixels below this share of the ideal amplitude make no point
                          # (higher: fewer, surer points); null: the checkpoint's own (main job: 0.3)
 self_ensemble: true      # ckpt: restore each tile as the mean over its 4 mirror images, as the main job's test and
-                         # src.eval do (4x the inference time; false: one pass). Lowers the phase MAE 5-7 % (docs/deploy.md)
+                         # src.eval do (4x the inference time; false: one pass; docs/deploy.md)
 order_ensemble: true     # ckpt: ... and over the 2N orderings of the N-step stack that are N-step stacks again (2N x more;
                          # nets that restore the stack as channels only), as the main job's test and src.eval do
 device: null             # torch device for ckpt inference; null: the restorer's choice
-overwrite: false         # replace a non-empty out (the old result stays until the new one is complete)
+overwrite: false         # replace a previous reconstruct output in out, nothing else (the old result stays until the new one is complete)
 progress: auto           # rich progress on stderr: auto (when stderr is a terminal), true, false
 
 defaults:
   - _self_
+  - decode: saturation_aware   # clipped frames left out of each pixel's fit; decode=strict drops such pixels
   - override hydra/hydra_logging: none
   - override hydra/job_logging: none
 

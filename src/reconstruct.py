@@ -1,7 +1,7 @@
 """Decode one scan folder into phase, validity, depth and a point cloud.
 
-    python -m src.reconstruct scan=DIR out=DIR [sequence=ps4] [min_modulation=1.5]
-        [saturation_aware=true] [fuse_exposures=false] [ckpt=PATH] [overwrite=true]
+    python -m src.reconstruct scan=DIR out=DIR [sequence=ps4] [decode=strict] [decode.min_modulation=1.5]
+        [fuse_exposures=false] [ckpt=PATH] [overwrite=true]
 
 Parses and checks the options, then calls the library
 (:mod:`src.models.reconstruction`): the scan is read strictly, optionally fused
@@ -30,21 +30,32 @@ from src.models.reconstruction import (
     reconstruct,
     write_reconstruction,
 )
+from src.structured_light.decode import DecodeOptions
 from src.structured_light.io import ScanFormatError
 from src.utils.cli import fail, run_hydra_cli
+from src.utils.config import ConfigError, load_group_config
 from src.utils.output_dirs import OutputPathError, check_output_dir, output_directory
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "conf"
 
 
 def load_config(**overrides: Any) -> DictConfig:
-    """conf/reconstruct.yaml (without the hydra block) merged with ``overrides``, as ``run`` expects."""
+    """conf/reconstruct.yaml (without the hydra block) merged with ``overrides``, as ``run`` expects.
+
+    ``decode`` composes like Hydra's group: a name (``decode="strict"``) picks a ``conf/decode/``
+    option, a mapping overrides fields of the default one.
+    """
     cfg = OmegaConf.load(CONFIG_DIR / "reconstruct.yaml")
-    for key in ("hydra", "defaults"):
-        cfg.pop(key, None)
+    cfg.pop("hydra", None)
+    groups = {k: v for entry in cfg.pop("defaults", []) if not isinstance(entry, str) for k, v in entry.items()}
+    decode = overrides.pop("decode", None)
+    try:
+        cfg.decode = load_group_config(CONFIG_DIR, "decode", decode if isinstance(decode, str) else groups["decode"])
+    except ConfigError as err:
+        raise ReconstructError(str(err)) from None
+    if decode is not None and not isinstance(decode, str):
+        overrides["decode"] = decode
     return OmegaConf.merge(cfg, OmegaConf.create(overrides))
-
-
 
 
 def _check_options(cfg: DictConfig) -> None:
@@ -52,28 +63,19 @@ def _check_options(cfg: DictConfig) -> None:
     unknown = sorted(set(cfg) - known)
     if unknown:
         raise ReconstructError(f"unknown option(s) {unknown}; known: {sorted(known)}")
-    mod = cfg.min_modulation
-    if isinstance(mod, bool) or not isinstance(mod, (int, float)) or not math.isfinite(mod) or mod < 0:
-        raise ReconstructError(f"min_modulation: expected a grey level >= 0, got {mod!r}")
+    try:
+        DecodeOptions.from_config(cfg.decode, "decode")
+    except (TypeError, ValueError) as err:
+        raise ReconstructError(str(err)) from None
     if cfg.get("depth", "auto") not in ("auto", True, False):
         raise ReconstructError(f"depth: expected auto, true or false, got {cfg.depth!r}")
-    level = cfg.saturation_level
-    if level is not None and (isinstance(level, bool) or not isinstance(level, (int, float)) or not 0 < level <= 1):
-        raise ReconstructError(f"saturation_level: expected a fraction of full scale in (0, 1], got {level!r}")
-    contrast = cfg.min_gray_contrast
-    if contrast is not None and (isinstance(contrast, bool) or not isinstance(contrast, (int, float)) or not math.isfinite(contrast) or contrast < 0):
-        raise ReconstructError(f"min_gray_contrast: expected a grey level >= 0 (0 = off) or null, got {contrast!r}")
-    if cfg.order_repair not in (None, True, False):
-        raise ReconstructError(f"order_repair: expected true, false or null, got {cfg.order_repair!r}")
-    for key in ("saturation_aware", "overwrite"):
+    for key in ("ckpt_gray_rule", "overwrite"):
         if not isinstance(cfg[key], bool):
             raise ReconstructError(f"{key}: expected true or false, got {cfg[key]!r}")
     if cfg.fuse_exposures not in (None, True, False):
         raise ReconstructError(f"fuse_exposures: expected true, false or null, got {cfg.fuse_exposures!r}")
     if cfg.progress not in ("auto", True, False):
         raise ReconstructError(f"progress: expected auto, true or false, got {cfg.progress!r}")
-
-
     for key in ("self_ensemble", "order_ensemble"):
         if not isinstance(cfg[key], bool):
             raise ReconstructError(f"{key}: expected true or false, got {cfg[key]!r}")

@@ -30,7 +30,7 @@ def trained_ckpt(tmp_path_factory):
     import lightning as L
 
     from src.models.restoration_module import RestorationModule
-    from src.models.toy_fringes import toy_batch
+    from src.data.toy_fringes import toy_batch
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -56,7 +56,7 @@ def trained_ckpt(tmp_path_factory):
 
 def toy_scan(index: int, size: int = 96, bit_depth: int = 8) -> Scan:
     """A shiny toy test scene (not in the training seeds) as a scan with truth."""
-    from src.models.toy_fringes import toy_batch
+    from src.data.toy_fringes import toy_batch
 
     d = {k: v[0] for k, v in toy_batch(1, size, (4,), PERIOD, 5, seed=1000 + index).items()}
     return Scan(phase_shift={"ps4": d["shiny/ps4"]}, gray=d["shiny/gray"], gray_inverse=d["shiny/gray_inverse"],
@@ -77,9 +77,10 @@ pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 def test_checkpoint_raises_coverage_over_classic_decoding(trained_ckpt, scans, tmp_path):
     for k, scan_dir in enumerate(scans):
-        classic = run(load_config(scan=str(scan_dir), out=str(tmp_path / f"classic_{k}")))["evaluation"]
+        # The plain rule (a clipped frame makes no point): what the model's restoration is for.
+        classic = run(load_config(scan=str(scan_dir), out=str(tmp_path / f"classic_{k}"), decode="strict"))["evaluation"]
         out = tmp_path / f"model_{k}"
-        summary = run(load_config(scan=str(scan_dir), out=str(out), ckpt=str(trained_ckpt)))
+        summary = run(load_config(scan=str(scan_dir), out=str(out), ckpt=str(trained_ckpt), decode="strict"))
         model = summary["evaluation"]
         # summary.json says by how much the model beat classic decoding of the same capture
         assert summary["classic_evaluation"]["coverage"] == pytest.approx(classic["coverage"])
@@ -138,7 +139,7 @@ def test_bad_inputs_give_clear_errors(trained_ckpt, scans, tmp_path):
 def test_summary_compares_with_the_scans_other_sequences(trained_ckpt, tmp_path):
     """A ps4 model on a scan that also has ps3: summary.json carries the classic ps3
     decode of the same folder, with the same validity and Gray rule, and the gains."""
-    from src.models.toy_fringes import toy_batch
+    from src.data.toy_fringes import toy_batch
 
     d = {k: v[0] for k, v in toy_batch(1, 96, (3, 4), PERIOD, 5, seed=1234).items()}
     scan = Scan(phase_shift={"ps4": d["shiny/ps4"], "ps3": d["shiny/ps3"]}, gray=d["shiny/gray"],
@@ -161,7 +162,7 @@ def test_summary_compares_with_the_scans_other_sequences(trained_ckpt, tmp_path)
     phase = np.load(tmp_path / "out" / "phase.npy")
     common = np.isfinite(phase) & d["truth/mask"].numpy() & np.isfinite(d["truth/phase"].numpy())
     assert gain["common_points"] <= int(common.sum())
-    # the checkpoint's own decode settings apply when the options are left null
+    # the checkpoint's own Gray rule applies by default (ckpt_gray_rule=true)
     trained = torch.load(trained_ckpt, map_location="cpu", weights_only=False)["hyper_parameters"]["decode"]
     assert summary["options"]["min_gray_contrast"] == float(trained.get("min_gray_contrast", 0.0))
 

@@ -406,7 +406,9 @@ def test_exported_models_carry_and_verify_a_digest(tmp_path: Path, fmt: str) -> 
 @pytest.mark.parametrize("module,args,message", [
     ("src.train", ["trainer.max_epochs=-2"], "trainer.max_epochs=-2: expected a whole number >= -1 or null"),
     ("src.train", ["trainer.max_time=5min"], "trainer.max_time='5min': expected \"DD:HH:MM:SS\""),
+    ("src.train", ["model.decode.min_modulation=-1"], "model.decode.min_modulation: expected a finite number >= 0"),
     ("src.eval", ["evaluate.tile=0"], "evaluate.tile=0: expected a whole number >= 1"),
+    ("src.eval", ["evaluate.decode.saturated=maybe"], "evaluate.decode.saturated: expected one of"),
     ("src.export", ["ckpt=/nowhere.ckpt", "opset=11"], "opset=11: expected an ONNX opset >= 16"),
     ("src.export", ["ckpt=/nowhere.ckpt", "format=tflite"], "format='tflite': expected one of"),
     ("src.generate", ["n=-1"], "n=-1: expected a whole number >= 0"),
@@ -414,6 +416,8 @@ def test_exported_models_carry_and_verify_a_digest(tmp_path: Path, fmt: str) -> 
     ("src.calibrate", ["capture=/nowhere", "out=/tmp/none", "window=0"], "window=0: expected a number >= 1"),
     ("src.reconstruct", ["scan=/nowhere", "out=/tmp/none", "progress=maybe"], "progress: expected auto, true or false"),
     ("src.reconstruct", ["scan=/nowhere", "out=/tmp/none", "self_ensemble=3"], "self_ensemble: expected true or false"),
+    ("src.reconstruct", ["scan=/nowhere", "out=/tmp/none", "decode.min_modulation=-1"],
+     "decode.min_modulation: expected a finite number >= 0"),
     ("src.reconstruct", ["scan=/nowhere", "out=/tmp/none", "fuse_exposures=true", "ckpt=/nowhere.ckpt"],
      "fuse_exposures=true and ckpt=...: choose one"),  # a combination, refused before the scan is read
 ])

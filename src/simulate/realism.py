@@ -1,6 +1,6 @@
 """Realism check: how classic decoding fares on the twin, against the paper's table 1.
 
-Accurate coverage (SCAN_FORMAT, "Coverage"): the share of reference pixels
+Accurate coverage (docs/scan_format.md, "Coverage and accuracy"): the share of reference pixels
 (``truth/phase`` finite and ``truth/mask`` set) that plain N-step decoding
 over all frames, with the Gray code, its inverse and the complementary bit,
 and the paper's modulation threshold (1.5 grey levels), reconstructs within
@@ -16,7 +16,7 @@ from typing import Iterable, Mapping
 import torch
 from torch import Tensor
 
-from src.structured_light.decode import decode_sequence
+from src.structured_light.decode import DecodeOptions, decode_sequence
 
 __all__ = ["PAPER_COVERAGE", "TARGET_BANDS", "accurate_coverage", "check", "format_report", "realism_report"]
 
@@ -36,10 +36,10 @@ def accurate_coverage(sample: Mapping[str, Tensor], twin: str, sequence: str, pe
     result = decode_sequence(
         sample[f"{twin}/{sequence}"], sample[f"{twin}/gray"], period=period,
         inverse=sample[f"{twin}/gray_inverse"], complementary=sample[f"{twin}/complementary"],
-        white=sample[f"{twin}/white"], black=sample[f"{twin}/black"], min_modulation=min_modulation,
+        white=sample[f"{twin}/white"], black=sample[f"{twin}/black"], options=DecodeOptions(min_modulation=min_modulation),
     )
     # "Plain N-step over all frames": a clipped frame stays in the fit and only
-    # the modulation threshold rejects pixels (decode_sequence's plain mode
+    # the modulation threshold rejects pixels (DecodeOptions' saturated=drop
     # would also drop every pixel with one saturated frame).
     valid = torch.isfinite(result.modulation) & (result.modulation * 255.0 >= min_modulation)
     phase = torch.where(valid, result.wrapped + 2 * math.pi * result.order.to(result.wrapped.dtype),
@@ -48,7 +48,7 @@ def accurate_coverage(sample: Mapping[str, Tensor], twin: str, sequence: str, pe
     reference = torch.isfinite(truth) & sample["truth/mask"].bool()
     error = (phase - truth).abs()
     decoded = reference & torch.isfinite(error)
-    accurate = decoded & (error < TOLERANCE)
+    accurate = decoded & (error <= TOLERANCE)  # inclusive, as src.models.functional.accurate_points
     n_ref = reference.flatten(1).sum(1).clamp(min=1)
     coverage = accurate.flatten(1).sum(1) / n_ref
     mae = torch.where(decoded, error, torch.zeros_like(error)).flatten(1).sum(1) / decoded.flatten(1).sum(1).clamp(min=1)

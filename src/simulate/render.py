@@ -1,6 +1,6 @@
 """The digital twin: scene -> geometry -> shading -> every capture of both twins, batched.
 
-Direct illumination only (FIELD_NOTES, Rendering): a camera pixel sees the
+Direct illumination only (docs/simulate.md, Limitations): a camera pixel sees the
 surface point ``X`` lit by the projector ray through ``X``, so geometry and
 shading are computed once per scene and every pattern frame is a per-pixel
 map ``I_f = k (S E(P_f(x_p)) + ambient)`` (``sensor.py``). Inter-reflections
@@ -249,7 +249,7 @@ class TwinRenderer:
         H, W = self.size
         B = len(plans)
         ambient = torch.tensor([p.ambient for p in plans], device=dev)[:, None]
-        if shading.native_applies(geo.points, geo.normals, geo.plane_xy, geo.maps):  # one pass per pixel
+        if shading.KERNEL.accepts(geo.points, geo.normals, geo.plane_xy, geo.maps):  # one pass per pixel
             bg = [torch.tensor([p.background[k] for p in plans]) for k in ("specular", "roughness")]
             terms = shading.shade_native(geo.points, geo.normals, geo.plane_xy, geo.ids, geo.shadowed, geo.maps[:, 3:],
                                          geo.frame.scale, geo.frame.shift, bg[0], bg[1], ambient,

@@ -16,7 +16,8 @@ import torch.nn.functional as F
 
 def load_segmenter(path: str | Path):
     """``(net, hparams)`` of a segmenter checkpoint; errors name the file and what was found."""
-    from src.models.restorer import CheckpointError, build_net, load_checkpoint
+    from src.models.checkpoints import CheckpointError, load_checkpoint
+    from src.models.restorer import build_net
 
     path = Path(path)
     ckpt = load_checkpoint(path)
