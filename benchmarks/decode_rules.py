@@ -17,7 +17,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from src.reconstruct import load_config, reconstruct  # noqa: E402
+from src.models.reconstruction import reconstruct  # noqa: E402
+from src.reconstruct import load_config  # noqa: E402
 from src.structured_light.io import read_scan  # noqa: E402
 
 

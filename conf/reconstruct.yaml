@@ -3,7 +3,7 @@
 # depth and a point cloud. Documentation: docs/reconstruct.md.
 
 scan: ???                # scan folder (with scan.yaml)
-out: ???                 # output folder: created; a non-empty one is refused unless overwrite=true
+out: ???                 # output folder: created; a non-empty one is refused unless overwrite=true; never the scan folder, inside it or around it
 sequence: null           # phase-shift sequence to decode; null: the model's sequence with ckpt, else ps4 if present, else the first listed
                          # decode rules: the conf/decode/ group (decode=strict, decode.min_modulation=3, ...)
 ckpt_gray_rule: true     # with ckpt: decode.min_gray_contrast / order_repair as the checkpoint was trained with
@@ -20,7 +20,7 @@ self_ensemble: true      # ckpt: restore each tile as the mean over its 4 mirror
 order_ensemble: true     # ckpt: ... and over the 2N orderings of the N-step stack that are N-step stacks again (2N x more;
                          # nets that restore the stack as channels only), as the main job's test and src.eval do
 device: null             # torch device for ckpt inference; null: the restorer's choice
-overwrite: false         # replace a non-empty out (the old result stays until the new one is complete)
+overwrite: false         # replace a previous reconstruct output in out, nothing else (the old result stays until the new one is complete)
 progress: auto           # rich progress on stderr: auto (when stderr is a terminal), true, false
 
 defaults:

@@ -167,8 +167,15 @@ def test_refuses_non_empty_out_and_overwrite_swaps(tmp_path: Path) -> None:
     with pytest.raises(ReconstructError, match="not empty"):
         reconstruct(EXAMPLE_HDR, out)
     assert [p.name for p in out.iterdir()] == ["keep.txt"]
+    # overwrite replaces only a previous reconstruct output (its summary.json says so), never other data
+    with pytest.raises(ReconstructError, match="replaces only a previous reconstruct output"):
+        reconstruct(EXAMPLE_HDR, out, overwrite=True)
+    assert [p.name for p in out.iterdir()] == ["keep.txt"]
+    (out / "keep.txt").unlink()
+    reconstruct(EXAMPLE_HDR, out)
+    (out / "extra.txt").write_text("written into a previous result")
     reconstruct(EXAMPLE_HDR, out, overwrite=True)
-    assert (out / "summary.json").is_file() and not (out / "keep.txt").exists()
+    assert (out / "summary.json").is_file() and not (out / "extra.txt").exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # no temp or old folder left
     empty = tmp_path / "empty"
     empty.mkdir()
@@ -188,7 +195,7 @@ def test_bad_input_writes_nothing(tmp_path: Path, case: str) -> None:
 
 
 def test_evaluation_counts_a_point_at_the_tolerance_as_accurate() -> None:
-    from src.reconstruct import evaluate
+    from src.models.reconstruction import evaluate
 
     at_tolerance = np.array([[0.0, 0.1, 0.3, math.nan]])  # 0.1 - 0.0 == 0.1 exactly: the Coverage metric's tie rule
     summary = evaluate(at_tolerance, np.isfinite(at_tolerance), np.ones((1, 4), bool), np.zeros((1, 4)))

@@ -10,6 +10,7 @@ import torch
 
 from src.models.components.fringe_space import ideal_fringes, stack_orderings
 from src.structured_light.decode import DecodeOptions, phase_usable, raw_full_scale
+from src.models.checkpoints import add_weights_digest
 from src.models.common import (
     build_loss,
     build_net,
@@ -302,3 +303,6 @@ class RestorationModule(L.LightningModule):
 
     def configure_optimizers(self):
         return configure_optimizers(self, self.optimizer_config, self.scheduler_config)
+
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        add_weights_digest(checkpoint)  # load_checkpoint refuses the file if its weights change later
