@@ -1,11 +1,14 @@
 # python -m src.generate [n=N] [split=all|train|val|test] [out=DIR]      shards for training
 # python -m src.generate scans=DIR n=8 split=test seed=0                 scan folders (shiny + diffuse)
 # python -m src.generate sheet=PATH.png n=6                              contact sheet
+# python -m src.generate renderer=pathtraced scans=DIR n=8 split=test    path-traced scan folders (docs/pathtraced.md)
+# python -m src.generate renderer=pathtraced suite=validation            the cached path-traced test suite
 # Simulator settings: conf/simulate/default.yaml (override e.g. simulate.camera.exposure=1.5).
 # Documentation: docs/simulate.md.
 
 defaults:
   - simulate: default
+  - pathtraced: default
   - _self_
   - override hydra/hydra_logging: none
   - override hydra/job_logging: none
@@ -25,6 +28,8 @@ realism: 12            # print the realism check on this many test scenes (0: sk
 meshes: []             # user meshes (STL/PLY/OBJ): scenes show them instead of procedural objects
 mesh_pose: random      # random | as_is (file coordinates are camera-frame mm)
 threads: null          # torch CPU threads (null: torch's default)
+renderer: fast         # fast (the training twin) | pathtraced (Mitsuba 3: scans= and suite= only)
+suite: null            # NAME: build pathtraced.suites.NAME (renderer=pathtraced)
 
 hydra:
   output_subdir: null

@@ -4,6 +4,8 @@
     python -m src.generate scans=DIR n=8 split=test seed=0       # DIR/<name>_shiny/, DIR/<name>_diffuse/
     python -m src.generate sheet=sheet.png n=6                   # what the network trains on
     python -m src.generate n=0 realism=48                        # only the realism check
+    python -m src.generate renderer=pathtraced scans=DIR n=8 split=test seed=0   # Mitsuba 3 scans
+    python -m src.generate renderer=pathtraced suite=validation  # the cached path-traced test suite
 
 Shards are resumable and atomic (``src/simulate/shards.py``); scan folders
 follow ../shared/SCAN_FORMAT.md with truth and calibration. Bad input is a
@@ -60,6 +62,14 @@ def run(cfg: DictConfig) -> None:
     if cfg.threads is not None:
         torch.set_num_threads(int(cfg.threads))
     sim = SimConfig.from_dict(OmegaConf.to_container(cfg.simulate, resolve=True))
+    if cfg.renderer == "pathtraced":
+        from src.simulate.pathtraced.cli import run_pathtraced
+
+        return run_pathtraced(OmegaConf.to_container(cfg, resolve=True), sim)
+    if cfg.renderer != "fast":
+        raise GenerateError(f"renderer={cfg.renderer}: expected fast or pathtraced")
+    if cfg.suite is not None:
+        raise GenerateError("suite= builds a path-traced suite: add renderer=pathtraced")
     n = int(cfg.n)
     if n < 0:
         raise GenerateError(f"n={n}: expected a number of samples >= 0")

@@ -1,0 +1,119 @@
+"""Realism check of the path-traced twin against the paper's regime (docs/pathtraced.md).
+
+    python -m src.simulate.pathtraced.realism --n 6 --size 256 256 --seed 0 [--spp 16]
+
+Renders ``n`` test scenes and reports, as ``src.simulate.realism`` does for the
+fast twin (accurate coverage: decoded within 0.1 rad of the true absolute
+phase, paper eq. 17):
+
+- the shiny twin's accurate coverage for every sequence (bands of
+  ``realism.TARGET_BANDS``: 3-step 60-80 %, 12-step 88-98 %);
+- the matte twin's 12-step accurate coverage and phase MAE where direct light
+  dominates: reference pixels whose white radiance is at least
+  ``DIRECT_DOMINANT`` direct (one bounce). An interreflected share ``r`` can
+  pull a pixel's phase by up to ``asin(r / (1 - r))``, 0.053 rad at 5 %, so the
+  matte twin must decode those pixels to the truth (MAE <= 0.05 rad, >= 99 %
+  accurate); elsewhere interreflections bend the phase by design.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from typing import Sequence
+
+import torch
+
+from ..config import SimConfig
+from ..realism import DIFFUSE_FLOOR, DIFFUSE_MAE, TARGET_BANDS, accurate_coverage
+from ..seeding import SceneIndex
+from .config import PathTracedConfig
+from .render import PathTracedRenderer
+
+__all__ = ["DIRECT_DOMINANT", "check", "format_report", "realism_report", "sample_metrics"]
+
+DIRECT_DOMINANT = 0.95
+
+
+def sample_metrics(sample: dict, period: float, steps: Sequence[int] = (3, 4, 12),
+                   min_modulation: float = 1.5) -> dict[str, float]:
+    """Coverages (fractions) and MAE of one rendered sample with ``truth/direct_share``."""
+    batch = {k: v[None] for k, v in sample.items()}
+    out = {}
+    for n in steps:
+        cov, mae = accurate_coverage(batch, "shiny", f"ps{n}", period, min_modulation)
+        out[f"shiny/ps{n}/coverage"], out[f"shiny/ps{n}/mae"] = float(cov), float(mae)
+    direct = batch["truth/mask"] & (batch["truth/direct_share"] >= DIRECT_DOMINANT)
+    cov, mae = accurate_coverage(dict(batch, **{"truth/mask": direct}), "diffuse", "ps12", period, min_modulation)
+    out["diffuse/ps12/coverage"], out["diffuse/ps12/mae"] = float(cov), float(mae)
+    reference = batch["truth/mask"] & torch.isfinite(batch["truth/phase"])
+    out["direct_dominant_share"] = float((direct & reference).sum() / reference.sum().clamp(min=1))
+    return out
+
+
+def realism_report(renderer: PathTracedRenderer, seed: int, n: int, log=print) -> dict:
+    """Mean metrics (%, rad) over the first ``n`` test scenes of ``seed``."""
+    index = SceneIndex()
+    rows = []
+    for i in range(n):
+        start = time.perf_counter()
+        sample = renderer.render(seed, index.scene("test", i), direct_share=True)
+        rows.append(sample_metrics(sample, renderer.config.sequence.period, renderer.config.sequence.steps,
+                                   renderer.config.sequence.min_modulation))
+        log(f"  scene {i}: " + ", ".join(f"{k} {v:.3f}" for k, v in rows[-1].items())
+            + f" ({time.perf_counter() - start:.1f} s)")
+    report = {}
+    for key in rows[0]:
+        mean = sum(r[key] for r in rows) / len(rows)
+        report[key] = mean if key.endswith("mae") else 100.0 * mean
+    report["scenes"] = n
+    return report
+
+
+def check(report: dict) -> list[str]:
+    """Failed acceptance bands (empty: all inside)."""
+    failures = []
+    for seq in ("ps3", "ps12"):
+        lo, hi = TARGET_BANDS[seq]
+        value = report.get(f"shiny/{seq}/coverage")
+        if value is not None and not lo <= value <= hi:
+            failures.append(f"shiny/{seq}/coverage = {value:.1f} % outside [{lo}, {hi}] %")
+    if report["diffuse/ps12/coverage"] < DIFFUSE_FLOOR:
+        failures.append(f"diffuse/ps12/coverage (direct-dominant) = {report['diffuse/ps12/coverage']:.2f} % "
+                        f"< {DIFFUSE_FLOOR} %")
+    if not report["diffuse/ps12/mae"] <= DIFFUSE_MAE:
+        failures.append(f"diffuse/ps12/mae (direct-dominant) = {report['diffuse/ps12/mae']:.4f} rad > {DIFFUSE_MAE}")
+    return failures
+
+
+def format_report(report: dict) -> str:
+    lines = [f"Path-traced realism on {report['scenes']} test scenes (accurate coverage within 0.1 rad, B >= 1.5):"]
+    for seq in ("ps3", "ps4", "ps12"):
+        if f"shiny/{seq}/coverage" in report:
+            lo, hi = TARGET_BANDS[seq]
+            lines.append(f"  shiny {seq:<5} {report[f'shiny/{seq}/coverage']:6.1f} %   (band {lo:g}-{hi:g} %)")
+    lines.append(f"  matte ps12, direct-dominant pixels ({report['direct_dominant_share']:.1f} % of the reference): "
+                 f"{report['diffuse/ps12/coverage']:.2f} % accurate, MAE {report['diffuse/ps12/mae']:.4f} rad "
+                 f"(floor {DIFFUSE_FLOOR} %, {DIFFUSE_MAE} rad)")
+    failures = check(report)
+    lines.append("  all inside the acceptance bands" if not failures else "  OUTSIDE: " + "; ".join(failures))
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--n", type=int, default=6)
+    parser.add_argument("--size", type=int, nargs=2, default=(256, 256), metavar=("H", "W"))
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--spp", type=int, default=None)
+    args = parser.parse_args(argv)
+    pt = PathTracedConfig() if args.spp is None else PathTracedConfig(spp=args.spp)
+    renderer = PathTracedRenderer(SimConfig(), pt, tuple(args.size))
+    print(f"Mitsuba {renderer.variant}, {pt.spp} spp, {args.size[0]}x{args.size[1]}")
+    report = realism_report(renderer, args.seed, args.n)
+    print(format_report(report))
+    return 0 if not check(report) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
