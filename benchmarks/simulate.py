@@ -1,6 +1,7 @@
 """Benchmark: digital-twin throughput, with a numpy reference and the training rate it must outpace.
 
     python benchmarks/simulate.py [--scenes 60] [--size 256] [--out outputs/benchmarks/simulate.json]
+    python benchmarks/simulate.py --only-pathtraced [--pathtraced 3]    # the path-traced row alone
 
 Every scene is rendered completely: both twins, every sequence (3-, 4-,
 12-step, 5-bit Gray code + inverse + complementary, white, black = 32
@@ -38,6 +39,13 @@ truth and the NPR mask. Rows:
   for 2 cores: generation scales linearly over worker processes, training
   over intra-op threads at best). Without ``src.models`` a stand-in conv net
   is timed and labelled as such.
+
+- ``pathtraced`` (with Mitsuba installed, ``--pathtraced N`` scenes, 0 to skip):
+  seconds per scan of the path-traced twin (``src/simulate/pathtraced``: both
+  twins, every sequence, the bracket, truth; scene export included) at the
+  configured samples per pixel, and the fast twin's seconds for the same scenes
+  with the bracket of every sequence (what scan export renders) in the same
+  run, 2 threads each; the floor is 60 s per 256x256 scan on 2 cores.
 
 CPU rates are medians of repeated timings on a machine that other jobs may
 share; the JSON keeps every figure.
@@ -310,13 +318,75 @@ def training_cost(train_size: int) -> dict:
         torch.set_num_threads(old)
 
 
+def pathtraced_cost(size: int, scenes: int) -> dict | None:
+    """Seconds per scan of both renderers on the same test scenes (2 threads); None without Mitsuba."""
+    from src.simulate.config import SimConfig
+    from src.simulate.pathtraced import PathTracedConfig, missing_reason
+
+    if missing_reason() is not None:
+        return None
+    import yaml
+
+    from src.simulate.pathtraced.render import PathTracedRenderer
+    from src.simulate.render import TwinRenderer
+    from src.simulate.seeding import SceneIndex
+
+    conf = yaml.safe_load((ROOT / "conf/pathtraced/default.yaml").read_text())["render"]
+    pt = PathTracedConfig.from_dict(conf)
+    old = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        t0 = time.perf_counter()
+        renderer = PathTracedRenderer(SimConfig(), pt, (size, size))
+        setup = time.perf_counter() - t0
+        ids = [SceneIndex().scene("test", i) for i in range(scenes)]
+        times, cpu = [], []
+        for scene in ids:
+            t0, c0 = time.perf_counter(), time.process_time()
+            renderer.render(0, scene)
+            times.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
+        fast = TwinRenderer(SimConfig(), (size, size))
+        fast.render(0, ids[:1], bracket_full=True)  # warm-up
+        t0, c0 = time.perf_counter(), time.process_time()
+        for scene in ids:
+            fast.render(0, [scene], bracket_full=True)
+        fast_s = (time.perf_counter() - t0) / scenes
+        fast_cpu = (time.process_time() - c0) / scenes
+    finally:
+        torch.set_num_threads(old)
+    per_scan = statistics.median(times)
+    return {"variant": renderer.variant, "spp": pt.spp, "max_depth": pt.max_depth, "scenes": scenes,
+            "setup_s": setup, "s_per_scan": per_scan, "all_s": times, "cpu_s_per_scan": statistics.median(cpu),
+            "fast_s_per_scan": fast_s, "fast_cpu_s_per_scan": fast_cpu, "ratio": per_scan / fast_s,
+            "cpu_ratio": statistics.median(cpu) / fast_cpu, "load_average": os.getloadavg()[0]}
+
+
+def _print_pathtraced(p: dict | None, size: int) -> None:
+    if p is None:
+        print("pathtraced: Mitsuba not installed (pip install -e \".[pathtraced]\")")
+        return
+    print(f"pathtraced ({p['variant']}, {p['spp']} spp, max_depth {p['max_depth']}, 2 threads): "
+          f"{p['s_per_scan']:.1f} s per {size}^2 scan (median of {p['scenes']}; {p['cpu_s_per_scan']:.1f} s CPU, "
+          f"so {p['cpu_s_per_scan'] / 2:.1f} s on 2 idle cores; set-up {p['setup_s']:.1f} s); fast twin "
+          f"{p['fast_s_per_scan']:.3f} s ({p['fast_cpu_s_per_scan']:.3f} s CPU) on the same scans -> "
+          f"{p['ratio']:.0f}x wall, {p['cpu_ratio']:.0f}x CPU (load average {p['load_average']:.1f})")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--scenes", type=int, default=40, help="scenes per timing")
     parser.add_argument("--size", type=int, default=256)
     parser.add_argument("--train-size", type=int, default=None, help="data size of the training config (default: conf)")
     parser.add_argument("--out", default=str(ROOT / "outputs/benchmarks/simulate.json"))
+    parser.add_argument("--pathtraced", type=int, default=2, help="path-traced scenes to time (0: skip)")
+    parser.add_argument("--only-pathtraced", action="store_true", help="time the path-traced row only")
     args = parser.parse_args()
+    if args.only_pathtraced:
+        p = pathtraced_cost(args.size, max(1, args.pathtraced))
+        _print_pathtraced(p, args.size)
+        print(json.dumps(p))
+        return
     import yaml
 
     train_size = args.train_size or int(yaml.safe_load((ROOT / "conf/data/synthetic.yaml").read_text())["scenes"]["size"][0])
@@ -363,6 +433,9 @@ def main() -> None:
     res["gpu"] = gpu_rate(args.size)
     print("GPU: " + (f"{res['gpu']['scenes_per_s']:.1f} scenes/s ({res['gpu']['gpu']}, batch 32)"
                      if res["gpu"] else "no CUDA device here"))
+    if args.pathtraced > 0:
+        res["pathtraced"] = pathtraced_cost(args.size, args.pathtraced)
+        _print_pathtraced(res["pathtraced"], args.size)
     res["training"] = training_cost(train_size)
     t = res["training"]
     res["generation_to_training"] = t["ratio"]

@@ -78,6 +78,17 @@ def test_bitmaps_follow_the_projector_distortion():
     assert set(maps) == set(pattern_names(5)) and all(0 <= float(m.min()) and float(m.max()) <= 1 for m in maps.values())
 
 
+def test_resolved_marks_where_the_phase_bends_within_a_pixel():
+    from src.simulate.pathtraced.realism import resolved
+
+    ramp = torch.arange(12.0)[None].expand(5, 12) * 0.7  # steep but straight: resolved
+    kink = ramp.clone()
+    kink[:, 6:] = kink[:, 6:] + torch.arange(6.0) * 0.3  # bends by 0.3 rad at column 6
+    assert resolved(ramp)[1:-1, 1:-1].all()
+    r = resolved(kink)
+    assert not r[2, 6] and r[2, 3] and r[2, 9] and not r[:, 0].any()
+
+
 @pytest.fixture(scope="module")
 def tiny():
     if MISSING is not None:

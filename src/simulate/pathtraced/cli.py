@@ -21,7 +21,9 @@ from typing import Any, Mapping
 import yaml
 
 from ..config import SimConfig
-from ..export import export_scans
+from ..export import export_scans, sample_name
+from ..render import TwinRenderer
+from ..seeding import SceneIndex
 from .backend import MitsubaMissing
 from .config import PathTracedConfig
 
@@ -39,6 +41,26 @@ def _dataset(split: str, seed: int, size, n: int, sim: SimConfig, pt: PathTraced
         return PathTracedDataset(split=split, seed=seed, size=tuple(size), n=n, config=sim, pathtraced=pt, noise=noise)
     except MitsubaMissing as err:
         raise SuiteError(str(err)) from None
+
+
+class _Names:
+    """What ``export.sample_name`` reads of a dataset, from the scene plans alone (no render)."""
+
+    def __init__(self, split: str, seed: int, size, sim: SimConfig) -> None:
+        self.split, self.seed = split, seed
+        self.twin = TwinRenderer(sim, tuple(size))
+        self.families = self.twin.families
+        self.index = SceneIndex()
+
+    def missing(self, folder: Path, n: int) -> list[int]:
+        """Samples of ``range(n)`` whose two scan folders are not both under ``folder`` yet."""
+        out = []
+        for i in range(n):
+            family = self.twin.plan(self.seed, self.index.scene(self.split, i))[0].family
+            name = sample_name(self, i, family)
+            if not ((folder / f"{name}_shiny").is_dir() and (folder / f"{name}_diffuse").is_dir()):
+                out.append(i)
+        return out
 
 
 def _manifest(part: Mapping[str, Any], split: str, seed: int, sim: SimConfig, pt: PathTracedConfig,
@@ -74,13 +96,17 @@ def build_suite(name: str, suites: Mapping[str, Any], sim: SimConfig, pt: PathTr
             tmp = path.with_suffix(".yaml.tmp")
             tmp.write_text(yaml.safe_dump(manifest, sort_keys=True))
             os.replace(tmp, path)
+        folders.append(folder)
+        todo = _Names(spec["split"], int(spec["seed"]), (H, W), sim).missing(folder, int(part["n"]))
+        if not todo:
+            log(f"suite {name}: {folder} complete ({part['n']} scenes), kept")
+            continue
         start = time.perf_counter()
         ds = _dataset(spec["split"], int(spec["seed"]), (H, W), int(part["n"]), sim, pt, noise)
-        log(f"suite {name}: {part['n']} {spec['split']} scene(s) at {H}x{W} into {folder} "
+        log(f"suite {name}: {len(todo)} of {part['n']} {spec['split']} scene(s) at {H}x{W} into {folder} "
             f"(Mitsuba {ds.renderer.variant}, {pt.spp} spp)")
-        export_scans(ds, folder, log=log)
+        export_scans(ds, folder, indices=todo, log=log)
         log(f"  {H}x{W} done in {time.perf_counter() - start:.1f} s")
-        folders.append(folder)
     return folders
 
 

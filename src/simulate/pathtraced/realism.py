@@ -6,14 +6,27 @@ Renders ``n`` test scenes and reports, as ``src.simulate.realism`` does for the
 fast twin (accurate coverage: decoded within 0.1 rad of the true absolute
 phase, paper eq. 17):
 
-- the shiny twin's accurate coverage for every sequence (bands of
-  ``realism.TARGET_BANDS``: 3-step 60-80 %, 12-step 88-98 %);
+- the shiny twin's accurate coverage for every sequence, over all reference
+  pixels and over the resolved ones (below); the bands of
+  ``realism.TARGET_BANDS`` (3-step 60-80 %, 12-step 88-98 %, the paper's
+  regime) are checked on the resolved pixels: the paper's captures are full
+  sensor frames (about 90 camera pixels per fringe period) where its parts are
+  resolved nearly everywhere, while a 256x256 twin image (about 18) leaves a
+  gear's teeth a few pixels wide;
 - the matte twin's 12-step accurate coverage and phase MAE where direct light
   dominates: reference pixels whose white radiance is at least
-  ``DIRECT_DOMINANT`` direct (one bounce). An interreflected share ``r`` can
-  pull a pixel's phase by up to ``asin(r / (1 - r))``, 0.053 rad at 5 %, so the
-  matte twin must decode those pixels to the truth (MAE <= 0.05 rad, >= 99 %
-  accurate); elsewhere interreflections bend the phase by design.
+  ``DIRECT_DOMINANT`` direct (one bounce) and whose surface the camera resolves.
+  An interreflected share ``r`` can pull a pixel's phase by up to
+  ``asin(r / (1 - r))``, 0.053 rad at 5 %, so the matte twin must decode those
+  pixels to the truth (MAE <= 0.05 rad, >= 99 % accurate); elsewhere
+  interreflections bend the phase by design. *Resolved*: the true phase bends
+  by less than the 0.1 rad tolerance between neighbouring pixels (second
+  difference along either axis). A camera pixel integrates its whole
+  footprint; where the phase bends faster (gear teeth, fine ridges a few pixels
+  wide) the integrated phase of an exact renderer differs from the
+  pixel-centre truth by about as much, so no decoder meets the tolerance there.
+  The fast twin samples pixel centres and never shows this. The report gives
+  the share of reference pixels the matte check keeps.
 """
 
 from __future__ import annotations
@@ -23,31 +36,47 @@ import time
 from typing import Sequence
 
 import torch
+import torch.nn.functional as F
+from torch import Tensor
 
 from ..config import SimConfig
-from ..realism import DIFFUSE_FLOOR, DIFFUSE_MAE, TARGET_BANDS, accurate_coverage
+from ..realism import DIFFUSE_FLOOR, DIFFUSE_MAE, TARGET_BANDS, TOLERANCE, accurate_coverage
 from ..seeding import SceneIndex
 from .config import PathTracedConfig
 from .render import PathTracedRenderer
 
-__all__ = ["DIRECT_DOMINANT", "check", "format_report", "realism_report", "sample_metrics"]
+__all__ = ["DIRECT_DOMINANT", "check", "format_report", "realism_report", "resolved", "sample_metrics"]
 
 DIRECT_DOMINANT = 0.95
+
+
+def resolved(phase: Tensor) -> Tensor:
+    """``(..., H, W)`` bool: the true phase bends by less than ``TOLERANCE`` between neighbouring pixels."""
+    p = phase.double()
+    nan = float("nan")
+    d2x = F.pad((p[..., :, 2:] - 2 * p[..., :, 1:-1] + p[..., :, :-2]).abs(), (1, 1), value=nan)
+    d2y = F.pad((p[..., 2:, :] - 2 * p[..., 1:-1, :] + p[..., :-2, :]).abs(), (0, 0, 1, 1), value=nan)
+    return (d2x < TOLERANCE) & (d2y < TOLERANCE)
 
 
 def sample_metrics(sample: dict, period: float, steps: Sequence[int] = (3, 4, 12),
                    min_modulation: float = 1.5) -> dict[str, float]:
     """Coverages (fractions) and MAE of one rendered sample with ``truth/direct_share``."""
     batch = {k: v[None] for k, v in sample.items()}
+    sharp = resolved(batch["truth/phase"])
+    kept = dict(batch, **{"truth/mask": batch["truth/mask"] & sharp})
     out = {}
     for n in steps:
         cov, mae = accurate_coverage(batch, "shiny", f"ps{n}", period, min_modulation)
+        out[f"shiny/ps{n}/coverage_all"], out[f"shiny/ps{n}/mae_all"] = float(cov), float(mae)
+        cov, mae = accurate_coverage(kept, "shiny", f"ps{n}", period, min_modulation)
         out[f"shiny/ps{n}/coverage"], out[f"shiny/ps{n}/mae"] = float(cov), float(mae)
-    direct = batch["truth/mask"] & (batch["truth/direct_share"] >= DIRECT_DOMINANT)
+    direct = batch["truth/mask"] & (batch["truth/direct_share"] >= DIRECT_DOMINANT) & sharp
     cov, mae = accurate_coverage(dict(batch, **{"truth/mask": direct}), "diffuse", "ps12", period, min_modulation)
     out["diffuse/ps12/coverage"], out["diffuse/ps12/mae"] = float(cov), float(mae)
     reference = batch["truth/mask"] & torch.isfinite(batch["truth/phase"])
-    out["direct_dominant_share"] = float((direct & reference).sum() / reference.sum().clamp(min=1))
+    out["resolved_share"] = float((sharp & reference).sum() / reference.sum().clamp(min=1))
+    out["matte_reference_share"] = float((direct & reference).sum() / reference.sum().clamp(min=1))
     return out
 
 
@@ -65,7 +94,7 @@ def realism_report(renderer: PathTracedRenderer, seed: int, n: int, log=print) -
     report = {}
     for key in rows[0]:
         mean = sum(r[key] for r in rows) / len(rows)
-        report[key] = mean if key.endswith("mae") else 100.0 * mean
+        report[key] = mean if "mae" in key else 100.0 * mean
     report["scenes"] = n
     return report
 
@@ -79,20 +108,23 @@ def check(report: dict) -> list[str]:
         if value is not None and not lo <= value <= hi:
             failures.append(f"shiny/{seq}/coverage = {value:.1f} % outside [{lo}, {hi}] %")
     if report["diffuse/ps12/coverage"] < DIFFUSE_FLOOR:
-        failures.append(f"diffuse/ps12/coverage (direct-dominant) = {report['diffuse/ps12/coverage']:.2f} % "
+        failures.append(f"diffuse/ps12/coverage (direct-dominant, resolved) = {report['diffuse/ps12/coverage']:.2f} % "
                         f"< {DIFFUSE_FLOOR} %")
     if not report["diffuse/ps12/mae"] <= DIFFUSE_MAE:
-        failures.append(f"diffuse/ps12/mae (direct-dominant) = {report['diffuse/ps12/mae']:.4f} rad > {DIFFUSE_MAE}")
+        failures.append(f"diffuse/ps12/mae (direct-dominant, resolved) = {report['diffuse/ps12/mae']:.4f} rad "
+                        f"> {DIFFUSE_MAE}")
     return failures
 
 
 def format_report(report: dict) -> str:
-    lines = [f"Path-traced realism on {report['scenes']} test scenes (accurate coverage within 0.1 rad, B >= 1.5):"]
+    lines = [f"Path-traced realism on {report['scenes']} test scenes (accurate coverage within 0.1 rad, B >= 1.5; "
+             f"resolved: {report['resolved_share']:.1f} % of the reference pixels):"]
     for seq in ("ps3", "ps4", "ps12"):
         if f"shiny/{seq}/coverage" in report:
             lo, hi = TARGET_BANDS[seq]
-            lines.append(f"  shiny {seq:<5} {report[f'shiny/{seq}/coverage']:6.1f} %   (band {lo:g}-{hi:g} %)")
-    lines.append(f"  matte ps12, direct-dominant pixels ({report['direct_dominant_share']:.1f} % of the reference): "
+            lines.append(f"  shiny {seq:<5} {report[f'shiny/{seq}/coverage']:6.1f} % on resolved pixels (band {lo:g}-"
+                         f"{hi:g} %), {report[f'shiny/{seq}/coverage_all']:6.1f} % on all")
+    lines.append(f"  matte ps12, direct-dominant resolved pixels ({report['matte_reference_share']:.1f} % of the reference): "
                  f"{report['diffuse/ps12/coverage']:.2f} % accurate, MAE {report['diffuse/ps12/mae']:.4f} rad "
                  f"(floor {DIFFUSE_FLOOR} %, {DIFFUSE_MAE} rad)")
     failures = check(report)
