@@ -7,6 +7,7 @@ they use ``scalar_rgb`` at 48x48 and 4 samples per pixel (a few seconds).
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import pytest
 import torch
@@ -142,3 +143,18 @@ def test_scan_export_round_trip(tiny, tmp_path):
     back = read_scan(write_scan(tmp_path / "shiny", shiny))
     assert set(back.phase_shift) == {"ps3", "ps4", "ps12"} and len(back.exposures) == 2
     assert back.truth["phase"].shape == (48, 48)
+
+
+SUITE = Path(__file__).resolve().parents[1] / "data/suites/pathtraced_validation/256x256"
+
+
+@pytest.mark.skipif(not SUITE.is_dir(), reason=f"{SUITE} not built: python -m src.generate renderer=pathtraced "
+                    "suite=validation")
+def test_shiny_regime_on_the_validation_suite():
+    """The paper's regime on the cached suite's resolved pixels: 3-step 60-80 %, 12-step 88-98 %."""
+    from src.simulate.pathtraced.realism import check, suite_report
+
+    report = suite_report(SUITE)
+    assert report["scenes"] >= 8
+    assert not check(report), check(report)
+    assert report["diffuse/ps12/coverage_resolved"] > report["shiny/ps12/coverage"]

@@ -1,6 +1,7 @@
 """Realism check of the path-traced twin against the paper's regime (docs/pathtraced.md).
 
-    python -m src.simulate.pathtraced.realism --n 6 --size 256 256 --seed 0 [--spp 16]
+    python -m src.simulate.pathtraced.realism --n 6 --size 256 256 --seed 0 [--set spp=32 ...]
+    python -m src.simulate.pathtraced.realism --suite data/suites/pathtraced_validation/256x256   # cached scans
 
 Renders ``n`` test scenes and reports, as ``src.simulate.realism`` does for the
 fast twin (accurate coverage: decoded within 0.1 rad of the true absolute
@@ -37,6 +38,7 @@ from typing import Sequence
 
 import torch
 import torch.nn.functional as F
+import yaml
 from torch import Tensor
 
 from ..config import SimConfig
@@ -45,7 +47,8 @@ from ..seeding import SceneIndex
 from .config import PathTracedConfig
 from .render import PathTracedRenderer
 
-__all__ = ["DIRECT_DOMINANT", "check", "format_report", "realism_report", "resolved", "sample_metrics"]
+__all__ = ["DIRECT_DOMINANT", "check", "format_report", "realism_report", "resolved", "sample_metrics",
+           "suite_report"]
 
 DIRECT_DOMINANT = 0.95
 
@@ -80,6 +83,47 @@ def sample_metrics(sample: dict, period: float, steps: Sequence[int] = (3, 4, 12
     return out
 
 
+def _scan_sample(scan) -> dict:
+    """The sample keys ``accurate_coverage`` reads, from a scan folder read by ``io.read_scan``."""
+    out = {f"x/{name}": frames for name, frames in scan.phase_shift.items()}
+    out.update({"x/gray": scan.gray, "x/gray_inverse": scan.gray_inverse, "x/complementary": scan.complementary[None],
+                "x/white": scan.white[None], "x/black": scan.black[None]})
+    out["truth/phase"] = torch.from_numpy(scan.truth["phase"])
+    out["truth/mask"] = torch.from_numpy(scan.truth["mask"])
+    return out
+
+
+def suite_report(folder, period: float = 40.0, min_modulation: float = 1.5) -> dict:
+    """Mean accurate coverage (%) of the scan folders under ``folder`` (a suite part), no rendering.
+
+    ``shiny/<seq>/coverage`` (resolved pixels) and ``..._all`` from the ``*_shiny`` scans,
+    ``diffuse/ps12/coverage_resolved`` from the ``*_diffuse`` ones (a scan folder keeps no
+    direct-light share, so this is over every resolved pixel, interreflected ones included).
+    """
+    from pathlib import Path
+
+    from src.structured_light.io import read_scan
+
+    rows: dict[str, list[float]] = {}
+    for twin in ("shiny", "diffuse"):
+        for path in sorted(Path(folder).glob(f"*_{twin}")):
+            sample = {k: v[None] for k, v in _scan_sample(read_scan(path)).items()}
+            kept = dict(sample, **{"truth/mask": sample["truth/mask"] & resolved(sample["truth/phase"])})
+            names = [k[2:] for k in sample if k.startswith("x/ps")] if twin == "shiny" else ["ps12"]
+            for name in names:
+                cov, _ = accurate_coverage(kept, "x", name, period, min_modulation)
+                key = f"shiny/{name}/coverage" if twin == "shiny" else "diffuse/ps12/coverage_resolved"
+                rows.setdefault(key, []).append(float(cov))
+                if twin == "shiny":
+                    cov, _ = accurate_coverage(sample, "x", name, period, min_modulation)
+                    rows.setdefault(f"shiny/{name}/coverage_all", []).append(float(cov))
+    if not rows:
+        raise FileNotFoundError(f"{folder}: no *_shiny / *_diffuse scan folders")
+    report = {k: 100.0 * sum(v) / len(v) for k, v in rows.items()}
+    report["scenes"] = len(rows["shiny/ps3/coverage"]) if "shiny/ps3/coverage" in rows else 0
+    return report
+
+
 def realism_report(renderer: PathTracedRenderer, seed: int, n: int, log=print) -> dict:
     """Mean metrics (%, rad) over the first ``n`` test scenes of ``seed``."""
     index = SceneIndex()
@@ -107,6 +151,8 @@ def check(report: dict) -> list[str]:
         value = report.get(f"shiny/{seq}/coverage")
         if value is not None and not lo <= value <= hi:
             failures.append(f"shiny/{seq}/coverage = {value:.1f} % outside [{lo}, {hi}] %")
+    if "diffuse/ps12/coverage" not in report:
+        return failures
     if report["diffuse/ps12/coverage"] < DIFFUSE_FLOOR:
         failures.append(f"diffuse/ps12/coverage (direct-dominant, resolved) = {report['diffuse/ps12/coverage']:.2f} % "
                         f"< {DIFFUSE_FLOOR} %")
@@ -137,9 +183,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--n", type=int, default=6)
     parser.add_argument("--size", type=int, nargs=2, default=(256, 256), metavar=("H", "W"))
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--spp", type=int, default=None)
+    parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                        help="PathTracedConfig overrides (YAML values), e.g. roughness_scale=1.2")
+    parser.add_argument("--suite", default=None, help="report on the scan folders of a built suite part instead")
     args = parser.parse_args(argv)
-    pt = PathTracedConfig() if args.spp is None else PathTracedConfig(spp=args.spp)
+    if args.suite is not None:
+        report = suite_report(args.suite)
+        print(f"{args.suite}: {report['scenes']} scans")
+        for key, value in report.items():
+            if key != "scenes":
+                print(f"  {key:<32} {value:6.1f} %")
+        failures = check(report)
+        print("  all inside the acceptance bands" if not failures else "  OUTSIDE: " + "; ".join(failures))
+        return 0 if not failures else 1
+    overrides = {}
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep:
+            parser.error(f"--set {item}: expected KEY=VALUE")
+        overrides[key] = yaml.safe_load(value)
+    pt = PathTracedConfig.from_dict(overrides)
     renderer = PathTracedRenderer(SimConfig(), pt, tuple(args.size))
     print(f"Mitsuba {renderer.variant}, {pt.spp} spp, {args.size[0]}x{args.size[1]}")
     report = realism_report(renderer, args.seed, args.n)
