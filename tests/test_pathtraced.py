@@ -76,7 +76,8 @@ def test_bitmaps_follow_the_projector_distortion():
     # the centre column stays put; k1 > 0 pushes the edges outwards
     assert abs(float(x[h // 2, w // 2]) - w // 2) < 0.5 and float(x[h // 2, 0]) < 0.0
     maps = pattern_bitmaps(rig.projector, sim.sequence, sim.camera)
-    assert set(maps) == set(pattern_names(5)) and all(0 <= float(m.min()) and float(m.max()) <= 1 for m in maps.values())
+    assert set(maps) == set(pattern_names(5))
+    assert all(0 <= float(m.min()) and float(m.max()) <= 1 for m in maps.values())
 
 
 def test_resolved_marks_where_the_phase_bends_within_a_pixel():

@@ -7,7 +7,7 @@ render:
   variant: auto                  # auto: llvm_ad_rgb where libLLVM works, else scalar_rgb
   metals: [Al, Cr, Cu, Au, steel]
   metal_weights: [0.3, 0.2, 0.1, 0.1, 0.3]
-  roughness_scale: 1.0           # GGX alpha = (twin roughness * scale)^2
+  roughness_scale: 1.25          # GGX alpha = (twin roughness * scale)^2: 0.035-0.56, machined finishes
   diffuse_scale: 1.0             # Lambertian share under the lobe = twin albedo * scale
   anisotropic_probability: 0.3   # brushed finishes
   anisotropy: [2.0, 6.0]         # alpha_u / alpha_v of a brushed finish

@@ -48,7 +48,7 @@ class PathTracedConfig:
     variant: str = "auto"
     metals: tuple[str, ...] = ("Al", "Cr", "Cu", "Au", "steel")
     metal_weights: tuple[float, ...] = (0.3, 0.2, 0.1, 0.1, 0.3)
-    roughness_scale: float = 1.0
+    roughness_scale: float = 1.25
     diffuse_scale: float = 1.0
     anisotropic_probability: float = 0.3
     anisotropy: tuple[float, float] = (2.0, 6.0)

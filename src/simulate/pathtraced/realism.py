@@ -170,7 +170,8 @@ def format_report(report: dict) -> str:
             lo, hi = TARGET_BANDS[seq]
             lines.append(f"  shiny {seq:<5} {report[f'shiny/{seq}/coverage']:6.1f} % on resolved pixels (band {lo:g}-"
                          f"{hi:g} %), {report[f'shiny/{seq}/coverage_all']:6.1f} % on all")
-    lines.append(f"  matte ps12, direct-dominant resolved pixels ({report['matte_reference_share']:.1f} % of the reference): "
+    lines.append(f"  matte ps12, direct-dominant resolved pixels ({report['matte_reference_share']:.1f} % of the "
+                 "reference): "
                  f"{report['diffuse/ps12/coverage']:.2f} % accurate, MAE {report['diffuse/ps12/mae']:.4f} rad "
                  f"(floor {DIFFUSE_FLOOR} %, {DIFFUSE_MAE} rad)")
     failures = check(report)

@@ -29,7 +29,6 @@ from __future__ import annotations
 import functools
 import hashlib
 import math
-from typing import Sequence
 
 import numpy as np
 import torch
@@ -47,7 +46,7 @@ from ..sensor import finish
 from . import backend
 from .config import PathTracedConfig
 from .patterns import combine, packs, pattern_bitmaps
-from .scene import camera_frame, draw_finishes, export_meshes, projector_frame, scene_dict
+from .scene import CAMERA_LOOK_AT, draw_finishes, export_meshes, projector_frame, scene_dict
 
 __all__ = ["PathTracedRenderer", "PinholeWarp"]
 
@@ -91,7 +90,7 @@ def _white_radiance(variant: str, size: tuple[int, int], fov_x_deg: float, dista
     """Radiance of a white Lambertian facing the projector at ``distance`` under ``scale = 1``."""
     mi = backend.load(variant)
     T = mi.ScalarTransform4f
-    look = {"origin": [0.0, 0.0, 0.0], "target": [0.0, 0.0, 1.0], "up": [0.0, -1.0, 0.0]}
+    look = CAMERA_LOOK_AT  # the projector at the camera's place: only the distance matters
     scene = mi.load_dict({
         "type": "scene", "integrator": {"type": "path", "max_depth": 2},
         "sensor": {"type": "perspective", "fov": 1.0, "to_world": T().look_at(**look),
@@ -249,8 +248,9 @@ class PathTracedRenderer:
             out[f"bracket/{name}"] = out[f"bracket_full/{name}"]
         out["bracket/times"] = torch.tensor(cam.bracket, dtype=torch.float32)
         out.update(self.truth(truth_scene, parts))
-        out["npr"] = (out["truth/mask"][None] & ~phase_usable(out[f"shiny/{seq.npr_sequence}"][None], seq.min_modulation,
-                                                               underexposure=cam.dark_level / 255.0))[0]
+        usable = phase_usable(out[f"shiny/{seq.npr_sequence}"][None], seq.min_modulation,
+                              underexposure=cam.dark_level / 255.0)
+        out["npr"] = (out["truth/mask"][None] & ~usable)[0]
         out["family"] = torch.tensor(plan.family)
         out["index"] = torch.tensor(scene)
         return out

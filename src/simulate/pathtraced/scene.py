@@ -35,7 +35,8 @@ from src.structured_light.geometry import Rig
 from ..scenes import CHANNELS, SceneMaps, ScenePlan, grid_coordinates
 from .config import METALS, PathTracedConfig
 
-__all__ = ["MeshPart", "ObjectFinish", "draw_finishes", "export_meshes", "scene_dict"]
+__all__ = ["CAMERA_LOOK_AT", "MeshPart", "ObjectFinish", "draw_finishes", "export_meshes", "projector_frame",
+           "scene_dict"]
 
 _CH = {name: i for i, name in enumerate(CHANNELS)}
 
@@ -114,8 +115,7 @@ def _conductor_constants(mi, metal: str) -> tuple[float, float]:
     return float(params["eta.value"][1]), float(params["k.value"][1])
 
 
-def _shiny_bsdf(mi, obj, finish: ObjectFinish, part: MeshPart, maps: SceneMaps, config: PathTracedConfig,
-                label: int) -> dict:
+def _shiny_bsdf(mi, obj, finish: ObjectFinish, maps: SceneMaps, config: PathTracedConfig, label: int) -> dict:
     eta, k = _conductor_constants(mi, finish.metal)
     rough = maps.maps[_CH["roughness"]].double().numpy()
     mine = maps.ids.round().long().numpy() == label
@@ -161,9 +161,8 @@ def _buffer_types(mi):
     return mi.Float, mi.UInt32
 
 
-def camera_frame(rig: Rig) -> dict:
-    """Mitsuba ``to_world`` arguments of the camera (world = camera frame, OpenCV axes)."""
-    return {"origin": [0.0, 0.0, 0.0], "target": [0.0, 0.0, 1.0], "up": [0.0, -1.0, 0.0]}
+# Mitsuba ``look_at`` of the camera: world = camera frame with OpenCV axes (image y down)
+CAMERA_LOOK_AT = {"origin": [0.0, 0.0, 0.0], "target": [0.0, 0.0, 1.0], "up": [0.0, -1.0, 0.0]}
 
 
 def projector_frame(rig: Rig) -> dict:
@@ -184,7 +183,7 @@ def scene_dict(mi, plan: ScenePlan, maps: SceneMaps, parts: list[MeshPart], fini
         "type": "scene",
         "integrator": {"type": "path", "max_depth": config.max_depth},
         "sensor": {"type": "perspective", "fov": fov_x_deg, "fov_axis": "x",
-                   "to_world": T().look_at(**camera_frame(None)),
+                   "to_world": T().look_at(**CAMERA_LOOK_AT),
                    "film": {"type": "hdrfilm", "width": film[0], "height": film[1], "pixel_format": "rgb",
                             "rfilter": {"type": "box"}},
                    "sampler": {"type": "multijitter", "sample_count": spp}},
@@ -203,7 +202,7 @@ def scene_dict(mi, plan: ScenePlan, maps: SceneMaps, parts: list[MeshPart], fini
             out[f"object{part.label}"] = _mesh(mi, f"object{part.label}", part, bsdf)
         else:
             finish = finishes[part.label - 1]
-            bsdf = _shiny_bsdf(mi, obj, finish, part, maps, config, part.label)
+            bsdf = _shiny_bsdf(mi, obj, finish, maps, config, part.label)
             yaw = obj.yaw if finish.anisotropy > 1.0 else None
             out[f"object{part.label}"] = _mesh(mi, f"object{part.label}", part, bsdf, yaw)
     return out
