@@ -223,7 +223,8 @@ class PathTracedRenderer:
         truth_scene = None
         for twin, fin in (("shiny", finishes), ("diffuse", None)):
             renders, ambient, mi_scene = self.radiance(plan, maps, parts, fin, render_seed)
-            truth_scene = truth_scene or mi_scene
+            if truth_scene is None:
+                truth_scene = mi_scene
             if direct_share and fin is None:
                 out["truth/direct_share"] = self.direct_share(plan, maps, parts, render_seed, renders["white"])
             frames = combine(renders, self.layout, seq, cam)
