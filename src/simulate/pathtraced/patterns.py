@@ -14,7 +14,7 @@ frame:
   ``b W + (1 - b) L_P``; the black frame is ``b W``.
 
 The camera is monochrome, so the twin renders one band and the three RGB
-channels of a render carry three patterns (``PACKS``): every pattern of a
+channels of a render carry three patterns (``packs``): every pattern of a
 twin comes from ``ceil((3 + bits + 1) / 3)`` renders (3 for 5 bits), all
 with the same sample seed, so each pixel's estimate is one fixed set of
 paths and the combinations above are exact for it.

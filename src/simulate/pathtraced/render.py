@@ -159,8 +159,9 @@ class PathTracedRenderer:
         generator = np.random.default_rng(_seed32("pathtraced", self.pathtraced.seed_salt, seed, scene))
         return plan, maps, parts, draw_finishes(plan, self.pathtraced, generator)
 
-    def radiance(self, plan, maps, parts, finishes, render_seed: int) -> tuple[dict[str, Tensor], Tensor]:
-        """``({pattern: (H, W)}, ambient (H, W))`` camera-image radiance of one twin (``finishes`` None: matte)."""
+    def radiance(self, plan, maps, parts, finishes, render_seed: int) -> tuple[dict[str, Tensor], Tensor, object]:
+        """``({pattern: (H, W)}, ambient (H, W), scene)``: camera-image radiance of one twin under each pattern
+        and under the ambient light, and the Mitsuba scene rendered (``finishes`` None: the matte twin)."""
         mi, pt = self.mi, self.pathtraced
         base = scene_dict(mi, plan, maps, parts, finishes, pt, self.warp.film, self.warp.fov_x_deg, pt.spp)
         scene = mi.load_dict(dict(base, projector=self._projector(self.bitmaps[0])))
