@@ -149,8 +149,19 @@ def test_scan_export_round_trip(tiny, tmp_path):
 SUITE = Path(__file__).resolve().parents[1] / "data/suites/pathtraced_validation/256x256"
 
 
-@pytest.mark.skipif(not SUITE.is_dir(), reason=f"{SUITE} not built: python -m src.generate renderer=pathtraced "
-                    "suite=validation")
+def _suite_missing() -> str | None:
+    """Why the validation suite's 256x256 part cannot be checked (None: it is complete)."""
+    build = "python -m src.generate renderer=pathtraced suite=validation"
+    if not (SUITE / "suite.yaml").is_file():
+        return f"{SUITE} not built: {build}"
+    import yaml
+
+    wanted = int(yaml.safe_load((SUITE / "suite.yaml").read_text())["n"])
+    built = len(list(SUITE.glob("*_shiny")))
+    return None if built >= wanted else f"{SUITE}: {built} of {wanted} scans built; finish it with {build}"
+
+
+@pytest.mark.skipif(_suite_missing() is not None, reason=_suite_missing() or "")
 def test_shiny_regime_on_the_validation_suite():
     """The paper's regime on the cached suite's resolved pixels: 3-step 60-80 %, 12-step 88-98 %."""
     from src.simulate.pathtraced.realism import check, suite_report
