@@ -4,6 +4,8 @@
     python -m src.generate scans=DIR n=8 split=test seed=0       # DIR/<name>_shiny/, DIR/<name>_diffuse/
     python -m src.generate sheet=sheet.png n=6                   # what the network trains on
     python -m src.generate n=0 realism=48                        # only the realism check
+    python -m src.generate renderer=pathtraced scans=DIR n=8 split=test seed=0   # Mitsuba 3 scans
+    python -m src.generate renderer=pathtraced suite=validation  # the cached path-traced test suite
 
 Shards are resumable and atomic (``src/simulate/shards.py``); scan folders
 follow docs/scan_format.md with truth and calibration. Bad input is a
@@ -94,6 +96,14 @@ def run(cfg: DictConfig) -> None:
         torch.set_num_threads(int(cfg.threads))
     sim = SimConfig.from_dict(OmegaConf.to_container(cfg.simulate, resolve=True))
     check_options(cfg)
+    if cfg.renderer == "pathtraced":
+        from src.simulate.pathtraced.cli import run_pathtraced
+
+        return run_pathtraced(OmegaConf.to_container(cfg, resolve=True), sim)
+    if cfg.renderer != "fast":
+        raise GenerateError(f"renderer={cfg.renderer}: expected fast or pathtraced")
+    if cfg.suite is not None:
+        raise GenerateError("suite= builds a path-traced suite: add renderer=pathtraced")
     n = int(cfg.n)
     start = time.perf_counter()
     if cfg.sheet is not None:
