@@ -1,7 +1,7 @@
 """``python -m src.generate renderer=pathtraced ...``: path-traced scan folders and the cached test suites.
 
 - ``scans=DIR n=8 split=test seed=0 size=[256,256]``: ``DIR/<name>_shiny/`` and
-  ``DIR/<name>_diffuse/`` scan folders (SCAN_FORMAT, every sequence, the bracket,
+  ``DIR/<name>_diffuse/`` scan folders (docs/scan_format.md, every sequence, the bracket,
   truth and calibration), through the fast twin's scan writer;
 - ``suite=NAME``: every part of ``pathtraced.suites.NAME`` under
   ``<root>/<H>x<W>/``, with a ``suite.yaml`` recording what it was rendered
