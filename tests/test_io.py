@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -133,6 +134,25 @@ def test_write_scan_overwrite_replaces(tmp_path: Path, scan_dir: Path) -> None:
     write_scan(scan_dir, scan, overwrite=True)
     assert torch.allclose(read_scan(scan_dir).white, torch.full((H, W), 0.5), atol=1 / 255)
     assert [p.name for p in tmp_path.iterdir()] == ["scan"]
+
+
+def test_write_scan_removes_what_a_killed_writer_left(tmp_path: Path) -> None:
+    """A writer killed mid-write leaves a named temporary folder; the next write of that folder removes it,
+    and leaves the temporaries of a writer that is still running alone."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "s"
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    dead_pid = int(dead.stdout)
+    stale = tmp_path / f".s.scan-tmp-{dead_pid}-0badc0de"
+    stale.mkdir()
+    (stale / "white.png").write_bytes(b"half written")
+    alive = tmp_path / f".s.scan-tmp-{os.getpid()}-00000000"
+    alive.mkdir()
+    write_scan(out, ramp_scan())
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([alive.name, "s"])
+    assert read_scan(out).white.shape == (H, W)
 
 
 def test_ply_binary_little_endian_readable(tmp_path: Path) -> None:

@@ -33,7 +33,6 @@ import math
 import os
 import reprlib
 import shutil
-import tempfile
 from collections import Counter
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -45,6 +44,8 @@ import numpy as np
 import torch
 import yaml
 from PIL import Image
+
+from src.utils.output_dirs import remove_stale_temporaries, temporary_sibling
 
 from .calibration_io import CalibrationError, read_calibration, write_calibration
 from .patterns import check_gray_capacity
@@ -749,6 +750,9 @@ def _read_truth_array(path: Path, key: str, image_size: tuple[int, int]) -> np.n
 # --------------------------------------------------------------------------- writer
 
 
+_SCAN_WRITER = "scan"  # the tool name in write_scan's temporary folders
+
+
 @contextmanager
 def atomic_directory(target: str | os.PathLike, overwrite: bool = False) -> Iterator[Path]:
     """Yield a temporary sibling folder that replaces ``target`` once the block completes.
@@ -757,12 +761,16 @@ def atomic_directory(target: str | os.PathLike, overwrite: bool = False) -> Iter
     then the old folder survives until the new one is complete. On an exception
     the temporary folder (and any parent folders created for it) is removed.
     """
-    target = Path(target)
+    target = Path(os.path.abspath(target))
     check_output_dir(target, overwrite)
     created = [p for p in reversed(target.parents) if not p.exists()]
     target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
-    os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes it private; the result should look like a mkdir
+    # Named as output_dirs names its temporaries (tool "scan", with the writer's pid), so the next
+    # write of the same folder recognises and removes what a killed writer left behind.
+    remove_stale_temporaries(target, _SCAN_WRITER)
+    tmp = temporary_sibling(target, _SCAN_WRITER)
+    tmp.mkdir()
+    os.chmod(tmp, 0o777 & ~_umask())
     try:
         yield tmp
         _swap_into_place(tmp, target, overwrite)
@@ -799,8 +807,7 @@ def _swap_into_place(tmp: Path, target: Path, overwrite: bool) -> None:
         os.rmdir(target)
         os.rename(tmp, target)
         return
-    old = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".old", dir=target.parent))
-    os.rmdir(old)
+    old = temporary_sibling(target, _SCAN_WRITER, old=True)
     os.rename(target, old)
     os.rename(tmp, target)
     shutil.rmtree(old, ignore_errors=True)

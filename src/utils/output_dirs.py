@@ -164,6 +164,12 @@ def _sibling(target: Path, tool: str, tag: str) -> Path:
     return target.parent / f".{target.name}.{tool}{tag}{os.getpid()}-{secrets.token_hex(4)}"
 
 
+def temporary_sibling(target: Path, tool: str, old: bool = False) -> Path:
+    """A fresh (not created) path next to ``target`` for ``tool``'s temporary (or, with ``old``, the
+    replaced) folder, named so that :func:`stale_temporaries` recognises it once its process is gone."""
+    return _sibling(target, tool, OLD_TAG if old else TMP_TAG)
+
+
 def temporary_file(target: str | os.PathLike, tool: str) -> Path:
     """A fresh temporary file path next to ``target`` named as ``stale_temporaries`` recognises (created empty);
     stale ones of killed ``tool`` runs are removed first."""
