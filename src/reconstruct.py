@@ -111,6 +111,9 @@ def _check_options(cfg: DictConfig) -> None:
             raise ReconstructError(f"{key}: expected true or false, got {cfg[key]!r}")
     if cfg.fuse_exposures not in (None, True, False):
         raise ReconstructError(f"fuse_exposures: expected true, false or null, got {cfg.fuse_exposures!r}")
+    keep = cfg.get("keep_reliable")
+    if keep is not None and (isinstance(keep, bool) or not isinstance(keep, (int, float)) or not math.isfinite(keep) or keep < 0):
+        raise ReconstructError(f"keep_reliable: expected a grey level >= 0 or null (off), got {keep!r}")
     if cfg.progress not in ("auto", True, False):
         raise ReconstructError(f"progress: expected auto, true or false, got {cfg.progress!r}")
 
@@ -223,7 +226,7 @@ def _gray_rule(cfg: DictConfig, restorer) -> dict:
 
 
 def _load_restorer(ckpt: str, device: str | None, confidence_floor: float | None = None, self_ensemble: bool = False,
-                   order_ensemble: bool = False):
+                   order_ensemble: bool = False, keep_reliable: float | None = 8.0):
     """The checkpoint's ``FringeRestorer`` (with ``confidence_floor`` overriding its gate); errors name the file."""
     try:
         from src.models.restorer import CheckpointError, FringeRestorer
@@ -231,7 +234,7 @@ def _load_restorer(ckpt: str, device: str | None, confidence_floor: float | None
         raise ReconstructError(f"ckpt={ckpt}: the restorer (src.models.restorer) is not available: {err}") from None
     try:
         restorer = FringeRestorer.from_checkpoint(ckpt, device=device, self_ensemble=self_ensemble,
-                                                  order_ensemble=order_ensemble)
+                                                  order_ensemble=order_ensemble, keep_reliable=keep_reliable)
         if confidence_floor is not None:
             restorer.confidence_floor = float(confidence_floor)
         return restorer
@@ -249,11 +252,11 @@ def _restore(restorer, scan: Scan, sequence: str, frames: torch.Tensor,
     from src.models.restorer import CheckpointError
 
     try:
-        restorer.check_scan(sequence, frames.shape[0], scan.bit_depth, period=scan.sequences[sequence].period)
+        restorer.check_scan(sequence, frames.shape[0], scan.bit_depth)
+        phase = decode_phase() if restorer.phase_input == "always" else None
+        restored, confidence = restorer.restore(frames, phase)  # measures the camera period; may refuse it
     except CheckpointError as err:
         raise ReconstructError(f"ckpt: {err}") from None  # the message names the file
-    phase = decode_phase() if restorer.phase_input == "always" else None
-    restored, confidence = restorer.restore(frames, phase)
     return restored.float().cpu().clamp(0, 1), confidence.float().cpu()
 
 
@@ -307,7 +310,8 @@ def reconstruct(cfg: DictConfig, stages: _Stages | None = None) -> Reconstructio
                                    "`calibration: calibration.yaml` to scan.yaml, or pass depth=auto for phase only")
         restorer = None if cfg.ckpt is None else _load_restorer(str(cfg.ckpt), cfg.device, cfg.get("confidence_floor"),
                                                                        bool(cfg.get("self_ensemble", False)),
-                                                                       bool(cfg.get("order_ensemble", False)))
+                                                                       bool(cfg.get("order_ensemble", False)),
+                                                                       cfg.get("keep_reliable", 8.0))
         # with a model, default to the sequence it was trained to restore when the scan has it
         wanted = cfg.sequence
         if wanted is None and restorer is not None and restorer.sequence in scan.phase_shift:
@@ -356,6 +360,8 @@ def reconstruct(cfg: DictConfig, stages: _Stages | None = None) -> Reconstructio
         summary["options"]["confidence_floor"] = restorer.confidence_floor
         summary["options"]["self_ensemble"] = restorer.self_ensemble
         summary["options"]["order_ensemble"] = restorer.order_ensemble
+        summary["options"]["keep_reliable"] = restorer.keep_reliable
+        summary["camera_period"] = restorer.last_period  # measured, trained, and the resampling it chose
     reference = _reference(scan, sequence, capture, cfg, level)
     if reference is not None:
         summary["evaluation"] = {"reference": reference[2], **evaluate(phase_np, made_np, reference[0], reference[1])}

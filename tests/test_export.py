@@ -68,7 +68,8 @@ def test_exported_onnx_restores_full_frames_by_tiles(tmp_path):
     ckpt = make_checkpoint(tmp_path / "n.ckpt", sequence="ps3", frames="N", randomize=True, seed=4)
     export(ckpt, "onnx", tile=64)
     session = ort.InferenceSession(str(tmp_path / "n.onnx"), providers=["CPUExecutionProvider"])
-    restorer = FringeRestorer.from_checkpoint(ckpt, device="cpu", tile=64, overlap=16)
+    # keep_reliable off: the net under the tiling is compared, not the captured pixels restore() puts back
+    restorer = FringeRestorer.from_checkpoint(ckpt, device="cpu", tile=64, overlap=16, keep_reliable=None)
     frames = fringes(3, 100, 150, saturate=1.8)
     expected, _ = restorer.restore(frames)
     got = tiled_apply(lambda t: torch.from_numpy(session.run(None, {"fringe": t.numpy()})[0]),

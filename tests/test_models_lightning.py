@@ -98,6 +98,8 @@ def test_restoration_fit_validate_checkpoint(tmp_path, frames):
     hp = ckpt["hyper_parameters"]
     assert hp["frames"] == (1 if frames == 1 else 3) and hp["steps"] == 3 and hp["net"]["channels"] == hp["frames"]
     assert hp["phase_input"] == "train_only" and hp["net"]["phase_input"] == "train_only"
+    # trained on a plain loader: the camera periods are measured on its dataset's samples
+    assert hp["camera_period"]["low"] <= hp["camera_period"]["median"] <= hp["camera_period"]["high"]
     # Rebuild the way the restorer does: net from hyper_parameters.net, weights under "net.".
     net = hydra.utils.instantiate(hp["net"]).eval()
     net.load_state_dict({k[4:]: v for k, v in ckpt["state_dict"].items() if k.startswith("net.")})

@@ -122,11 +122,20 @@ def test_bad_inputs_give_clear_errors(trained_ckpt, scans, tmp_path):
     seg = make_checkpoint(tmp_path / "seg.ckpt", kind="segmenter")
     with pytest.raises(ReconstructError, match="model_kind is 'segmenter'"):
         run(load_config(scan=str(scans[0]), out=str(tmp_path / "a"), ckpt=str(seg)))
-    # the example scan's ps3 sequence: other steps; its ps4: other fringe period
+    # the example scan's ps3 sequence: other steps
     with pytest.raises(ReconstructError, match=r"'ps3' has 3 steps"):
         run(load_config(scan=str(EXAMPLE), out=str(tmp_path / "b"), ckpt=str(trained_ckpt), sequence="ps3"))
-    with pytest.raises(ReconstructError, match="period 40 px"):
-        run(load_config(scan=str(EXAMPLE), out=str(tmp_path / "c"), ckpt=str(trained_ckpt)))
+    # fringes with no phase to measure a period from (flat frames)
+    flat = toy_scan(0)
+    flat.phase_shift["ps4"] = torch.full_like(flat.phase_shift["ps4"], 0.5)
+    with pytest.raises(ReconstructError, match=r"cannot measure the fringe period"):
+        run(load_config(scan=str(write_scan(tmp_path / "flat", flat)), out=str(tmp_path / "c"), ckpt=str(trained_ckpt)))
+    # a checkpoint from before camera periods were recorded
+    old = torch.load(trained_ckpt, weights_only=True)
+    del old["hyper_parameters"]["camera_period"]
+    torch.save(old, tmp_path / "old.ckpt")
+    with pytest.raises(ReconstructError, match=r"old.ckpt: hyper_parameters.camera_period is missing"):
+        run(load_config(scan=str(scans[0]), out=str(tmp_path / "c"), ckpt=str(tmp_path / "old.ckpt")))
     deep = write_scan(tmp_path / "deep", toy_scan(0, bit_depth=16))
     with pytest.raises(ReconstructError, match="scan images are 16-bit"):
         run(load_config(scan=str(deep), out=str(tmp_path / "d"), ckpt=str(trained_ckpt)))
@@ -189,3 +198,20 @@ def test_confidence_floor_overrides_the_checkpoints_gate(scans, tmp_path):
     with pytest.raises(ReconstructError, match=r"confidence_floor must be in \[0, 1\)"):
         run(load_config(scan=str(scans[0]), out=str(tmp_path / "d"), ckpt=str(fringe), confidence_floor=1.5))
     assert not (tmp_path / "c").exists() and not (tmp_path / "d").exists()
+
+
+def test_scan_of_another_period_is_resampled_not_refused(trained_ckpt, tmp_path):
+    """The example scan (projector period 40, camera period ~2.5x the toy training's 16) is brought to the
+    trained camera period, restored and brought back; its reliable pixels decode exactly as classic."""
+    summary = run(load_config(scan=str(EXAMPLE), out=str(tmp_path / "ex"), ckpt=str(trained_ckpt)))
+    period = summary["camera_period"]
+    trained = period["trained_px"]
+    assert not trained["low"] <= period["measured_px"] <= trained["high"]
+    assert period["zoom"] == pytest.approx(trained["median"] / period["measured_px"])
+    classic = run(load_config(scan=str(EXAMPLE), out=str(tmp_path / "cl")))
+    model_phase, classic_phase = np.load(tmp_path / "ex" / "phase.npy"), np.load(tmp_path / "cl" / "phase.npy")
+    from src.models.period_scale import reliable_pixels
+
+    keep = reliable_pixels(read_scan(EXAMPLE).phase_shift["ps4"], 8.0).numpy() & np.isfinite(classic_phase)
+    assert keep.sum() > 1000
+    np.testing.assert_array_equal(model_phase[keep], classic_phase[keep])

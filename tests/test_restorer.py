@@ -13,8 +13,11 @@ TINY_NET = dict(_target_="src.models.components.mafusionnet.MAFusionNet", stem_w
                 widths=[8, 8, 16, 16, 16], depths=[1, 1, 1, 1], heads=[1, 1, 1, 1], mlp_ratio=1.0)
 
 
+TRAINED_PERIODS = {"low": 12.0, "high": 24.0, "median": 18.0, "tile": 64}  # camera px, around fringes()' 18
+
+
 def make_checkpoint(path, *, sequence="ps4", frames=1, kind="restoration", randomize=False, period=40.0,
-                    seed=0, **net_kwargs):
+                    seed=0, camera_period=TRAINED_PERIODS, **net_kwargs):
     """Write a checkpoint in the contract's format (docs/CONTRACTS.md, what
     ``Trainer.save_checkpoint`` of a RestorationModule writes): ``state_dict``
     with ``net.`` keys and plain ``hyper_parameters``. ``randomize`` replaces the
@@ -29,6 +32,8 @@ def make_checkpoint(path, *, sequence="ps4", frames=1, kind="restoration", rando
             if "output.head" in name or "output.kernel_head" in name or "offset_mask" in name:
                 torch.nn.init.normal_(p, std=0.05)
     hp = checkpoint_hparams(kind, cfg, sequence, steps, per_call, 8, "train_only", 64, period=period)
+    if camera_period is not None:
+        hp["camera_period"] = dict(camera_period)
     state = {f"net.{k}": v for k, v in net.state_dict().items()}
     state["loss.dummy"] = torch.zeros(1)  # other module state next to the net, as in Lightning
     torch.save({"state_dict": state, "hyper_parameters": hp, "pytorch-lightning_version": "2.6.6"}, path)
@@ -61,8 +66,9 @@ def test_loads_contract_checkpoint(ckpt):
     r = FringeRestorer.from_checkpoint(ckpt, device="cpu", tile=64, overlap=16)
     assert (r.sequence, r.steps, r.bit_depth, r.frames, r.size_multiple) == ("ps4", 4, 8, 1, 32)
     assert not r.net.training and not r.amp  # eval mode; autocast only on GPU
-    r.check_scan("ps4", 4, 8, period=40.0)
-    r.check_scan("my_4step", 4, 8)  # names in scan.yaml are free; steps/bit depth/period decide
+    r.check_scan("ps4", 4, 8)
+    r.check_scan("my_4step", 4, 8)  # names in scan.yaml are free; steps and bit depth decide
+    assert (r.camera_period.low, r.camera_period.median, r.camera_period.high) == (12.0, 18.0, 24.0)
 
 
 def test_untouched_pixels_have_zero_confidence(ckpt):
@@ -115,8 +121,6 @@ def test_scan_mismatch_errors(ckpt):
         r.check_scan("ps12", 12, 8)
     with pytest.raises(CheckpointError, match="scan images are 16-bit"):
         r.check_scan("ps4", 4, 16)
-    with pytest.raises(CheckpointError, match="period 20 px"):
-        r.check_scan("ps4", 4, 8, period=20.0)
     with pytest.raises(ValueError, match=r"\(4, H, W\)"):
         r.restore(torch.rand(3, 32, 32))
     with pytest.raises(ValueError, match=r"\[0, 1\]"):
@@ -130,7 +134,8 @@ def test_camera_size_restoration_has_no_seams(tmp_path):
     the tiled result may differ from it (other context) but the difference must
     not step at the tile borders. The same check flags a non-blended mosaic."""
     path = make_checkpoint(tmp_path / "rand.ckpt", sequence="ps3", frames="N", randomize=True, seed=1)
-    r = FringeRestorer.from_checkpoint(path, device="cpu", tile=256, overlap=32)
+    # keep_reliable off: the tiles' blend is under test, not the captured pixels put back
+    r = FringeRestorer.from_checkpoint(path, device="cpu", tile=256, overlap=32, keep_reliable=None)
     frames = fringes(3, *CAMERA, saturate=1.6)
     restored, confidence = r.restore(frames)
     assert restored.shape == frames.shape and torch.isfinite(restored).all()
@@ -163,9 +168,11 @@ def _gated_pair(tmp_path, seed, **ensemble):
     gate off (to build the expected mean from), and with the ``ensemble`` options."""
     path = make_checkpoint(tmp_path / "f.ckpt", sequence="ps3", frames="N", randomize=True, seed=seed,
                            output="fringe", kernel_size=5, confidence_floor=0.3)
-    plain = FringeRestorer.from_checkpoint(path, device="cpu", tile=64)
+    # keep_reliable off: the ensemble's mean of the net's outputs is under test
+    plain = FringeRestorer.from_checkpoint(path, device="cpu", tile=64, keep_reliable=None)
     plain.confidence_floor = 0.0
-    return fringes(3, 64, 64, saturate=1.8), plain, FringeRestorer.from_checkpoint(path, device="cpu", tile=64, **ensemble)
+    return fringes(3, 64, 64, saturate=1.8), plain, FringeRestorer.from_checkpoint(path, device="cpu", tile=64,
+                                                                                   keep_reliable=None, **ensemble)
 
 
 def test_self_ensemble_is_the_mirror_mean_and_gates_the_mean(tmp_path):

@@ -117,4 +117,8 @@ def test_a_time_boxed_fit_validates_and_keeps_its_final_weights(tmp_path):
     assert best.name.endswith("_stop.ckpt") and best.parent == tmp_path / "run" / "checkpoints"
     saved = torch.load(best, map_location="cpu", weights_only=True)
     assert best.name == f"epoch_{saved['epoch']:03d}_stop.ckpt" and saved["global_step"] > 0
+    # the camera periods of the training crops are recorded: the toy scenes' fringes are 16 px (data=toy)
+    periods = saved["hyper_parameters"]["camera_period"]
+    assert periods["tile"] == 32 and periods["low"] <= periods["median"] <= periods["high"]
+    assert 14.0 < periods["median"] < 18.0, periods
     assert result["records"], "the pipeline test ran on the stopped weights"

@@ -26,6 +26,7 @@ from src.models.common import (
 from src.models.decoding import decode_restored
 from src.models.evaluation import RestorationEvaluator
 from src.models.losses import FringeLoss
+from src.models.period_scale import RANGE_KEY, camera_period_range
 
 PHASE_SOURCES = ("capture", "truth")
 TARGETS = ("matte", "normalised")
@@ -215,6 +216,8 @@ class RestorationModule(L.LightningModule):
         if self.hparams.period is None and datamodule_attr(self, "period") is not None:
             # Record it: the checkpoint then tells the restorer which fringe period it was trained on.
             self.hparams.period = float(datamodule_attr(self, "period"))
+        if stage in (None, "fit") and self.hparams.get(RANGE_KEY) is None:
+            self._record_camera_periods()
         if stage in (None, "fit", "validate", "test") and not self.evaluators:
             names = ["restored"] + (["capture"] if self.hparams.evaluate_capture else [])
             for name in names:
@@ -232,6 +235,33 @@ class RestorationModule(L.LightningModule):
                 evaluator.rig = self.rig
                 # Plain attribute, not a submodule: metric states stay out of the state dict and device moves.
                 self.evaluators[name] = evaluator
+
+    def _record_camera_periods(self, pool=None) -> None:
+        """Measure the camera fringe periods of the training samples (per crop-sized tile) and keep them
+        in the hyperparameters, so the checkpoint tells the restorer which periods the net knows.
+        ``pool``: samples with the input key; None = the datamodule's training pool."""
+        trainer = getattr(self, "_trainer", None)
+        if pool is None:
+            pools = getattr(getattr(trainer, "datamodule", None), "pools", None) or {}
+            pool = pools.get("train")
+        if not pool:
+            return
+        sample = pool[0]
+        if not isinstance(sample, Mapping) or self.input_key not in sample:
+            return
+        tile = int(self.hparams.crop_size or min(sample[self.input_key].shape[-2:]))
+        tile = min(tile, *sample[self.input_key].shape[-2:])
+        measured = camera_period_range(pool, self.input_key, tile)
+        self.hparams[RANGE_KEY] = measured.as_dict()
+        for logger in trainer.loggers if trainer is not None else []:
+            logger.log_hyperparams({f"{RANGE_KEY}/{k}": v for k, v in measured.as_dict().items()})
+
+    def on_train_start(self) -> None:
+        # Trained on a plain loader rather than the datamodule: measure its dataset's samples instead.
+        if self.hparams.get(RANGE_KEY) is None:
+            dataset = getattr(self.trainer.train_dataloader, "dataset", None)
+            if dataset is not None and hasattr(dataset, "__len__") and hasattr(dataset, "__getitem__"):
+                self._record_camera_periods([dataset[i] for i in range(min(len(dataset), 256))])
 
     # ------------------------------------------------------------------ steps
     def _loss(self, pred: torch.Tensor, target: torch.Tensor, batch: Mapping[str, torch.Tensor], stage: str) -> torch.Tensor:

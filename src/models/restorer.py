@@ -26,17 +26,41 @@ from pathlib import Path
 
 import torch
 
+from src.structured_light.fringe_period import FringePeriod, PeriodError, tile_periods
+
 from .components.fringe_space import gate_by_amplitude, stack_orderings
+from .period_scale import RANGE_KEY, PeriodRange, keep_reliable, resample, resampled_size, zoom_for
 from .tiling import tiled_apply
 
 # a GAN checkpoint keeps its generator, a restoration net, under the same net.* keys
 RESTORATION_KINDS = ("restoration", "gan")
 DEFAULT_SIZE_MULTIPLE = 32
 NET_PREFIX = "net."
+KEEP_RELIABLE = 8.0  # grey levels: above this modulation an unclipped pixel's classic phase is kept
+MAX_ZOOM = 4.0  # enlarging a scan more than this (periods under a quarter of the trained) costs 16x the pixels
+MIN_RESAMPLED_SIDE = 32  # px: a scan shrunk below this has too little context for the net
 
 
 class CheckpointError(ValueError):
     """A checkpoint that cannot restore this scan; the message names the file and what was expected."""
+
+
+class ScanPeriodError(CheckpointError):
+    """A scan whose camera fringe period cannot be measured, or cannot be brought into the trained range."""
+
+
+def trained_period_range(path: Path, hp: dict) -> PeriodRange:
+    """``hyper_parameters.camera_period`` as a ``PeriodRange``; ``CheckpointError`` when missing or malformed."""
+    value = hp.get(RANGE_KEY)
+    if value is None:
+        raise CheckpointError(f"{path}: hyper_parameters.{RANGE_KEY} is missing: the checkpoint does not record the "
+                              "camera fringe periods (px per period) it was trained on, so scans of other rigs "
+                              "cannot be brought to them. Retrain it (training measures and records the range)")
+    try:
+        return PeriodRange.from_dict(value)
+    except (KeyError, TypeError, ValueError) as err:
+        raise CheckpointError(f"{path}: hyper_parameters.{RANGE_KEY} must be a mapping with low, median, high "
+                              f"(px): {err}") from None
 
 
 def _load_checkpoint(path: Path) -> dict:
@@ -101,15 +125,20 @@ class FringeRestorer:
     the ``2N`` orderings of the N-step stack that are again an N-step sequence
     (``stack_orderings``; another 2N x) for nets that take the stack as channels.
 
+    ``keep_reliable``: modulation (grey levels of 8 bit) above which an unclipped pixel keeps its
+    captured frames (None: every pixel takes the net's output).
+
     Attributes: ``sequence`` (e.g. ``"ps4"``), ``steps``, ``bit_depth`` (of the
     training captures), ``frames`` (1: each frame restored on its own, N: the
     whole sequence as channels), ``phase_input``, ``crop_size``, ``tile``,
-    ``overlap``, ``size_multiple``, ``device``, ``path``.
+    ``overlap``, ``size_multiple``, ``device``, ``path``, ``camera_period``
+    (``PeriodRange`` trained on), ``last_period`` (what the last ``restore`` measured and did).
     """
 
     def __init__(self, net: torch.nn.Module, hparams: dict, path: Path, device: torch.device,
                  tile: int = 256, overlap: int = 32, amp: bool = True, noise_floor: float = 2.0 / 255.0,
-                 self_ensemble: bool = False, order_ensemble: bool = False):
+                 self_ensemble: bool = False, order_ensemble: bool = False,
+                 keep_reliable: float | None = KEEP_RELIABLE):
         # A net trained channels-last (RestorationModule.channels_last) also runs faster so on the CPU.
         self.channels_last = bool(hparams.get("channels_last", False))
         self.net = net.to(device, memory_format=torch.channels_last) if self.channels_last else net.to(device)
@@ -124,7 +153,9 @@ class FringeRestorer:
         net_spec = hparams.get("net") if isinstance(hparams.get("net"), dict) else {}
         self.phase_input = str(hparams.get("phase_input", net_spec.get("phase_input", "never")))
         self.crop_size = hparams.get("crop_size")
-        self.period = hparams.get("period")
+        self.camera_period = trained_period_range(path, hparams)
+        self.keep_reliable = None if keep_reliable is None else float(keep_reliable)
+        self.last_period: dict = {}
         if self.frames not in (1, self.steps):
             raise CheckpointError(f"{path}: hyper_parameters.frames={self.frames}; expected 1 or steps={self.steps}")
         # nets that pad internally say by how much (MAFusionNet.multiple); tiles must be divisible by it
@@ -160,7 +191,7 @@ class FringeRestorer:
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike, device: str | torch.device | None = None,
                         tile: int = 256, overlap: int = 32, amp: bool = True, self_ensemble: bool = False,
-                        order_ensemble: bool = False) -> "FringeRestorer":
+                        order_ensemble: bool = False, keep_reliable: float | None = KEEP_RELIABLE) -> "FringeRestorer":
         """Load a restoration checkpoint; ``CheckpointError`` for a missing file,
         a checkpoint of another model kind, or weights that do not fit the net."""
         path = Path(path)
@@ -174,12 +205,12 @@ class FringeRestorer:
             device = "cuda" if torch.cuda.is_available() else "cpu"
         net = build_net(path, hp, ckpt["state_dict"])
         return cls(net, hp, path, torch.device(device), tile=tile, overlap=overlap, amp=amp, self_ensemble=self_ensemble,
-                   order_ensemble=order_ensemble)
+                   order_ensemble=order_ensemble, keep_reliable=keep_reliable)
 
-    def check_scan(self, sequence_name: str, steps: int, bit_depth: int, period: float | None = None) -> None:
-        """Raise ``CheckpointError`` unless a scan sequence matches the training data."""
-        where = f"{self.path}: model restores {self.sequence!r} ({self.steps}-step, {self.bit_depth}-bit"
-        where += f", period {self.period:g} px)" if self.period else ")"
+    def check_scan(self, sequence_name: str, steps: int, bit_depth: int) -> None:
+        """Raise ``CheckpointError`` unless a scan sequence matches the training data (steps, bit depth;
+        the camera period is measured and served by ``restore``)."""
+        where = f"{self.path}: model restores {self.sequence!r} ({self.steps}-step, {self.bit_depth}-bit)"
         if int(steps) != self.steps:
             raise CheckpointError(f"{where}; scan sequence {sequence_name!r} has {steps} steps. "
                                   f"Pass sequence=<a {self.steps}-step sequence of the scan> or a checkpoint "
@@ -188,8 +219,29 @@ class FringeRestorer:
             raise CheckpointError(f"{where}; scan images are {bit_depth}-bit. The noise and quantisation of "
                                   f"{bit_depth}-bit captures differ from the training data: convert the scan to "
                                   f"{self.bit_depth}-bit or train on {bit_depth}-bit captures")
-        if period is not None and self.period and abs(float(period) - float(self.period)) > 1e-6 * float(self.period):
-            raise CheckpointError(f"{where}; scan sequence {sequence_name!r} has period {period:g} px")
+
+    def zoom(self, frames: torch.Tensor) -> float:
+        """`(N, H, W)` frames -> the resampling factor that brings their camera period into the trained
+        range (1: already inside); ``ScanPeriodError`` when unmeasurable or beyond ``MAX_ZOOM`` /
+        ``MIN_RESAMPLED_SIDE``. Records what it measured in ``last_period``."""
+        try:
+            period = float(FringePeriod()(frames[None], name="scan frames")[0])
+        except PeriodError as err:
+            raise ScanPeriodError(f"{self.path}: {err}") from None
+        zoom = zoom_for(period, self.camera_period)
+        size = resampled_size(tuple(frames.shape[-2:]), zoom)
+        self.last_period = {"measured_px": period, "trained_px": self.camera_period.as_dict(), "zoom": zoom,
+                            "restored_size": list(size)}
+        where = (f"{self.path}: scan fringe period {period:.1f} camera px, model trained on "
+                 f"{self.camera_period}")
+        if zoom > MAX_ZOOM:
+            raise ScanPeriodError(f"{where}: it would have to be enlarged {zoom:.1f}x (at most {MAX_ZOOM:g}x); "
+                                  "project a longer period or train on finer fringes")
+        if min(size) < MIN_RESAMPLED_SIDE:
+            raise ScanPeriodError(f"{where}: shrunk {1 / zoom:.1f}x the {tuple(frames.shape[-2:])} scan would be "
+                                  f"{tuple(size)} px (need >= {MIN_RESAMPLED_SIDE}); project a shorter period or "
+                                  "train on coarser fringes")
+        return zoom
 
     def _net_input(self, frames: torch.Tensor, phase: torch.Tensor | None) -> torch.Tensor:
         """`(N, H, W)` -> net batch `(B, C(+1), H, W)`; the absolute phase is appended
@@ -266,8 +318,23 @@ class FringeRestorer:
         if not frames.is_floating_point() or frames.min() < 0 or frames.max() > 1:
             raise ValueError("restore: frames must be float intensities in [0, 1] of full scale")
         captured = frames.to(self.device, torch.float32)
-        x = self._net_input(captured, phase)
+        zoom = self.zoom(captured)
+        size = tuple(captured.shape[-2:])
+        scaled = captured
+        if zoom != 1.0:
+            scaled = resample(captured[None], resampled_size(size, zoom))[0].clamp(0.0, 1.0)
+            if phase is not None:
+                phase = resample(phase.to(self.device, torch.float32)[None, None], tuple(scaled.shape[-2:]), "nearest")[0, 0]
+        x = self._net_input(scaled, phase)
         out = tiled_apply(self._ensemble_forward, x, tile=self.tile, overlap=self.overlap, multiple=self.size_multiple)
-        restored = (out[:, 0] if self.frames == 1 else out[0]).clamp(0.0, 1.0)
+        restored = out[:, 0] if self.frames == 1 else out[0]
+        if zoom != 1.0:
+            restored = resample(restored[None], size)[0]
+        restored = keep_reliable(captured, restored.clamp(0.0, 1.0), self.keep_reliable)
         confidence = fringe_confidence(captured, restored, self.noise_floor)
         return restored.cpu(), confidence.cpu()
+
+    def tile_periods(self, frames: torch.Tensor) -> torch.Tensor:
+        """`(N, H, W)` -> `(ceil(H / t), ceil(W / t))` camera periods per block of the trained tile side
+        ``t`` (NaN where unmeasurable): how far the local period strays from the scan's median."""
+        return tile_periods(frames[None].float(), self.camera_period.tile or self.tile)[0]
