@@ -23,6 +23,8 @@ evaluate:
   overlap: 32
   self_ensemble: true          # as the main job's test: the mean over the 4 mirror images (false: one pass)
   order_ensemble: true         # ... and over the 2N orderings of the N-step stack (false: the mirrors only)
+  keep_reliable: 1.5           # unclipped pixels with modulation >= this (grey levels) keep their captured frames
+                               # (do no harm, src.models.period_scale); null: every pixel takes the model's output
   validity: modulation         # modulation (paper eq. 16-17: B >= 1.5 makes a point) | modulation_unsaturated (also drop clipped pixels)
   decode:                      # one decode for every method, network and classic alike
     min_modulation: 1.5

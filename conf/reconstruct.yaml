@@ -22,7 +22,7 @@ self_ensemble: true      # ckpt: restore each tile as the mean over its 4 mirror
                          # src.eval do (4x the inference time; false: one pass). Lowers the phase MAE 5-7 % (docs/deploy.md)
 order_ensemble: true     # ckpt: ... and over the 2N orderings of the N-step stack that are N-step stacks again (2N x more;
                          # nets that restore the stack as channels only), as the main job's test and src.eval do
-keep_reliable: 8.0       # ckpt: unclipped pixels with modulation >= this (grey levels) keep their captured frames, so
+keep_reliable: 1.5       # ckpt: unclipped pixels with modulation >= this (grey levels) keep their captured frames, so
                          # their classic phase (do no harm); null: every pixel takes the model's output (docs/deploy.md)
 device: null             # torch device for ckpt inference; null: the restorer's choice
 overwrite: false         # replace a non-empty out (the old result stays until the new one is complete)

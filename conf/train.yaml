@@ -45,6 +45,8 @@ evaluate:
                                # 4x the inference, seconds here): +1.1 points, -6 % AAE on the validation split
   order_ensemble: true         # ... and over the 6 orderings of the 3-step stack that are 3-step stacks again (shifted or
                                # negated phase; FringeRestorer.order_ensemble): 24 passes, ~30 s here
+  keep_reliable: 1.5           # unclipped pixels with modulation >= this (grey levels) keep their captured frames
+                               # (do no harm, src.models.period_scale); null: every pixel takes the model's output
   validity: modulation         # modulation (paper eq. 16-17: B >= 1.5 makes a point) | modulation_unsaturated (also drop clipped pixels)
   decode:                      # one decode for every method, network and classic alike
     min_modulation: 1.5        # paper's B = 1.5 (8-bit grey levels)

@@ -38,7 +38,8 @@ def _restorer(ckpt: str | None, cfg: DictConfig, module=None):
     device = cfg.get("device") or ("cuda" if torch.cuda.is_available() else "cpu")
     tile, overlap = int(cfg.get("tile", 256)), int(cfg.get("overlap", 32))
     ensemble = bool(cfg.get("self_ensemble", False))
-    views = {"self_ensemble": ensemble, "order_ensemble": bool(cfg.get("order_ensemble", False))}
+    views = {"self_ensemble": ensemble, "order_ensemble": bool(cfg.get("order_ensemble", False)),
+             "keep_reliable": cfg.get("keep_reliable", 1.5)}
     if ckpt is not None:
         from src.models.restorer import _load_checkpoint, build_net
 

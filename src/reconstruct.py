@@ -226,7 +226,7 @@ def _gray_rule(cfg: DictConfig, restorer) -> dict:
 
 
 def _load_restorer(ckpt: str, device: str | None, confidence_floor: float | None = None, self_ensemble: bool = False,
-                   order_ensemble: bool = False, keep_reliable: float | None = 8.0):
+                   order_ensemble: bool = False, keep_reliable: float | None = 1.5):
     """The checkpoint's ``FringeRestorer`` (with ``confidence_floor`` overriding its gate); errors name the file."""
     try:
         from src.models.restorer import CheckpointError, FringeRestorer
@@ -311,7 +311,7 @@ def reconstruct(cfg: DictConfig, stages: _Stages | None = None) -> Reconstructio
         restorer = None if cfg.ckpt is None else _load_restorer(str(cfg.ckpt), cfg.device, cfg.get("confidence_floor"),
                                                                        bool(cfg.get("self_ensemble", False)),
                                                                        bool(cfg.get("order_ensemble", False)),
-                                                                       cfg.get("keep_reliable", 8.0))
+                                                                       cfg.get("keep_reliable", 1.5))
         # with a model, default to the sequence it was trained to restore when the scan has it
         wanted = cfg.sequence
         if wanted is None and restorer is not None and restorer.sequence in scan.phase_shift:

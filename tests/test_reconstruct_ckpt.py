@@ -212,6 +212,12 @@ def test_scan_of_another_period_is_resampled_not_refused(trained_ckpt, tmp_path)
     model_phase, classic_phase = np.load(tmp_path / "ex" / "phase.npy"), np.load(tmp_path / "cl" / "phase.npy")
     from src.models.period_scale import reliable_pixels
 
-    keep = reliable_pixels(read_scan(EXAMPLE).phase_shift["ps4"], 8.0).numpy() & np.isfinite(classic_phase)
+    keep = reliable_pixels(read_scan(EXAMPLE).phase_shift["ps4"], 1.5).numpy() & np.isfinite(classic_phase)
     assert keep.sum() > 1000
     np.testing.assert_array_equal(model_phase[keep], classic_phase[keep])
+    # do no harm: of the pixels classic 4-step decodes within 0.1 rad, >= 99.5 % stay within 0.1 rad
+    from src.models.harm import retention
+
+    truth = read_scan(EXAMPLE).truth
+    kept = retention(model_phase, classic_phase, truth["phase"], truth["mask"].astype(bool))
+    assert kept >= 0.995, kept

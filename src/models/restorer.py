@@ -36,7 +36,7 @@ from .tiling import tiled_apply
 RESTORATION_KINDS = ("restoration", "gan")
 DEFAULT_SIZE_MULTIPLE = 32
 NET_PREFIX = "net."
-KEEP_RELIABLE = 8.0  # grey levels: above this modulation an unclipped pixel's classic phase is kept
+KEEP_RELIABLE = 1.5  # grey levels: the decode threshold; an unclipped pixel that makes a point keeps its classic phase
 MAX_ZOOM = 4.0  # enlarging a scan more than this (periods under a quarter of the trained) costs 16x the pixels
 MIN_RESAMPLED_SIDE = 32  # px: a scan shrunk below this has too little context for the net
 
