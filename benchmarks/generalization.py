@@ -71,7 +71,7 @@ def measure_scan(scan: Path, ckpt: str, passes: list[str]) -> dict:
     classic3 = None
     for seq in ("ps3", "ps4", "ps12"):
         if seq in data.phase_shift:
-            phase, _ = _phase(scan, sequence=seq, **rule)
+            phase, _ = _phase(scan, sequence=seq, fuse_exposures=False, **rule)  # the capture alone, as the model sees it
             row.update({f"{seq}_{k}": v for k, v in point_quality(phase, truth, mask).items()})
             classic3 = phase if seq == "ps3" else classic3
     for name in passes:
