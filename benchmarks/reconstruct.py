@@ -4,7 +4,9 @@
 
 ``scan``: a 1624x1240 scan folder with a ps3 sequence (``python -m src.generate scans=DIR n=1
 split=test seed=7 size=[1240,1624]``). Times ``src.reconstruct``'s whole pipeline (read, restore,
-decode, triangulate; no writing) per row, wall clock, the min over ``repeat`` runs:
+decode, triangulate; no writing) per row, wall clock and this process's CPU time (on a machine
+shared with other jobs the wall clock includes their share; CPU s / threads bounds it from
+below), the min over ``repeat`` runs:
 
 - classic 3-step decode (no checkpoint);
 - restored in one pass; with the mirror self-ensemble (4 passes); with the order ensemble
@@ -49,13 +51,14 @@ def _args(argv: list[str]) -> dict:
     return args
 
 
-def _timed(repeat: int, fn) -> tuple[float, object]:
-    best, result = float("inf"), None
+def _timed(repeat: int, fn) -> tuple[tuple[float, float], object]:
+    """(min wall seconds, min CPU seconds of this process) over ``repeat`` runs, and the last result."""
+    best, cpu, result = float("inf"), float("inf"), None
     for _ in range(repeat):
-        started = time.perf_counter()
+        started, cpu_started = time.perf_counter(), time.process_time()
         result = fn()
-        best = min(best, time.perf_counter() - started)
-    return best, result
+        best, cpu = min(best, time.perf_counter() - started), min(cpu, time.process_time() - cpu_started)
+    return (best, cpu), result
 
 
 class _Patched:
@@ -109,6 +112,7 @@ def main(argv: list[str]) -> None:
         seconds, rec = _timed(repeat, lambda: reconstruct(load_config(**base, **options)))
         is_default = bool(options) and all(defaults[k] == v for k, v in options.items() if k != "ckpt")
         results.append((label + (" = defaults" if is_default else ""), seconds, rec.summary))
+        print(f"{label}: {seconds}", file=sys.stderr, flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         from src.export import export
 
@@ -126,19 +130,20 @@ def main(argv: list[str]) -> None:
 
     h, w = results[0][2]["image_size"]
     mp = h * w / 1e6
-    classic = results[0][1]
+    classic = results[0][1][0]
     print(f"command: python benchmarks/reconstruct.py {' '.join(argv)}")
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, torch threads "
           f"{torch.get_num_threads()}; date: {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC; "
           f"scan {w}x{h} ({mp:.2f} MP)")
-    print("| pipeline | measured period px | net ran at | s | ms / MP | x classic |")
-    print("|---|---|---|---|---|---|")
-    for label, seconds, summary in results:
+    print("| pipeline | measured period px | net ran at | s | CPU s | ms / MP | x classic |")
+    print("|---|---|---|---|---|---|---|")
+    for label, (seconds, cpu), summary in results:
         period = summary.get("camera_period") or {}
         size = period.get("restored_size")
         ran = "-" if not period else (f"{size[1]}x{size[0]}" if period.get("zoom") != 1.0 else f"{w}x{h}")
         measured = f"{period['measured_px']:.1f}" if period else "-"
-        print(f"| {label} | {measured} | {ran} | {seconds:.2f} | {1000 * seconds / mp:.0f} | {seconds / classic:.1f} |")
+        print(f"| {label} | {measured} | {ran} | {seconds:.2f} | {cpu:.2f} | {1000 * seconds / mp:.0f} | "
+              f"{seconds / classic:.1f} |")
 
 
 if __name__ == "__main__":
