@@ -102,7 +102,8 @@ def main(argv: list[str]) -> None:
     scan, ckpt = args["scan"], args["ckpt"]
     base = {"scan": scan, "out": "unused", "sequence": "ps3"}
     one = {"self_ensemble": False, "order_ensemble": False}
-    rows = [("classic 3-step decode", {}), ("restore, one pass", {"ckpt": ckpt, **one}),
+    # classic: the capture alone (reconstruct fuses a scan's exposures by default when there is no ckpt)
+    rows = [("classic 3-step decode", {"fuse_exposures": False}), ("restore, one pass", {"ckpt": ckpt, **one}),
             ("restore, mirror self-ensemble (4 passes)", {"ckpt": ckpt, "self_ensemble": True, "order_ensemble": False}),
             ("restore, order ensemble (6 passes)", {"ckpt": ckpt, "self_ensemble": False, "order_ensemble": True}),
             ("restore, both ensembles (24 passes)", {"ckpt": ckpt, "self_ensemble": True, "order_ensemble": True})]
@@ -110,7 +111,7 @@ def main(argv: list[str]) -> None:
     results = []
     for label, options in rows:
         seconds, rec = _timed(repeat, lambda: reconstruct(load_config(**base, **options)))
-        is_default = bool(options) and all(defaults[k] == v for k, v in options.items() if k != "ckpt")
+        is_default = "ckpt" in options and all(defaults[k] == v for k, v in options.items() if k != "ckpt")
         results.append((label + (" = defaults" if is_default else ""), seconds, rec.summary))
         print(f"{label}: {seconds}", file=sys.stderr, flush=True)
     with tempfile.TemporaryDirectory() as tmp:
