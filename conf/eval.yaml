@@ -25,3 +25,5 @@ evaluate:
   overlap: 32
   self_ensemble: true          # as the main job's test: the mean over the 4 mirror images (false: one pass)
   order_ensemble: true         # ... and over the 2N orderings of the N-step stack (false: the mirrors only)
+  keep_reliable: 1.5           # unclipped pixels with modulation >= this (grey levels) keep their captured frames
+                               # (do no harm, src.models.period_scale); null: every pixel takes the model's output

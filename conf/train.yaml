@@ -48,3 +48,5 @@ evaluate:
                                # 4x the inference; docs/training.md)
   order_ensemble: true         # ... and over the 6 orderings of the 3-step stack that are 3-step stacks again (shifted or
                                # negated phase; FringeRestorer.order_ensemble): 24 passes with self_ensemble
+  keep_reliable: 1.5           # unclipped pixels with modulation >= this (grey levels) keep their captured frames
+                               # (do no harm, src.models.period_scale); null: every pixel takes the model's output

@@ -74,6 +74,9 @@ def _check_options(cfg: DictConfig) -> None:
             raise ReconstructError(f"{key}: expected true or false, got {cfg[key]!r}")
     if cfg.fuse_exposures not in (None, True, False):
         raise ReconstructError(f"fuse_exposures: expected true, false or null, got {cfg.fuse_exposures!r}")
+    keep = cfg.get("keep_reliable")
+    if keep is not None and (isinstance(keep, bool) or not isinstance(keep, (int, float)) or not math.isfinite(keep) or keep < 0):
+        raise ReconstructError(f"keep_reliable: expected a grey level >= 0 or null (off), got {keep!r}")
     if cfg.progress not in ("auto", True, False):
         raise ReconstructError(f"progress: expected auto, true or false, got {cfg.progress!r}")
     for key in ("self_ensemble", "order_ensemble"):
