@@ -85,3 +85,27 @@ def test_shrinking_is_anti_aliased():
     small = resample(frames[None], (16, 64))[0][..., 2:-2]  # away from the borders' replicated edge
     naive = torch.nn.functional.interpolate(frames[None], size=(16, 64), mode="bilinear")[0][..., 2:-2]
     assert (small - 0.45).abs().max() < 0.005 < 0.1 < (naive - 0.45).abs().max()
+
+
+@pytest.mark.parametrize("steps", [3, 4, 12])
+def test_clipped_pixels_the_fit_serves_keep_their_frames_only_for_a_fitting_decode(steps):
+    """A decode with ``saturated='fit'`` decodes a clipped pixel from its >= 3 unclipped frames: the restorer
+    keeps those pixels' captured frames then (classic's fitted phase stays), and never for 3-step."""
+    frames = tilted_fringes(20.0, steps=steps, h=64, w=80)
+    frames[:, 20:40, 20:50] = (frames[:, 20:40, 20:50] * 1.6).clamp(max=1.0)  # a mild highlight: some frames clip
+    clipped = (frames >= 254.0 / 255.0).any(0)
+    unclipped_frames = (frames < 254.0 / 255.0).sum(0)
+    fittable = clipped & (unclipped_frames >= 3)
+    assert clipped.sum() > 50
+    plain = reliable_pixels(frames, 1.5)
+    fitting = reliable_pixels(frames, 1.5, fit_clipped=True)
+    assert not plain[clipped].any()
+    assert torch.equal(fitting & ~clipped, plain)  # unclipped pixels: the same rule
+    if steps == 3:
+        assert not fitting[clipped].any()
+    else:
+        assert fittable.sum() > 20 and fitting[fittable].float().mean() > 0.9
+        assert not fitting[clipped & ~fittable].any()
+        restored = torch.zeros_like(frames)
+        merged = keep_reliable(frames, restored, 1.5, fit_clipped=True)
+        assert torch.equal(merged[:, fitting], frames[:, fitting]) and torch.equal(merged[:, ~fitting], restored[:, ~fitting])

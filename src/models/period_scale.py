@@ -23,7 +23,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from src.structured_light.decode import modulation, saturation_mask
+from src.structured_light.decode import modulation, saturation_aware_fit, saturation_mask
 from src.structured_light.fringe_period import PeriodOptions, tile_periods
 
 RANGE_KEY = "camera_period"
@@ -106,19 +106,28 @@ def resample(images: Tensor, size: tuple[int, int], mode: str = "bicubic") -> Te
 
 
 def reliable_pixels(frames: Tensor, min_modulation: float, saturation_level: float = 254.0 / 255.0,
-                    full_scale: float = 255.0) -> Tensor:
+                    full_scale: float = 255.0, fit_clipped: bool = False) -> Tensor:
     """``(N, H, W)`` frames in [0, 1] -> ``(H, W)`` bool: no frame at or above ``saturation_level`` and
-    modulation ``>= min_modulation`` grey levels of ``full_scale``: pixels classic decoding serves well."""
+    modulation ``>= min_modulation`` grey levels of ``full_scale``: pixels classic decoding serves well.
+
+    ``fit_clipped``: also the clipped pixels that the saturation-aware fit serves (>= 3 unclipped frames,
+    fitted modulation ``>= min_modulation``), for a decode that fits them (``DecodeOptions.saturated='fit'``).
+    """
     batch = frames[None]
-    strong = modulation(batch)[0] * full_scale >= float(min_modulation)
-    return strong & ~saturation_mask(batch, saturation_level)[0]
+    clipped = saturation_mask(batch, saturation_level)[0]
+    keep = (modulation(batch)[0] * full_scale >= float(min_modulation)) & ~clipped
+    if fit_clipped and frames.shape[0] > 3:  # 3-step: a clipped pixel has < 3 frames left, nothing to fit
+        fit = saturation_aware_fit(batch, saturation_level)
+        fitted = (fit.n_used[0] >= 3) & (fit.modulation[0] * full_scale >= float(min_modulation))  # NaN: False
+        keep = keep | (clipped & fitted)
+    return keep
 
 
 def keep_reliable(captured: Tensor, restored: Tensor, min_modulation: float | None,
-                  saturation_level: float = 254.0 / 255.0) -> Tensor:
+                  saturation_level: float = 254.0 / 255.0, fit_clipped: bool = False) -> Tensor:
     """``(N, H, W)`` restored frames with the ``captured`` ones put back on ``reliable_pixels``
     (none when ``min_modulation`` is None)."""
     if min_modulation is None:
         return restored
-    keep = reliable_pixels(captured, min_modulation, saturation_level)
+    keep = reliable_pixels(captured, min_modulation, saturation_level, fit_clipped=fit_clipped)
     return torch.where(keep[None], captured, restored)

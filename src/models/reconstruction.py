@@ -180,11 +180,12 @@ def _decode_options(cfg: DictConfig, restorer, level: float) -> DecodeOptions:
 
 
 def _load_restorer(ckpt: str, device: str | None, confidence_floor: float | None = None, self_ensemble: bool = False,
-                   order_ensemble: bool = False, keep_reliable: float | None = 1.5):
+                   order_ensemble: bool = False, keep_reliable: float | None = 1.5, keep_fittable: bool = False):
     """The checkpoint's ``FringeRestorer`` (with ``confidence_floor`` overriding its gate); errors name the file."""
     try:
         restorer = FringeRestorer.from_checkpoint(ckpt, device=device, self_ensemble=self_ensemble,
-                                                  order_ensemble=order_ensemble, keep_reliable=keep_reliable)
+                                                  order_ensemble=order_ensemble, keep_reliable=keep_reliable,
+                                                  keep_fittable=keep_fittable)
         if confidence_floor is not None:
             restorer.confidence_floor = float(confidence_floor)
         return restorer
@@ -263,7 +264,8 @@ def reconstruct(cfg: DictConfig, stages: Stages | None = None) -> Reconstruction
         restorer = None if cfg.ckpt is None else _load_restorer(str(cfg.ckpt), cfg.device, cfg.get("confidence_floor"),
                                                                        bool(cfg.get("self_ensemble", False)),
                                                                        bool(cfg.get("order_ensemble", False)),
-                                                                       cfg.get("keep_reliable", 1.5))
+                                                                       cfg.get("keep_reliable", 1.5),
+                                                                       cfg.decode.get("saturated") == "fit")
         # with a model, default to the sequence it was trained to restore when the scan has it
         wanted = cfg.sequence
         if wanted is None and restorer is not None and restorer.sequence in scan.phase_shift:
@@ -311,6 +313,7 @@ def reconstruct(cfg: DictConfig, stages: Stages | None = None) -> Reconstruction
         summary["options"]["self_ensemble"] = restorer.self_ensemble
         summary["options"]["order_ensemble"] = restorer.order_ensemble
         summary["options"]["keep_reliable"] = restorer.keep_reliable
+        summary["options"]["keep_fittable"] = restorer.keep_fittable
         summary["camera_period"] = restorer.last_period  # measured, trained, and the resampling it chose
     reference = _reference(scan, sequence, capture, cfg, level)
     if reference is not None:

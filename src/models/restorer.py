@@ -109,7 +109,9 @@ class FringeRestorer:
     (``stack_orderings``; another 2N x) for nets that take the stack as channels.
 
     ``keep_reliable``: modulation (grey levels of 8 bit) above which an unclipped pixel keeps its
-    captured frames (None: every pixel takes the net's output).
+    captured frames (None: every pixel takes the net's output). ``keep_fittable``: clipped pixels
+    that the saturation-aware fit serves (>= 3 unclipped frames) keep theirs too, for a decode
+    with ``saturated='fit'``, so the restorer never replaces a phase classic decoding fits.
 
     Attributes: ``sequence`` (e.g. ``"ps4"``), ``steps``, ``bit_depth`` (of the
     training captures), ``frames`` (1: each frame restored on its own, N: the
@@ -121,7 +123,7 @@ class FringeRestorer:
     def __init__(self, net: torch.nn.Module, hparams: dict, path: Path, device: torch.device,
                  tile: int = 256, overlap: int = 32, amp: bool = True, noise_floor: float = 2.0 / 255.0,
                  self_ensemble: bool = False, order_ensemble: bool = False,
-                 keep_reliable: float | None = KEEP_RELIABLE):
+                 keep_reliable: float | None = KEEP_RELIABLE, keep_fittable: bool = False):
         # A net trained channels-last (RestorationModule.channels_last) also runs faster so on the CPU.
         self.channels_last = bool(hparams.get("channels_last", False))
         self.net = net.to(device, memory_format=torch.channels_last) if self.channels_last else net.to(device)
@@ -138,6 +140,7 @@ class FringeRestorer:
         self.crop_size = hparams.get("crop_size")
         self.camera_period = trained_period_range(path, hparams)
         self.keep_reliable = None if keep_reliable is None else float(keep_reliable)
+        self.keep_fittable = bool(keep_fittable)
         self.last_period: dict = {}
         if self.frames not in (1, self.steps):
             raise CheckpointError(f"{path}: hyper_parameters.frames={self.frames}; expected 1 or steps={self.steps}")
@@ -183,7 +186,8 @@ class FringeRestorer:
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike, device: str | torch.device | None = None,
                         tile: int = 256, overlap: int = 32, amp: bool = True, self_ensemble: bool = False,
-                        order_ensemble: bool = False, keep_reliable: float | None = KEEP_RELIABLE) -> "FringeRestorer":
+                        order_ensemble: bool = False, keep_reliable: float | None = KEEP_RELIABLE,
+                        keep_fittable: bool = False) -> "FringeRestorer":
         """Load a restoration checkpoint; ``CheckpointError`` for a missing file,
         a checkpoint of another model kind, or weights that do not fit the net."""
         path = Path(path)
@@ -197,7 +201,7 @@ class FringeRestorer:
             device = "cuda" if torch.cuda.is_available() else "cpu"
         net = build_net(path, hp, ckpt["state_dict"])
         return cls(net, hp, path, torch.device(device), tile=tile, overlap=overlap, amp=amp, self_ensemble=self_ensemble,
-                   order_ensemble=order_ensemble, keep_reliable=keep_reliable)
+                   order_ensemble=order_ensemble, keep_reliable=keep_reliable, keep_fittable=keep_fittable)
 
     def check_scan(self, sequence_name: str, steps: int, bit_depth: int) -> None:
         """Raise ``CheckpointError`` unless a scan sequence matches the training data (steps, bit depth;
@@ -322,7 +326,7 @@ class FringeRestorer:
         restored = out[:, 0] if self.frames == 1 else out[0]
         if zoom != 1.0:
             restored = resample(restored[None], size)[0]
-        restored = keep_reliable(captured, restored.clamp(0.0, 1.0), self.keep_reliable)
+        restored = keep_reliable(captured, restored.clamp(0.0, 1.0), self.keep_reliable, fit_clipped=self.keep_fittable)
         confidence = fringe_confidence(captured, restored, self.noise_floor)
         return restored.cpu(), confidence.cpu()
 
