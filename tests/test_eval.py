@@ -29,6 +29,26 @@ def test_identity_restoration_equals_classic_decoding(toy_scenes):
     assert torch.equal(kept[0].restored, kept[0].inputs)
 
 
+def test_model_row_keeps_what_classic_serves_and_model_raw_takes_the_net_everywhere(toy_scenes):
+    """A restorer that blurs every pixel: with ``keep_reliable`` the ``model`` row decodes the captured frames
+    on the pixels classic 3-step serves (no harm there), ``model_raw`` decodes the blur everywhere."""
+    from src.evaluation.scenes import evaluate_scenes
+
+    def blur(frames):
+        return torch.nn.functional.avg_pool2d(frames[None], 5, stride=1, padding=2, count_include_pad=False)[0]
+
+    methods = resolve_methods(["model", "model_raw", "ps3"], restore=blur)
+    records, kept = evaluate_scenes(toy_scenes, methods, period=16.0, restore=blur, keep=1, keep_reliable=1.5)
+    by = {(r["scene"], r["method"]): r for r in records}
+    for scene in (0, 1, 2):
+        kept_row, raw, classic = (by[(scene, m)] for m in ("model", "model_raw", "ps3"))
+        assert raw["aae_ref12"] != pytest.approx(kept_row["aae_ref12"], abs=1e-6)
+        assert abs(kept_row["coverage_accurate"] - classic["coverage_accurate"]) < abs(
+            raw["coverage_accurate"] - classic["coverage_accurate"]) + 1e-9
+    reliable = __import__("src.models.period_scale", fromlist=["reliable_pixels"]).reliable_pixels(kept[0].inputs, 1.5)
+    assert reliable.any() and torch.equal(kept[0].restored[:, reliable], kept[0].inputs[:, reliable])
+
+
 def test_saturation_rules_differ_only_on_clipped_pixels(toy_scenes):
     from src.evaluation.scenes import evaluate_scenes
 

@@ -32,7 +32,7 @@ def _restorer(ckpt: str | None, cfg: DictConfig, module=None):
     tile, overlap = int(cfg.get("tile", 256)), int(cfg.get("overlap", 32))
     ensemble = bool(cfg.get("self_ensemble", False))
     views = {"self_ensemble": ensemble, "order_ensemble": bool(cfg.get("order_ensemble", False)),
-             "keep_reliable": cfg.get("keep_reliable", 1.5)}
+             "keep_reliable": None}  # the do-no-harm merge is applied per method (evaluate_scenes)
     if ckpt is not None:
         from src.models.checkpoints import load_checkpoint
         from src.models.restorer import build_net
@@ -82,7 +82,8 @@ def evaluate_pipeline(cfg: DictConfig, datamodule, ckpt: str | None, loggers: li
                                     restore=(lambda f: restorer.restore(f)[0]) if restorer is not None else None,
                                     decode=OmegaConf.to_container(cfg.decode, resolve=True) if cfg.get("decode") else None,
                                     keep=int(cfg.get("figure_scenes", 2)),
-                                    families=list(getattr(source, "families", []) or []))
+                                    families=list(getattr(source, "families", []) or []),
+                                    keep_reliable=cfg.get("keep_reliable", 1.5))
     seconds = time.perf_counter() - started
     summary = summarize(records)
     by_family = summarize(records, by="family")

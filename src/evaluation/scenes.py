@@ -26,6 +26,7 @@ from torch import Tensor
 from torchmetrics import Metric
 
 from src.data.mgaf import nonphase_regions
+from src.models.period_scale import keep_reliable as keep_reliable_frames
 from src.models.evaluation import RestorationEvaluator
 from src.structured_light.decode_options import DecodeOptions
 
@@ -41,10 +42,12 @@ class Method:
     saturation_aware: bool = False
     multi_exposure: bool = False
     npr_only: bool = False  # keep the capture where it is valid, restored frames on the NPRs only
+    every_pixel: bool = False  # the net's output on every pixel (no do-no-harm merge)
 
 
 METHODS: dict[str, Method] = {
     "model": Method("model", "MA-FusionNet (3-step)", "ps3", restore=True),
+    "model_raw": Method("model_raw", "MA-FusionNet, every pixel", "ps3", restore=True, every_pixel=True),
     "model_npr": Method("model_npr", "MA-FusionNet on NPRs", "ps3", restore=True, npr_only=True),
     "ps3": Method("ps3", "3-step", "ps3"),
     "ps4": Method("ps4", "4-step", "ps4"),
@@ -121,12 +124,16 @@ class SceneOutput:
 def evaluate_scenes(scenes: Sequence[Mapping[str, Tensor]], methods: Sequence[Method], *, period: float,
                     rig=None, restore: Callable[[Tensor], Tensor] | None = None,
                     decode: DecodeOptions | Mapping | None = None, keep: int = 2,
-                    families: Sequence[str] | None = None) -> tuple[list[dict], list[SceneOutput]]:
+                    families: Sequence[str] | None = None,
+                    keep_reliable: float | None = None) -> tuple[list[dict], list[SceneOutput]]:
     """Per-scene, per-method metrics on full-size scenes.
 
     Args:
         scenes: full-size samples with every key (``datamodule.test_scenes()``).
-        restore: ``(N, H, W) -> (N, H, W)`` restored frames (``model`` method).
+        restore: ``(N, H, W) -> (N, H, W)`` restored frames (``model`` method), the net's output on
+            every pixel; ``keep_reliable`` (grey levels, None: off) then puts the captured frames back on
+            the pixels classic decoding serves (``src.models.period_scale.keep_reliable``, as
+            ``FringeRestorer`` does) for every restoring method but ``model_raw``.
         decode: the decode rules of every method (``DecodeOptions`` or a ``conf/decode/``
             mapping); ``saturated`` says which decoded pixels make a point: ``keep`` (the
             paper, eq. 16-17: B >= min_modulation, so a saturated pixel with enough
@@ -171,10 +178,12 @@ def evaluate_scenes(scenes: Sequence[Mapping[str, Tensor]], methods: Sequence[Me
                 frames = restored_cache.get(m.sequence)
                 if frames is None:
                     frames = restored_cache[m.sequence] = restore(captured)
+                if keep_reliable is not None and not m.every_pixel:
+                    frames = keep_reliable_frames(captured, frames, keep_reliable)
                 if m.npr_only:
                     npr = nonphase_regions(captured, torch.ones(captured.shape[-2:], dtype=torch.bool))
                     frames = torch.where(npr, frames, captured)
-                else:
+                elif not m.every_pixel:  # the figures show what the default (model) row decodes
                     out.inputs, out.restored, out.target = captured, frames, source.get(f"diffuse/{m.sequence}")
             batch_m = _batched(source)
             if not m.restore:
