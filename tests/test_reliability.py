@@ -266,6 +266,7 @@ def lightning_ckpt(tmp_path_factory) -> Path:
     torch.manual_seed(0)
     module = RestorationModule(net=SMALL_NET, sequence="ps4", frames="N", phase_input="never", period=16.0,
                                crop_size=32, evaluate_capture=False, loss={"mse": 1.0, "ssim": 0.0, "grad": 0.0},
+                               camera_period={"low": 12.0, "median": 16.0, "high": 20.0, "tile": 32},
                                scheduler=None, optimizer={"_target_": "torch.optim.Adam", "_partial_": True, "lr": 1e-3})
     checkpoint = {"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams),
                   "pytorch-lightning_version": "2.6.6"}

@@ -27,7 +27,7 @@ from src.models.common import (
 from src.models.decoding import decode_restored
 from src.models.evaluation import RestorationEvaluator
 from src.models.losses import FringeLoss
-from src.models.period_scale import RANGE_KEY, camera_period_range
+from src.models.period_scale import RANGE_KEY, PeriodRange, camera_period_range
 
 PHASE_SOURCES = ("capture", "truth")
 TARGETS = ("matte", "normalised")
@@ -66,6 +66,8 @@ class RestorationModule(L.LightningModule):
         channels_last: run the net in the channels-last memory format (oneDNN's native layout: a CPU
             step of the tiny preset ~12 % faster, same numbers up to rounding).
         model_kind, steps: checkpoint bookkeeping (checked, not choices).
+        camera_period: the camera fringe periods the net was trained on (``{low, median, high, tile}`` px),
+            measured on the training pool at fit start when None; the restorer serves scans by it.
     """
 
     model_kind = "restoration"
@@ -96,6 +98,7 @@ class RestorationModule(L.LightningModule):
         channels_last: bool = False,
         model_kind: str | None = None,
         steps: int | None = None,
+        camera_period: Mapping | None = None,
     ) -> None:
         super().__init__()
         self._check_kind(model_kind)
@@ -134,6 +137,8 @@ class RestorationModule(L.LightningModule):
             channels_last=bool(channels_last),
             **self._extra_hparams(),
         )
+        if camera_period is not None:  # a checkpoint's recorded range (load_from_checkpoint passes it back)
+            hparams[RANGE_KEY] = PeriodRange.from_dict(camera_period).as_dict()
         self.save_hyperparameters(hparams)
         self.optimizer_config, self.scheduler_config = optimizer, scheduler
         self.net = build_net(net_cfg, phase_input)
@@ -260,7 +265,7 @@ class RestorationModule(L.LightningModule):
         measured = camera_period_range(pool, self.input_key, tile)
         self.hparams[RANGE_KEY] = measured.as_dict()
         for logger in trainer.loggers if trainer is not None else []:
-            logger.log_hyperparams({f"{RANGE_KEY}/{k}": v for k, v in measured.as_dict().items()})
+            logger.log_hyperparams({f"{RANGE_KEY}_{k}": v for k, v in measured.as_dict().items()})  # flat keys
 
     def on_train_start(self) -> None:
         # Trained on a plain loader rather than the datamodule: measure its dataset's samples instead.

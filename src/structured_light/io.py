@@ -45,7 +45,7 @@ import torch
 import yaml
 from PIL import Image
 
-from src.utils.output_dirs import remove_stale_temporaries, temporary_sibling
+from src.utils.output_dirs import discard_partial, remove_stale_temporaries, temporary_sibling
 
 from .calibration_io import CalibrationError, read_calibration, write_calibration
 from .patterns import check_gray_capacity
@@ -775,12 +775,7 @@ def atomic_directory(target: str | os.PathLike, overwrite: bool = False) -> Iter
         yield tmp
         _swap_into_place(tmp, target, overwrite)
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        for parent in reversed(created):
-            try:
-                parent.rmdir()
-            except OSError:
-                break
+        discard_partial(tmp, created)
         raise
 
 

@@ -164,6 +164,16 @@ def _sibling(target: Path, tool: str, tag: str) -> Path:
     return target.parent / f".{target.name}.{tool}{tag}{os.getpid()}-{secrets.token_hex(4)}"
 
 
+def discard_partial(tmp: Path, created: list[Path]) -> None:
+    """Remove a failed run's temporary folder and the parent folders it created for it (innermost first)."""
+    shutil.rmtree(tmp, ignore_errors=True)
+    for parent in reversed(created):
+        try:
+            parent.rmdir()
+        except OSError:
+            break
+
+
 def temporary_sibling(target: Path, tool: str, old: bool = False) -> Path:
     """A fresh (not created) path next to ``target`` for ``tool``'s temporary (or, with ``old``, the
     replaced) folder, named so that :func:`stale_temporaries` recognises it once its process is gone."""
@@ -209,10 +219,5 @@ def output_directory(out: str | os.PathLike, tool: str, marker: str, inputs: Ite
         else:
             os.rename(tmp, target)
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        for parent in reversed(created):
-            try:
-                parent.rmdir()
-            except OSError:
-                break
+        discard_partial(tmp, created)
         raise
