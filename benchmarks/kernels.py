@@ -1,6 +1,6 @@
 """Benchmark: the compiled C kernels against torch.compile and numba versions of the same work.
 
-    python benchmarks/kernels.py [--threads 2] [--repeat 9] [--part decode|sensor|all]
+    python benchmarks/kernels.py [--threads 2] [--repeat 9] [--part decode|sensor|heightfield|shading|shapes|all]
 
 For the two kernels on the hot paths of a CLI run, the decoder (``_decode_kernel.c``:
 one 1624x1240 4-step + 5-bit Gray + complementary uint8 scan, the input of
@@ -12,6 +12,14 @@ one 1624x1240 4-step + 5-bit Gray + complementary uint8 scan, the input of
 - ``torch.compile`` (inductor, CPU C++ codegen) of the torch reference;
 - a numba ``@njit(parallel=True)`` port written here (the decoder's 4-step arithmetic
   and masks; the sensor stage with numba's own per-frame seeded normals).
+
+The twin's three scene kernels (``--part heightfield|shading|shapes``) are timed on one
+256 x 256 training scene of ``SyntheticFringeDataset``: ``TwinRenderer.geometry`` (ray
+casting, ``_heightfield_kernel.c``), ``TwinRenderer.shade`` (``_shading_kernel.c``) and
+``scenes.build_maps`` (object maps, ``_shapes_kernel.c``), each as the C kernel, with the
+kernel off (torch), and as ``torch.compile`` of that torch path (no numba port); after the
+steady-state calls on scene 0, the first call on each of two new scenes (where the compiled
+path recompiles) is reported too, in the cold-cache process.
 
 Steady-state times are wall-clock min / median over ``--repeat`` calls after a warm-up.
 Start-up is what a CLI run pays before its first result: each variant runs once in a fresh
@@ -123,11 +131,63 @@ def c_sensor_call(s, a, emitted):
     return out
 
 
+# ----------------------------------------------------------------------------- twin scene kernels
+SCENE_PARTS = ("heightfield", "shading", "shapes")
+
+
+def scene_stage(part: str):
+    """``(kernel, stage, scenes)``: the registry entry of ``part``, its stage as ``stage(*args)`` and the
+    ``args`` of three 256 x 256 scenes (plan, draws, maps and geometry built here; only the stage is timed)."""
+    import copy
+
+    from src.simulate.dataset import SyntheticFringeDataset
+    from src.simulate.scenes import build_maps
+    from src.utils.kernels import KERNELS
+
+    ds = SyntheticFringeDataset("train", seed=1, size=(256, 256), n=3)
+    r = ds.renderer
+    scenes = []
+    for i in range(3):
+        plan, draws = r.plan(ds.seed, ds.index.scene("train", i))
+        maps = [build_maps(plan, copy.deepcopy(draws), r.config)]
+        if part == "heightfield":
+            scenes.append(lambda plan=plan, maps=maps: ([plan], maps))
+        elif part == "shading":
+            geo = r.geometry([plan], maps)
+            scenes.append(lambda plan=plan, maps=maps, geo=geo: ([plan], maps, geo))
+        else:  # build_maps changes its draws: a fresh copy per call
+            scenes.append(lambda plan=plan, draws=draws: (plan, copy.deepcopy(draws), r.config))
+    stage = {"heightfield": r.geometry, "shading": r.shade, "shapes": build_maps}[part]
+    return KERNELS[part], stage, scenes
+
+
+def scene_variant(part: str, kind: str):
+    """``(setup, new_scene)``: ``setup()`` returns the call on scene 0; ``new_scene(i)`` runs scene ``i``."""
+    kernel, stage, scenes = scene_stage(part)
+    fn = stage
+    if kind == "c" and not kernel.available():
+        raise RuntimeError(f"the {part} kernel is not built or is switched off")
+    if kind not in ("c", "torch", "compile"):
+        raise ValueError(f"no {kind} variant of {part}")
+
+    def setup():
+        nonlocal fn
+        if kind != "c":
+            kernel.set_enabled(False)
+        if kind == "compile":
+            fn = torch.compile(stage, dynamic=False)
+        return lambda: fn(*scenes[0]())
+
+    return setup, lambda i: fn(*scenes[i]())
+
+
 # ----------------------------------------------------------------------------- one variant
 def variant(name: str, cache: Path):
     """``(setup, call)`` of one variant: ``setup()`` imports/defines its machinery and returns the callable;
     its first call compiles (JIT/inductor)."""
     part, kind = name.split("-", 1)
+    if part in SCENE_PARTS:
+        return scene_variant(part, kind)
     if part == "decode":
         inputs = decode_inputs(cache)
         if kind == "c":
@@ -167,7 +227,7 @@ def variant(name: str, cache: Path):
 
 
 def child(name: str, cache: Path, repeat: int) -> dict:
-    setup, _ = variant(name, cache)
+    setup, extra = variant(name, cache)
     t0 = time.perf_counter()
     call = setup()
     t1 = time.perf_counter()
@@ -178,18 +238,27 @@ def child(name: str, cache: Path, repeat: int) -> dict:
         a = time.perf_counter()
         call()
         times.append(time.perf_counter() - a)
-    return {"setup_s": t1 - t0, "first_call_s": t2 - t1, "min_ms": 1e3 * min(times),
-            "median_ms": 1e3 * float(np.median(times))}
+    result = {"setup_s": t1 - t0, "first_call_s": t2 - t1, "min_ms": 1e3 * min(times),
+              "median_ms": 1e3 * float(np.median(times))}
+    if name.split("-")[0] in SCENE_PARTS:  # a new scene's first call: where torch.compile recompiles
+        new = []
+        for i in (1, 2):
+            a = time.perf_counter()
+            extra(i)
+            new.append(time.perf_counter() - a)
+        result["new_scene_s"] = new
+    return result
 
 
-def run_child(name: str, cache: Path, repeat: int, threads: int, env: dict) -> dict:
+def run_child(name: str, cache: Path, repeat: int, threads: int, env: dict, timeout: float = 600) -> dict:
     cmd = [sys.executable, __file__, "--child", name, "--repeat", str(repeat), "--threads", str(threads),
            "--scan-cache", str(cache)]
     t0 = time.perf_counter()
     try:
-        done = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, **env}, check=False, timeout=600)
+        done = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, **env}, check=False,
+                              timeout=timeout)
     except subprocess.TimeoutExpired:
-        return {"error": "over 600 s"}
+        return {"error": f"over {timeout:.0f} s"}
     wall = time.perf_counter() - t0
     if done.returncode:
         return {"error": done.stderr.strip().splitlines()[-1] if done.stderr.strip() else f"rc {done.returncode}"}
@@ -225,7 +294,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--repeat", type=int, default=9)
-    parser.add_argument("--part", choices=("decode", "sensor", "all"), default="all")
+    parser.add_argument("--part", choices=("decode", "sensor", *SCENE_PARTS, "all"), default="all")
+    parser.add_argument("--timeout", type=float, default=600, help="seconds per child process (a compile past it "
+                        "is reported as such)")
     parser.add_argument("--child", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--scan-cache", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -235,34 +306,40 @@ def main() -> None:
     if args.child:
         print(json.dumps(child(args.child, cache, args.repeat)))
         return
-    decode_inputs(cache)  # the scan once, for every child
-    parts = ("decode", "sensor") if args.part == "all" else (args.part,)
+    parts = ("decode", "sensor", *SCENE_PARTS) if args.part == "all" else (args.part,)
+    if {"decode", "sensor"} & set(parts):
+        decode_inputs(cache)  # the scan once, for every child
     rows = []
     for part in parts:
-        for kind in ("c", "torch", "compile", "numba"):
+        for kind in ("c", "torch", "compile") + (() if part in SCENE_PARTS else ("numba",)):
             name = f"{part}-{kind}"
             caches = {"compile": "TORCHINDUCTOR_CACHE_DIR", "numba": "NUMBA_CACHE_DIR"}
             if kind in caches:
                 env = {caches[kind]: str(work / f"{name}-cache")}
-                cold = run_child(name, cache, args.repeat, args.threads, env)
-                cached = run_child(name, cache, args.repeat, args.threads, env)
+                cold = run_child(name, cache, args.repeat, args.threads, env, args.timeout)
+                cached = cold if "error" in cold else run_child(name, cache, args.repeat, args.threads, env,
+                                                                args.timeout)
             else:
-                cold = cached = run_child(name, cache, args.repeat, args.threads, {})
+                cold = cached = run_child(name, cache, args.repeat, args.threads, {}, args.timeout)
             rows.append((name, cold, cached))
     print(f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, {args.threads} threads; "
           f"torch {torch.__version__}; load average {os.getloadavg()[0]:.1f}")
     print("start-up: setup (imports, torch.compile wrapping) + first call (JIT / inductor compile) - one steady call")
-    print(f"{'variant':16} {'min ms':>8} {'median ms':>9} {'vs C':>6} {'start-up cold s':>16} {'start-up cached s':>18}")
+    print(f"{'variant':20} {'min ms':>8} {'median ms':>9} {'vs C':>6} {'start-up cold s':>16} {'start-up cached s':>18}")
     base = {}
     for name, cold, cached in rows:
         if "error" in cold or "error" in cached:
-            print(f"{name:16} failed: {cold.get('error') or cached.get('error')}")
+            print(f"{name:20} failed: {cold.get('error') or cached.get('error')}")
             continue
         part = name.split("-")[0]
         base.setdefault(part, cold["min_ms"])
         startup = lambda r: r["setup_s"] + r["first_call_s"] - r["min_ms"] / 1e3  # noqa: E731
-        print(f"{name:16} {cached['min_ms']:8.1f} {cached['median_ms']:9.1f} {cached['min_ms'] / base[part]:6.2f} "
-              f"{startup(cold):16.2f} {startup(cached):18.2f}")
+        new = cold.get("new_scene_s")
+        print(f"{name:20} {cached['min_ms']:8.1f} {cached['median_ms']:9.1f} {cached['min_ms'] / base[part]:6.2f} "
+              f"{startup(cold):16.2f} {startup(cached):18.2f}"
+              + (f"   first call on scenes 1, 2: {new[0]:.3f}, {new[1]:.3f} s" if new else ""))
+    if not {"decode", "sensor"} & set(parts):
+        return
     try:
         notes = check_agreement(cache)
     except ImportError as err:  # numba not installed: its rows above say so too
