@@ -19,7 +19,7 @@ casting, ``_heightfield_kernel.c``), ``TwinRenderer.shade`` (``_shading_kernel.c
 ``scenes.build_maps`` (object maps, ``_shapes_kernel.c``), each as the C kernel, with the
 kernel off (torch), and as ``torch.compile`` of that torch path (no numba port); after the
 steady-state calls on scene 0, the first call on each of two new scenes (where the compiled
-path recompiles) is reported too, in the cold-cache process.
+path recompiles) is reported too, in the cold-cache process, with dynamo's count of graph breaks.
 
 Steady-state times are wall-clock min / median over ``--repeat`` calls after a warm-up.
 Start-up is what a CLI run pays before its first result: each variant runs once in a fresh
@@ -247,6 +247,10 @@ def child(name: str, cache: Path, repeat: int) -> dict:
             extra(i)
             new.append(time.perf_counter() - a)
         result["new_scene_s"] = new
+    if name.endswith("-compile"):
+        from torch._dynamo.utils import counters
+
+        result["graph_breaks"] = sum(counters["graph_break"].values())
     return result
 
 
@@ -337,7 +341,8 @@ def main() -> None:
         new = cold.get("new_scene_s")
         print(f"{name:20} {cached['min_ms']:8.1f} {cached['median_ms']:9.1f} {cached['min_ms'] / base[part]:6.2f} "
               f"{startup(cold):16.2f} {startup(cached):18.2f}"
-              + (f"   first call on scenes 1, 2: {new[0]:.3f}, {new[1]:.3f} s" if new else ""))
+              + (f"   first call on scenes 1, 2: {new[0]:.3f}, {new[1]:.3f} s" if new else "")
+              + (f"   graph breaks {cold['graph_breaks']}" if "graph_breaks" in cold else ""))
     if not {"decode", "sensor"} & set(parts):
         return
     try:
