@@ -284,6 +284,11 @@ class SimConfig:
 # ----------------------------------------------------------------------------- helpers
 
 
+def build_dataclass(cls, data: dict, where: str):
+    """``cls`` (a config dataclass) from ``data`` with every key and type checked; errors name ``where.key``."""
+    return _build(cls, data, where)
+
+
 def _build(cls, data: dict, where: str):
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - set(fields))

@@ -6,12 +6,10 @@ with the key's dotted name (``pathtraced.<key>``), like ``SimConfig``.
 
 from __future__ import annotations
 
-import dataclasses
-import math
 from dataclasses import dataclass
 from typing import Any, Mapping
 
-from ..config import ConfigError
+from ..config import ConfigError, build_dataclass
 
 __all__ = ["METALS", "PathTracedConfig"]
 
@@ -56,33 +54,8 @@ class PathTracedConfig:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any] | None) -> "PathTracedConfig":
-        data = dict(data or {})
-        fields = {f.name: f for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - set(fields))
-        if unknown:
-            raise ConfigError(f"pathtraced: unknown key(s) {unknown}; known: {sorted(fields)}")
-        values = {}
-        for name, value in data.items():
-            default = fields[name].default
-            key = f"pathtraced.{name}"
-            if isinstance(default, tuple):
-                if not isinstance(value, (list, tuple)):
-                    raise ConfigError(f"{key}: expected a list like {list(default)}, got {value!r}")
-                kind = type(default[0])
-                try:
-                    value = tuple(kind(v) for v in value)
-                except (TypeError, ValueError):
-                    raise ConfigError(f"{key}: expected a list of {kind.__name__}, got {value!r}") from None
-            elif isinstance(default, int) and (isinstance(value, bool) or not isinstance(value, int)):
-                raise ConfigError(f"{key}: expected an integer, got {value!r}")
-            elif isinstance(default, float):
-                if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                    raise ConfigError(f"{key}: expected a finite number, got {value!r}")
-                value = float(value)
-            elif isinstance(default, str) and not isinstance(value, str):
-                raise ConfigError(f"{key}: expected a string, got {value!r}")
-            values[name] = value
-        config = cls(**values)
+        # the same key and type checks as the fast twin's SimConfig (``src.simulate.config``)
+        config = build_dataclass(cls, dict(data or {}), "pathtraced")
         config.validate()
         return config
 
