@@ -21,6 +21,9 @@ order_ensemble: true     # ckpt: ... and over the 2N orderings of the N-step sta
                          # nets that restore the stack as channels only), as the main job's test and src.eval do
 keep_reliable: 1.5       # ckpt: unclipped pixels with modulation >= this (grey levels) keep their captured frames, so
                          # their classic phase (do no harm); null: every pixel takes the model's output (docs/deploy.md)
+harm_bound: null         # ckpt, with keep_reliable: null keeps those pixels' captured frames; {read_noise: 1.0, shot_noise: 0.03,
+                         # k: 2} moves their phase towards the model's by at most k sigma of the capture's own phase
+                         # noise (grey levels; src.models.do_no_harm, docs/deploy.md)
 device: null             # torch device for ckpt inference; null: the restorer's choice
 overwrite: false         # replace a previous reconstruct output in out, nothing else (the old result stays until the new one is complete)
 progress: auto           # rich progress on stderr: auto (when stderr is a terminal), true, false

@@ -24,6 +24,7 @@ from src.models.reconstruction import (
     MARKER,
     TOOL,
     ReconstructError,
+    harm_bound,
     Stages,
     option,
     progress_enabled,
@@ -77,6 +78,10 @@ def _check_options(cfg: DictConfig) -> None:
     keep = cfg.get("keep_reliable")
     if keep is not None and (isinstance(keep, bool) or not isinstance(keep, (int, float)) or not math.isfinite(keep) or keep < 0):
         raise ReconstructError(f"keep_reliable: expected a grey level >= 0 or null (off), got {keep!r}")
+    try:
+        harm_bound(cfg)
+    except ValueError as err:
+        raise ReconstructError(str(err)) from None
     if cfg.progress not in ("auto", True, False):
         raise ReconstructError(f"progress: expected auto, true or false, got {cfg.progress!r}")
     for key in ("self_ensemble", "order_ensemble"):

@@ -45,7 +45,7 @@ def test_model_row_keeps_what_classic_serves_and_model_raw_takes_the_net_everywh
         assert raw["aae_ref12"] != pytest.approx(kept_row["aae_ref12"], abs=1e-6)
         assert abs(kept_row["coverage_accurate"] - classic["coverage_accurate"]) < abs(
             raw["coverage_accurate"] - classic["coverage_accurate"]) + 1e-9
-    reliable = __import__("src.models.period_scale", fromlist=["reliable_pixels"]).reliable_pixels(kept[0].inputs, 1.5)
+    reliable = __import__("src.models.do_no_harm", fromlist=["reliable_pixels"]).reliable_pixels(kept[0].inputs, 1.5)
     assert reliable.any() and torch.equal(kept[0].restored[:, reliable], kept[0].inputs[:, reliable])
 
 

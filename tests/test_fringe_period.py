@@ -4,7 +4,8 @@ import math
 import pytest
 import torch
 
-from src.models.period_scale import PeriodRange, camera_period_range, keep_reliable, reliable_pixels, resample, zoom_for
+from src.models.do_no_harm import keep_reliable, reliable_pixels
+from src.models.period_scale import PeriodRange, camera_period_range, resample, zoom_for
 from src.structured_light.fringe_period import FringePeriod, PeriodError, PeriodOptions, fringe_period, tile_periods
 
 

@@ -146,27 +146,31 @@ def test_scan_export_round_trip(tiny, tmp_path):
     assert back.truth["phase"].shape == (48, 48)
 
 
-SUITE = Path(__file__).resolve().parents[1] / "data/suites/pathtraced_validation/256x256"
+SUITE = Path(__file__).resolve().parents[1] / "data/suites/pathtraced_validation"
+PARTS = ("256x256", "480x640")
 
 
-def _suite_missing() -> str | None:
-    """Why the validation suite's 256x256 part cannot be checked (None: it is complete)."""
+def _suite_missing(part: str) -> str | None:
+    """Why a part of the validation suite cannot be checked (None: it is complete)."""
     build = "python -m src.generate renderer=pathtraced suite=validation"
-    if not (SUITE / "suite.yaml").is_file():
-        return f"{SUITE} not built: {build}"
+    folder = SUITE / part
+    if not (folder / "suite.yaml").is_file():
+        return f"{folder} not built: {build}"
     import yaml
 
-    wanted = int(yaml.safe_load((SUITE / "suite.yaml").read_text())["n"])
-    built = len(list(SUITE.glob("*_shiny")))
-    return None if built >= wanted else f"{SUITE}: {built} of {wanted} scans built; finish it with {build}"
+    wanted = int(yaml.safe_load((folder / "suite.yaml").read_text())["n"])
+    built = len(list(folder.glob("*_shiny")))
+    return None if built >= wanted else f"{folder}: {built} of {wanted} scans built; finish it with {build}"
 
 
-@pytest.mark.skipif(_suite_missing() is not None, reason=_suite_missing() or "")
-def test_shiny_regime_on_the_validation_suite():
-    """The paper's regime on the cached suite's resolved pixels: 3-step 60-80 %, 12-step 88-98 %."""
+@pytest.mark.parametrize("part", [pytest.param(p, marks=pytest.mark.skipif(_suite_missing(p) is not None,
+                                                                          reason=_suite_missing(p) or ""))
+                                  for p in PARTS])
+def test_shiny_regime_on_the_validation_suite(part):
+    """The paper's regime on each cached suite part's resolved pixels: 3-step 60-80 %, 12-step 88-98 %."""
     from src.simulate.pathtraced.realism import check, suite_report
 
-    report = suite_report(SUITE)
+    report = suite_report(SUITE / part)
     assert report["scenes"] >= 8
     assert not check(report), check(report)
     assert report["diffuse/ps12/coverage_resolved"] > report["shiny/ps12/coverage"]

@@ -211,7 +211,7 @@ def test_scan_of_another_period_is_resampled_not_refused(trained_ckpt, tmp_path)
     assert period["zoom"] == pytest.approx(trained["median"] / period["measured_px"])
     classic = run(load_config(scan=str(EXAMPLE), out=str(tmp_path / "cl")))
     model_phase, classic_phase = np.load(tmp_path / "ex" / "phase.npy"), np.load(tmp_path / "cl" / "phase.npy")
-    from src.models.period_scale import reliable_pixels
+    from src.models.do_no_harm import reliable_pixels
 
     keep = reliable_pixels(read_scan(EXAMPLE).phase_shift["ps4"], 1.5).numpy() & np.isfinite(classic_phase)
     assert keep.sum() > 1000
@@ -222,3 +222,23 @@ def test_scan_of_another_period_is_resampled_not_refused(trained_ckpt, tmp_path)
     truth = read_scan(EXAMPLE).truth
     kept = retention(model_phase, classic_phase, truth["phase"], truth["mask"].astype(bool))
     assert kept >= 0.995, kept
+
+
+def test_harm_bound_moves_reliable_pixels_within_the_phase_noise(trained_ckpt, tmp_path):
+    """``harm_bound``: reliable pixels take the model's phase only within k sigma of their own phase
+    noise; the summary records the bound; a bad bound is refused naming the key."""
+    from src.models.do_no_harm import NoiseBound, phase_noise, reliable_pixels
+
+    frames = read_scan(EXAMPLE).phase_shift["ps4"]
+    summary = run(load_config(scan=str(EXAMPLE), out=str(tmp_path / "b"), ckpt=str(trained_ckpt),
+                              harm_bound={"k": 1.0, "read_noise": 1.0}))
+    assert summary["options"]["harm_bound"] == {"read_noise": 1.0, "shot_noise": 0.03, "k": 1.0, "full_scale": 255.0}
+    classic = run(load_config(scan=str(EXAMPLE), out=str(tmp_path / "cl")))
+    bounded, plain = np.load(tmp_path / "b" / "phase.npy"), np.load(tmp_path / "cl" / "phase.npy")
+    keep = reliable_pixels(frames, 1.5).numpy() & np.isfinite(plain) & np.isfinite(bounded)
+    sigma = phase_noise(frames, NoiseBound(k=1.0, read_noise=1.0)).numpy()
+    shift = np.abs(bounded[keep] - plain[keep])
+    assert keep.sum() > 1000 and (shift > 0).any()
+    assert (shift <= sigma[keep] + 1e-3).mean() > 0.99  # order repair may still move a few by whole periods
+    with pytest.raises(ReconstructError, match="harm_bound"):
+        run(load_config(scan=str(EXAMPLE), out=str(tmp_path / "bad"), ckpt=str(trained_ckpt), harm_bound={"sigma": 1}))

@@ -8,7 +8,8 @@ render:
   metals: [Al, Cr, Cu, Au, steel]
   metal_weights: [0.3, 0.2, 0.1, 0.1, 0.3]
   roughness_scale: 1.25          # GGX alpha = (twin roughness * scale)^2: 0.035-0.56, machined finishes
-  diffuse_scale: 1.0             # Lambertian share under the lobe = twin albedo * scale
+  diffuse_scale: 1.6             # Lambertian share under the lobe = twin albedo * scale: 0.016-0.16
+  background_scale: 0.25         # plane albedo = twin background albedo * scale: 0.04-0.11, a dark fixture plate
   anisotropic_probability: 0.3   # brushed finishes
   anisotropy: [2.0, 6.0]         # alpha_u / alpha_v of a brushed finish
   seed_salt: 17

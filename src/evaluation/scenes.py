@@ -26,7 +26,7 @@ from torch import Tensor
 from torchmetrics import Metric
 
 from src.data.mgaf import nonphase_regions
-from src.models.period_scale import keep_reliable as keep_reliable_frames
+from src.models.do_no_harm import keep_reliable as keep_reliable_frames
 from src.models.evaluation import RestorationEvaluator
 from src.structured_light.decode_options import DecodeOptions
 
@@ -132,7 +132,7 @@ def evaluate_scenes(scenes: Sequence[Mapping[str, Tensor]], methods: Sequence[Me
         scenes: full-size samples with every key (``datamodule.test_scenes()``).
         restore: ``(N, H, W) -> (N, H, W)`` restored frames (``model`` method), the net's output on
             every pixel; ``keep_reliable`` (grey levels, None: off) then puts the captured frames back on
-            the pixels classic decoding serves (``src.models.period_scale.keep_reliable``, as
+            the pixels classic decoding serves (``src.models.do_no_harm.keep_reliable``, as
             ``FringeRestorer`` does) for every restoring method but ``model_raw``.
         decode: the decode rules of every method (``DecodeOptions`` or a ``conf/decode/``
             mapping); ``saturated`` says which decoded pixels make a point: ``keep`` (the

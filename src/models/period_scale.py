@@ -8,10 +8,8 @@ a scan whose measured period lies outside that range is resampled so that its pe
 becomes the trained median (``zoom_for``), restored, and resampled back to the camera
 size (``resample``, anti-aliased when shrinking).
 
-Do no harm (``reliable_pixels``, ``keep_reliable``): where the capture already carries
-its phase well (no frame clipped, modulation well above the noise) the restored frames
-are the captured ones, so classic decoding of those pixels is unchanged by the network
-and by the resampling alike.
+What a restoration may change of the pixels classic decoding already serves is
+``src.models.do_no_harm``.
 """
 from __future__ import annotations
 
@@ -23,7 +21,6 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from src.structured_light.decode import modulation, saturation_aware_fit, saturation_mask
 from src.structured_light.fringe_period import PeriodOptions, tile_periods
 
 RANGE_KEY = "camera_period"
@@ -103,31 +100,3 @@ def resample(images: Tensor, size: tuple[int, int], mode: str = "bicubic") -> Te
         return F.interpolate(images, size=size, mode="nearest")
     shrink = size[0] < images.shape[-2] or size[1] < images.shape[-1]
     return F.interpolate(images, size=size, mode=mode, align_corners=False, antialias=shrink)
-
-
-def reliable_pixels(frames: Tensor, min_modulation: float, saturation_level: float = 254.0 / 255.0,
-                    full_scale: float = 255.0, fit_clipped: bool = False) -> Tensor:
-    """``(N, H, W)`` frames in [0, 1] -> ``(H, W)`` bool: no frame at or above ``saturation_level`` and
-    modulation ``>= min_modulation`` grey levels of ``full_scale``: pixels classic decoding serves well.
-
-    ``fit_clipped``: also the clipped pixels that the saturation-aware fit serves (>= 3 unclipped frames,
-    fitted modulation ``>= min_modulation``), for a decode that fits them (``DecodeOptions.saturated='fit'``).
-    """
-    batch = frames[None]
-    clipped = saturation_mask(batch, saturation_level)[0]
-    keep = (modulation(batch)[0] * full_scale >= float(min_modulation)) & ~clipped
-    if fit_clipped and frames.shape[0] > 3:  # 3-step: a clipped pixel has < 3 frames left, nothing to fit
-        fit = saturation_aware_fit(batch, saturation_level)
-        fitted = (fit.n_used[0] >= 3) & (fit.modulation[0] * full_scale >= float(min_modulation))  # NaN: False
-        keep = keep | (clipped & fitted)
-    return keep
-
-
-def keep_reliable(captured: Tensor, restored: Tensor, min_modulation: float | None,
-                  saturation_level: float = 254.0 / 255.0, fit_clipped: bool = False) -> Tensor:
-    """``(N, H, W)`` restored frames with the ``captured`` ones put back on ``reliable_pixels``
-    (none when ``min_modulation`` is None)."""
-    if min_modulation is None:
-        return restored
-    keep = reliable_pixels(captured, min_modulation, saturation_level, fit_clipped=fit_clipped)
-    return torch.where(keep[None], captured, restored)

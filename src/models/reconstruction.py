@@ -10,12 +10,14 @@ point is accurate when its phase is within 0.1 rad of the reference, inclusive).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
+from collections.abc import Mapping
 from typing import Any, Iterator
 
 import numpy as np
@@ -40,6 +42,7 @@ from src.structured_light.io import (
 )
 from src.utils.output_dirs import marker_fields
 
+from .do_no_harm import NoiseBound
 from .restorer import CheckpointError, FringeRestorer
 
 STAGES = ("read", "decode", "triangulate", "write")
@@ -179,13 +182,33 @@ def _decode_options(cfg: DictConfig, restorer, level: float) -> DecodeOptions:
     return options
 
 
+def harm_bound(cfg: DictConfig) -> NoiseBound | None:
+    """``NoiseBound`` of the ``harm_bound`` option (null: reliable pixels keep their captured frames);
+    ``ValueError`` naming the key for anything else than null or a mapping of its fields."""
+    value = cfg.get("harm_bound")
+    if value is None:
+        return None
+    if not isinstance(value, Mapping) and not OmegaConf.is_dict(value):
+        raise ValueError(f"harm_bound: expected null or a mapping of {sorted(NoiseBound.__dataclass_fields__)}, "
+                         f"got {value!r}")
+    data = dict(OmegaConf.to_container(value) if OmegaConf.is_dict(value) else value)
+    unknown = sorted(set(data) - set(NoiseBound.__dataclass_fields__))
+    if unknown:
+        raise ValueError(f"harm_bound: unknown key(s) {unknown}; known: {sorted(NoiseBound.__dataclass_fields__)}")
+    try:
+        return NoiseBound(**data)
+    except ValueError as err:
+        raise ValueError(f"harm_bound: {err}") from None
+
+
 def _load_restorer(ckpt: str, device: str | None, confidence_floor: float | None = None, self_ensemble: bool = False,
-                   order_ensemble: bool = False, keep_reliable: float | None = 1.5, keep_fittable: bool = False):
+                   order_ensemble: bool = False, keep_reliable: float | None = 1.5, keep_fittable: bool = False,
+                   bound: NoiseBound | None = None):
     """The checkpoint's ``FringeRestorer`` (with ``confidence_floor`` overriding its gate); errors name the file."""
     try:
         restorer = FringeRestorer.from_checkpoint(ckpt, device=device, self_ensemble=self_ensemble,
                                                   order_ensemble=order_ensemble, keep_reliable=keep_reliable,
-                                                  keep_fittable=keep_fittable)
+                                                  keep_fittable=keep_fittable, harm_bound=bound)
         if confidence_floor is not None:
             restorer.confidence_floor = float(confidence_floor)
         return restorer
@@ -265,7 +288,8 @@ def reconstruct(cfg: DictConfig, stages: Stages | None = None) -> Reconstruction
                                                                        bool(cfg.get("self_ensemble", False)),
                                                                        bool(cfg.get("order_ensemble", False)),
                                                                        cfg.get("keep_reliable", 1.5),
-                                                                       cfg.decode.get("saturated") == "fit")
+                                                                       cfg.decode.get("saturated") == "fit",
+                                                                       harm_bound(cfg))
         # with a model, default to the sequence it was trained to restore when the scan has it
         wanted = cfg.sequence
         if wanted is None and restorer is not None and restorer.sequence in scan.phase_shift:
@@ -314,6 +338,7 @@ def reconstruct(cfg: DictConfig, stages: Stages | None = None) -> Reconstruction
         summary["options"]["order_ensemble"] = restorer.order_ensemble
         summary["options"]["keep_reliable"] = restorer.keep_reliable
         summary["options"]["keep_fittable"] = restorer.keep_fittable
+        summary["options"]["harm_bound"] = None if restorer.harm_bound is None else dataclasses.asdict(restorer.harm_bound)
         summary["camera_period"] = restorer.last_period  # measured, trained, and the resampling it chose
     reference = _reference(scan, sequence, capture, cfg, level)
     if reference is not None:

@@ -30,7 +30,8 @@ from .checkpoints import CheckpointError, load_checkpoint
 from src.structured_light.fringe_period import FringePeriod, PeriodError, tile_periods
 
 from .components.fringe_space import gate_by_amplitude, stack_orderings
-from .period_scale import RANGE_KEY, PeriodRange, keep_reliable, resample, resampled_size, zoom_for
+from .do_no_harm import NoiseBound, keep_reliable
+from .period_scale import RANGE_KEY, PeriodRange, resample, resampled_size, zoom_for
 from .tiling import tiled_apply
 
 # a GAN checkpoint keeps its generator, a restoration net, under the same net.* keys
@@ -123,7 +124,8 @@ class FringeRestorer:
     def __init__(self, net: torch.nn.Module, hparams: dict, path: Path, device: torch.device,
                  tile: int = 256, overlap: int = 32, amp: bool = True, noise_floor: float = 2.0 / 255.0,
                  self_ensemble: bool = False, order_ensemble: bool = False,
-                 keep_reliable: float | None = KEEP_RELIABLE, keep_fittable: bool = False):
+                 keep_reliable: float | None = KEEP_RELIABLE, keep_fittable: bool = False,
+                 harm_bound: NoiseBound | None = None):
         # A net trained channels-last (RestorationModule.channels_last) also runs faster so on the CPU.
         self.channels_last = bool(hparams.get("channels_last", False))
         self.net = net.to(device, memory_format=torch.channels_last) if self.channels_last else net.to(device)
@@ -141,6 +143,7 @@ class FringeRestorer:
         self.camera_period = trained_period_range(path, hparams)
         self.keep_reliable = None if keep_reliable is None else float(keep_reliable)
         self.keep_fittable = bool(keep_fittable)
+        self.harm_bound = harm_bound
         self.last_period: dict = {}
         if self.frames not in (1, self.steps):
             raise CheckpointError(f"{path}: hyper_parameters.frames={self.frames}; expected 1 or steps={self.steps}")
@@ -187,7 +190,7 @@ class FringeRestorer:
     def from_checkpoint(cls, path: str | os.PathLike, device: str | torch.device | None = None,
                         tile: int = 256, overlap: int = 32, amp: bool = True, self_ensemble: bool = False,
                         order_ensemble: bool = False, keep_reliable: float | None = KEEP_RELIABLE,
-                        keep_fittable: bool = False) -> "FringeRestorer":
+                        keep_fittable: bool = False, harm_bound: NoiseBound | None = None) -> "FringeRestorer":
         """Load a restoration checkpoint; ``CheckpointError`` for a missing file,
         a checkpoint of another model kind, or weights that do not fit the net."""
         path = Path(path)
@@ -201,7 +204,8 @@ class FringeRestorer:
             device = "cuda" if torch.cuda.is_available() else "cpu"
         net = build_net(path, hp, ckpt["state_dict"])
         return cls(net, hp, path, torch.device(device), tile=tile, overlap=overlap, amp=amp, self_ensemble=self_ensemble,
-                   order_ensemble=order_ensemble, keep_reliable=keep_reliable, keep_fittable=keep_fittable)
+                   order_ensemble=order_ensemble, keep_reliable=keep_reliable, keep_fittable=keep_fittable,
+                   harm_bound=harm_bound)
 
     def check_scan(self, sequence_name: str, steps: int, bit_depth: int) -> None:
         """Raise ``CheckpointError`` unless a scan sequence matches the training data (steps, bit depth;
@@ -326,7 +330,8 @@ class FringeRestorer:
         restored = out[:, 0] if self.frames == 1 else out[0]
         if zoom != 1.0:
             restored = resample(restored[None], size)[0]
-        restored = keep_reliable(captured, restored.clamp(0.0, 1.0), self.keep_reliable, fit_clipped=self.keep_fittable)
+        restored = keep_reliable(captured, restored.clamp(0.0, 1.0), self.keep_reliable, fit_clipped=self.keep_fittable,
+                                 bound=self.harm_bound)
         confidence = fringe_confidence(captured, restored, self.noise_floor)
         return restored.cpu(), confidence.cpu()
 

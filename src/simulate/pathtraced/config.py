@@ -35,6 +35,9 @@ class PathTracedConfig:
         (the fast twin's roughness map, scratches and texture included).
     diffuse_scale: the share of Lambertian scatter mixed under the metal lobe is the twin's
         per-object albedo times this.
+    background_scale: the background plane's Lambertian albedo is the twin's background
+        albedo map times this (clipped to 1). A dark fixture plate (below 1) is what
+        metrology rigs use under shiny parts: the plane is what the parts mirror.
     anisotropic_probability: share of objects with a brushed (anisotropic) finish.
     anisotropy: ``[low, high]`` range of alpha_u / alpha_v of a brushed finish.
     seed_salt: mixed into the scene seed for the path-traced draws (metal, brushing).
@@ -47,7 +50,8 @@ class PathTracedConfig:
     metals: tuple[str, ...] = ("Al", "Cr", "Cu", "Au", "steel")
     metal_weights: tuple[float, ...] = (0.3, 0.2, 0.1, 0.1, 0.3)
     roughness_scale: float = 1.25
-    diffuse_scale: float = 1.0
+    diffuse_scale: float = 1.6
+    background_scale: float = 0.25
     anisotropic_probability: float = 0.3
     anisotropy: tuple[float, float] = (2.0, 6.0)
     seed_salt: int = 17
@@ -72,7 +76,7 @@ class PathTracedConfig:
                 or sum(self.metal_weights) <= 0:
             raise ConfigError(f"pathtraced.metal_weights: expected {len(self.metals)} weights >= 0 (one per metal, "
                               f"not all 0), got {list(self.metal_weights)}")
-        for key in ("roughness_scale", "diffuse_scale"):
+        for key in ("roughness_scale", "diffuse_scale", "background_scale"):
             if not getattr(self, key) >= 0:
                 raise ConfigError(f"pathtraced.{key}: must be >= 0, got {getattr(self, key)}")
         if not 0.0 <= self.anisotropic_probability <= 1.0:

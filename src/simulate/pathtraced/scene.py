@@ -191,7 +191,8 @@ def scene_dict(mi, plan: ScenePlan, maps: SceneMaps, parts: list[MeshPart], fini
     coating = maps.maps[_CH["coating"]].double().numpy()
     for part in parts:
         if part.label == 0:
-            bsdf = {"type": "diffuse", "reflectance": _bitmap(mi, maps.maps[_CH["background"]].numpy())}
+            background = np.clip(maps.maps[_CH["background"]].numpy() * config.background_scale, 0.0, 1.0)
+            bsdf = {"type": "diffuse", "reflectance": _bitmap(mi, background)}
             out["plane"] = _mesh(mi, "plane", part, bsdf)
             continue
         obj = plan.objects[part.label - 1]

@@ -1,0 +1,126 @@
+"""Do no harm: what a restoration may change of the pixels classic decoding already serves.
+
+*Reliable* pixels (``reliable_pixels``) are those classic decoding serves: no frame clipped and
+modulation ``B >= min_modulation`` grey levels (and, for a saturation-aware decode, the clipped
+pixels its fit serves). On those, the restored frames are the captured ones, with at most a
+bounded phase correction (``keep_reliable``):
+
+- ``bound=None``: the captured frames, bit-identical, so classic decoding of those pixels is
+  unchanged by the network and by the resampling alike;
+- ``bound=NoiseBound(...)``: the captured frames with their phase moved towards the network's
+  by at most ``k`` standard deviations of the capture's own phase noise there::
+
+      sigma_I   = sqrt(read_noise^2 + shot_noise * A)          # grey levels, A the pixel's mean level
+      sigma_phi = sigma_I * sqrt(2 / N) / B                     # rad, N-step phase noise at modulation B
+      phi       = phi_captured + clamp(wrap(phi_net - phi_captured), -k sigma_phi, +k sigma_phi)
+
+  Background and modulation stay the captured ones. Where the capture is bright and well
+  modulated ``sigma_phi`` is a few hundredths of a radian and the pixel barely moves; where it is
+  dim and noisy the network's denoised phase is taken, but never further from the capture than
+  noise of that size explains. A network that invents a phase cannot move a reliable pixel by
+  more than ``k sigma_phi``.
+
+Shapes: frames ``(N, H, W)`` float in [0, 1] of full scale; masks ``(H, W)``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from src.structured_light.decode import modulation, saturation_aware_fit, saturation_mask
+
+from .components.fringe_space import from_harmonic, harmonic
+
+__all__ = ["NoiseBound", "bounded_phase_frames", "keep_reliable", "phase_noise", "reliable_pixels"]
+
+SATURATION_LEVEL = 254.0 / 255.0
+CEILING_MARGIN = 0.25 / 255.0  # a quarter grey level under the saturation level: float32-safe, never read as clipped
+
+
+@dataclass(frozen=True)
+class NoiseBound:
+    """How far the network may move a reliable pixel's phase, in units of the capture's phase noise.
+
+    read_noise: the camera's temporal read noise, grey levels of full scale.
+    shot_noise: shot-noise variance per grey level of signal (grey levels^2 per grey level).
+    k: the largest correction, in phase-noise standard deviations.
+    full_scale: grey levels of full scale (255 for 8-bit captures).
+    """
+
+    read_noise: float = 1.0
+    shot_noise: float = 0.03
+    k: float = 2.0
+    full_scale: float = 255.0
+
+    def __post_init__(self) -> None:
+        for key in ("read_noise", "shot_noise", "k"):
+            value = getattr(self, key)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"NoiseBound.{key}: expected a finite number >= 0, got {value!r}")
+        if not self.full_scale > 0:
+            raise ValueError(f"NoiseBound.full_scale: expected > 0, got {self.full_scale!r}")
+
+
+def reliable_pixels(frames: Tensor, min_modulation: float, saturation_level: float = SATURATION_LEVEL,
+                    full_scale: float = 255.0, fit_clipped: bool = False) -> Tensor:
+    """``(N, H, W)`` frames in [0, 1] -> ``(H, W)`` bool: no frame at or above ``saturation_level`` and
+    modulation ``>= min_modulation`` grey levels of ``full_scale``: pixels classic decoding serves well.
+
+    ``fit_clipped``: also the clipped pixels that the saturation-aware fit serves (>= 3 unclipped frames,
+    fitted modulation ``>= min_modulation``), for a decode that fits them (``DecodeOptions.saturated='fit'``).
+    """
+    batch = frames[None]
+    clipped = saturation_mask(batch, saturation_level)[0]
+    keep = (modulation(batch)[0] * full_scale >= float(min_modulation)) & ~clipped
+    if fit_clipped and frames.shape[0] > 3:  # 3-step: a clipped pixel has < 3 frames left, nothing to fit
+        fit = saturation_aware_fit(batch, saturation_level)
+        fitted = (fit.n_used[0] >= 3) & (fit.modulation[0] * full_scale >= float(min_modulation))  # NaN: False
+        keep = keep | (clipped & fitted)
+    return keep
+
+
+def phase_noise(frames: Tensor, bound: NoiseBound) -> Tensor:
+    """``(N, H, W)`` captured frames -> ``(H, W)`` standard deviation (rad) of their N-step phase
+    under the camera noise of ``bound`` (module docstring); inf where the modulation is 0."""
+    background = frames.mean(0) * bound.full_scale
+    b_cos, b_sin = harmonic(frames[None])
+    amplitude = torch.sqrt(b_cos * b_cos + b_sin * b_sin)[0, 0] * bound.full_scale
+    sigma = torch.sqrt(bound.read_noise ** 2 + bound.shot_noise * background.clamp_min(0.0))
+    return sigma * math.sqrt(2.0 / frames.shape[0]) / amplitude.clamp_min(1e-12)
+
+
+def bounded_phase_frames(captured: Tensor, restored: Tensor, bound: NoiseBound,
+                         ceiling: float = SATURATION_LEVEL) -> Tensor:
+    """``(N, H, W)`` captured frames with their phase moved towards ``restored``'s by at most
+    ``bound.k`` phase-noise sigmas; background and modulation are the captured ones. Values stay
+    in ``[0, ceiling - CEILING_MARGIN]`` so that an unclipped pixel stays unclipped."""
+    c_cos, c_sin = harmonic(captured[None])
+    r_cos, r_sin = harmonic(restored[None])
+    captured_z, restored_z = torch.complex(c_cos, c_sin), torch.complex(r_cos, r_sin)
+    delta = torch.angle(restored_z * captured_z.conj())  # wrap(phi_net - phi_captured), (1, 1, H, W)
+    limit = bound.k * phase_noise(captured, bound)[None, None]
+    step = torch.polar(torch.ones_like(delta), torch.maximum(torch.minimum(delta, limit), -limit))
+    moved = captured_z * step
+    frames = captured.mean(0, keepdim=True)[None] - 0.5 + from_harmonic(moved.real, moved.imag, captured.shape[0])
+    return frames[0].clamp(0.0, ceiling - CEILING_MARGIN)
+
+
+def keep_reliable(captured: Tensor, restored: Tensor, min_modulation: float | None,
+                  saturation_level: float = SATURATION_LEVEL, fit_clipped: bool = False,
+                  bound: NoiseBound | None = None) -> Tensor:
+    """``(N, H, W)`` restored frames with the ``captured`` ones put back on ``reliable_pixels`` (none
+    when ``min_modulation`` is None), moved towards the restored phase within ``bound`` when given."""
+    if min_modulation is None:
+        return restored
+    keep = reliable_pixels(captured, min_modulation, saturation_level, fit_clipped=fit_clipped)
+    if bound is None:
+        return torch.where(keep[None], captured, restored)
+    # clipped pixels the saturation-aware fit serves keep their frames as captured: a sinusoid
+    # through their clipped values would not be theirs
+    clipped = saturation_mask(captured[None], saturation_level)[0]
+    bounded = bounded_phase_frames(captured, restored, bound, saturation_level)
+    out = torch.where((keep & ~clipped)[None], bounded, restored)
+    return torch.where((keep & clipped)[None], captured, out)

@@ -1,0 +1,79 @@
+"""What a restoration may change of the pixels classic decoding serves (src.models.do_no_harm)."""
+import math
+
+import pytest
+import torch
+
+from src.models.do_no_harm import NoiseBound, bounded_phase_frames, keep_reliable, phase_noise
+from src.structured_light.decode import wrapped_phase
+
+
+def _fringes(phase: torch.Tensor, background: float = 0.4, amplitude: float = 0.2, steps: int = 3) -> torch.Tensor:
+    delta = torch.arange(steps, dtype=torch.float32).view(steps, 1, 1) * (2 * math.pi / steps)
+    return background + amplitude * torch.cos(phase + delta)
+
+
+def _shift(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """wrap(phase(a) - phase(b)), (H, W)."""
+    return torch.remainder(wrapped_phase(a[None])[0] - wrapped_phase(b[None])[0] + math.pi, 2 * math.pi) - math.pi
+
+
+def test_phase_noise_follows_the_n_step_formula():
+    frames = _fringes(torch.zeros(2, 2), background=0.4, amplitude=0.2)
+    bound = NoiseBound(read_noise=2.0, shot_noise=0.0)
+    expected = 2.0 * math.sqrt(2 / 3) / (0.2 * 255)
+    assert torch.allclose(phase_noise(frames, bound), torch.full((2, 2), expected), rtol=1e-4)
+    with_shot = phase_noise(frames, NoiseBound(read_noise=2.0, shot_noise=0.05))
+    assert (with_shot > expected).all()  # shot noise grows with the signal (0.4 * 255 grey levels)
+
+
+def test_bounded_frames_move_the_phase_at_most_k_sigma():
+    torch.manual_seed(0)
+    phase = torch.rand(6, 6) * 6
+    captured = _fringes(phase)
+    bound = NoiseBound(read_noise=1.0, shot_noise=0.0, k=2.0)
+    limit = 2.0 * math.sqrt(2 / 3) / (0.2 * 255)
+    far = bounded_phase_frames(captured, _fringes(phase + 1.0), bound)
+    assert torch.allclose(_shift(far, captured), torch.full((6, 6), limit), atol=1e-4)
+    near = bounded_phase_frames(captured, _fringes(phase - 0.5 * limit), bound)
+    assert torch.allclose(_shift(near, captured), torch.full((6, 6), -0.5 * limit), atol=1e-4)
+    # background and modulation stay the captured ones
+    assert torch.allclose(far.mean(0), captured.mean(0), atol=1e-5)
+    assert torch.allclose((far - far.mean(0)).pow(2).mean(0), (captured - captured.mean(0)).pow(2).mean(0), atol=1e-6)
+    assert torch.allclose(bounded_phase_frames(captured, captured, bound), captured, atol=1e-6)
+
+
+def test_keep_reliable_with_a_bound_spares_clipped_and_dark_pixels():
+    phase = torch.full((1, 3), 1.0)
+    captured = _fringes(phase)
+    captured[:, 0, 1] = torch.tensor([1.0, 0.5, 0.3])   # clipped: the net's output stays
+    captured[:, 0, 2] = 0.3                              # no modulation: the net's output stays
+    restored = _fringes(phase + 0.7, background=0.5, amplitude=0.4)
+    out = keep_reliable(captured, restored, 1.5, bound=NoiseBound(k=1.0))
+    assert torch.equal(out[:, 0, 1:], restored[:, 0, 1:])
+    moved = _shift(out[:, :, :1], captured[:, :, :1]).item()
+    assert 0 < moved < 0.05  # towards the net's phase, within a sigma at B = 51 grey levels
+    assert torch.equal(keep_reliable(captured, restored, 1.5)[:, 0, 0], captured[:, 0, 0])  # no bound: bit-identical
+    assert torch.equal(keep_reliable(captured, restored, None), restored)
+
+
+def test_keep_reliable_with_a_bound_keeps_fitted_clipped_pixels_as_captured():
+    phase = torch.zeros(1, 1)
+    captured = _fringes(phase, background=0.7, amplitude=0.4, steps=4).clamp(max=1.0)  # one frame clipped, 3 left
+    restored = _fringes(phase + 0.5, steps=4)
+    out = keep_reliable(captured, restored, 1.5, fit_clipped=True, bound=NoiseBound())
+    assert torch.equal(out, captured)
+
+
+def test_bounded_frames_stay_unclipped():
+    captured = _fringes(torch.full((1, 1), math.pi / 3), background=0.8, amplitude=0.3)  # peak sample 0.95
+    assert captured.max() < 254.0 / 255.0
+    out = bounded_phase_frames(captured, _fringes(torch.zeros(1, 1)), NoiseBound(read_noise=200.0, k=3.0))
+    assert out.max() < 254.0 / 255.0 < 0.8 + 0.3  # rotated onto a sample, the peak would clip
+
+
+@pytest.mark.parametrize("field, value", [("k", -1.0), ("read_noise", float("nan")), ("shot_noise", "x"),
+                                          ("full_scale", 0.0)])
+def test_noise_bound_refuses_bad_values(field, value):
+    with pytest.raises(ValueError, match=f"NoiseBound.{field}"):
+        NoiseBound(**{field: value})
