@@ -156,6 +156,10 @@ def train(cfg: DictConfig) -> dict[str, Any]:
 
     single_console()
     output_dir = Path(cfg.paths.output_dir)
+    if ckpt is None and (output_dir / "checkpoints").exists():
+        raise ConfigError(f"paths.output_dir={output_dir}: holds another run's checkpoints; give a new folder, or "
+                          "ckpt_path=<that run> to resume it")
+    output_dir.mkdir(parents=True, exist_ok=True)  # paths.output_dir may be given; Hydra makes only its own run dir
     if cfg.get("threads"):
         torch.set_num_threads(int(cfg.threads))
     L.seed_everything(cfg.seed, workers=True)

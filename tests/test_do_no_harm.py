@@ -49,11 +49,13 @@ def test_keep_reliable_with_a_bound_spares_clipped_and_dark_pixels():
     captured[:, 0, 1] = torch.tensor([1.0, 0.5, 0.3])   # clipped: the net's output stays
     captured[:, 0, 2] = 0.3                              # no modulation: the net's output stays
     restored = _fringes(phase + 0.7, background=0.5, amplitude=0.4)
-    out = keep_reliable(captured, restored, 1.5, bound=NoiseBound(k=1.0))
+    out = keep_reliable(captured, restored, 1.5, bound=NoiseBound(k=1.0), consistent=False)
     assert torch.equal(out[:, 0, 1:], restored[:, 0, 1:])
     moved = _shift(out[:, :, :1], captured[:, :, :1]).item()
     assert 0 < moved < 0.05  # towards the net's phase, within a sigma at B = 51 grey levels
     assert torch.equal(keep_reliable(captured, restored, 1.5)[:, 0, 0], captured[:, 0, 0])  # no bound: bit-identical
+    # consistent (the default): the clipped pixel's restored phase is turned into what its clipped frame allows
+    assert not torch.equal(keep_reliable(captured, restored, 1.5)[:, 0, 1], restored[:, 0, 1])
     assert torch.equal(keep_reliable(captured, restored, None), restored)
 
 
@@ -77,3 +79,24 @@ def test_bounded_frames_stay_unclipped():
 def test_noise_bound_refuses_bad_values(field, value):
     with pytest.raises(ValueError, match=f"NoiseBound.{field}"):
         NoiseBound(**{field: value})
+
+
+def test_consistent_phase_turns_a_restored_phase_into_what_the_clipped_frames_allow():
+    """3-step, frame 0 clipped: the true phase lies between the captured (clipped) phase and frame 0's
+    peak phase 0; a restored phase on the far side is turned to the nearer edge, one inside is kept."""
+    from src.models.do_no_harm import consistent_phase_frames
+
+    truth = torch.full((1, 1), 0.4)
+    captured = _fringes(truth, background=0.7, amplitude=0.5).clamp(max=1.0)  # frame 0 (1.16) clips
+    assert captured[0, 0, 0] == 1.0 and captured[1:].max() < 254 / 255
+    captured_phase = wrapped_phase(captured[None])[0]
+    assert captured_phase.item() > truth.item()  # clipping pulls the phase away from frame 0's peak (0)
+    for restored_phase, expected in ((0.2, 0.2), (-0.5, 0.0), (2.0, captured_phase.item())):
+        restored = _fringes(torch.full((1, 1), restored_phase), background=0.5, amplitude=0.4)
+        out = consistent_phase_frames(captured, restored)
+        got = torch.remainder(wrapped_phase(out[None])[0] + math.pi, 2 * math.pi) - math.pi
+        assert got.item() == pytest.approx(expected, abs=1e-4), restored_phase
+        assert torch.allclose((out - out.mean(0)).pow(2).mean(), (restored - restored.mean(0)).pow(2).mean())
+    unclipped = _fringes(truth)
+    far = _fringes(torch.full((1, 1), 2.0))
+    assert torch.equal(consistent_phase_frames(unclipped, far), far)  # nothing clipped: no bound

@@ -71,12 +71,15 @@ def test_resampling_brings_the_period_and_reliable_pixels_are_kept_exactly():
     assert fringe_period(small[None]).item() == pytest.approx(9.0, rel=0.03)
     back = resample(small[None], (192, 240))[0]
     assert back.shape == frames.shape and not torch.equal(back, frames)  # resampling alone changes pixels
-    merged = keep_reliable(frames, back, 8.0)
+    merged = keep_reliable(frames, back, 8.0, consistent=False)
     keep = reliable_pixels(frames, 8.0)
     assert keep.float().mean() > 0.8 and not keep[70:90, 90:130].any()
     assert torch.equal(merged[:, keep], frames[:, keep])  # bit-identical: classic decodes them as before
     assert torch.equal(merged[:, ~keep], back[:, ~keep])
     assert torch.equal(keep_reliable(frames, back, None), back)
+    # the default also turns restored clipped pixels into what their clipped frames allow: only those change
+    changed = (keep_reliable(frames, back, 8.0) != merged).any(0)
+    assert changed.any() and not (changed & ~(frames >= 254 / 255).any(0)).any()
 
 
 def test_shrinking_is_anti_aliased():
