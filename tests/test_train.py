@@ -75,6 +75,18 @@ def test_missing_checkpoint_fails_before_training(tmp_path):
         train(cfg)
 
 
+def test_an_output_dir_holding_another_runs_checkpoints_is_refused(tmp_path):
+    from src.train import train
+
+    cfg = compose_train(TINY, tmp_path)
+    kept = Path(cfg.paths.output_dir) / "checkpoints" / "last.ckpt"
+    kept.parent.mkdir(parents=True)
+    kept.write_bytes(b"a previous run")
+    with pytest.raises(ConfigError, match="paths.output_dir=.*holds another run's checkpoints"):
+        train(cfg)
+    assert kept.read_bytes() == b"a previous run"
+
+
 def test_run_folders_are_unique_within_one_second():
     from src.utils import resolvers
 
