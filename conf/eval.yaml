@@ -2,6 +2,8 @@
 # Evaluates a restoration checkpoint and the classic baselines through the
 # whole pipeline on the test split of `data` (same data settings as training
 # give the same test scenes). Without ckpt_path, drop `model` from the methods.
+# suites='{name: folder, ...}': the checkpoint on folders of scan folders too, one table row per
+# suite (docs/evaluation.md); `~data` leaves the test split out.
 defaults:
   - _self_
   - data: synthetic
@@ -27,3 +29,12 @@ evaluate:
   order_ensemble: true         # ... and over the 2N orderings of the N-step stack (false: the mirrors only)
   keep_reliable: 1.5           # unclipped pixels with modulation >= this (grey levels) keep their captured frames
                                # (do no harm, src.models.period_scale); null: every pixel takes the model's output
+
+suites: null                   # {name: folder of scan folders}: e.g. '{twin_256: data/suites/twin_rigs/256x256}'
+                               # (python -m src.generate suite=rigs; renderer=pathtraced suite=validation)
+suite_options:                 # how each suite scan is measured (src/evaluation/suites.py SuiteOptions)
+  sequence: ps3                # the model's sequence; the model runs at python -m src.reconstruct's defaults
+  classic: [ps3, ps4, ps12]    # classic baselines: the capture alone (no exposure fusion), the checkpoint's Gray rule
+  classic_decode: paper        # conf/decode/ option of the classic decodes (B >= 1.5, clipped pixels kept)
+  unsure: true                 # measure the confidence rule (a second, ungated restoration per scan)
+  model: null                  # reconstruct options over its defaults, e.g. {self_ensemble: false, order_ensemble: false}

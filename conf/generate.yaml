@@ -3,6 +3,7 @@
 # python -m src.generate sheet=PATH.png n=6                              contact sheet
 # python -m src.generate renderer=pathtraced scans=DIR n=8 split=test    path-traced scan folders (docs/pathtraced.md)
 # python -m src.generate renderer=pathtraced suite=validation            the cached path-traced test suite
+# python -m src.generate suite=rigs                                      the cached twin suite at other rigs / sizes
 # Simulator settings: conf/simulate/default.yaml (override e.g. simulate.camera.exposure=1.5).
 # Documentation: docs/simulate.md.
 
@@ -29,7 +30,20 @@ meshes: []             # user meshes (STL/PLY/OBJ): scenes show them instead of 
 mesh_pose: random      # random | as_is (file coordinates are camera-frame mm)
 threads: null          # torch CPU threads (null: torch's default)
 renderer: fast         # fast (the training twin) | pathtraced (Mitsuba 3: scans= and suite= only)
-suite: null            # NAME: build pathtraced.suites.NAME (renderer=pathtraced)
+suite: null            # NAME: build suites.NAME (renderer=fast) or pathtraced.suites.NAME (renderer=pathtraced)
+# Fixed test suites of the fast twin: `python -m src.generate suite=NAME` writes each part as scan
+# folders under root/<H>x<W>/ (suite.yaml: what it was rendered with) and keeps folders already
+# written. The scene seed is not the training seed. Evaluation only (python -m src.eval suites=...,
+# docs/evaluation.md): never train on them.
+suites:
+  rigs:                          # the twin at other camera sizes (rig scaled to the image)
+    root: data/suites/twin_rigs
+    split: test
+    seed: 7
+    parts:
+      - {size: [256, 256], n: 8}
+      - {size: [480, 640], n: 4}
+      - {size: [1240, 1624], n: 1}
 
 hydra:
   output_subdir: null

@@ -6,10 +6,16 @@ code without a network.
 
     python -m src.eval ckpt_path=outputs/train/runs/<run>/checkpoints/last.ckpt
     python -m src.eval evaluate.methods=[ps3,ps4,ps12,ps12_sat,me]      # no network
+    python -m src.eval ckpt_path=PATH '~data' suites='{twin_256: data/suites/twin_rigs/256x256}'
 
 The data config must be the one the model was trained with (same scenes,
 same split seed) for the test split to be the same scenes: pass the run's
 overrides, or ``+experiment=...`` as in training.
+
+``suites={name: folder, ...}`` also evaluates the checkpoint on folders of scan
+folders (``src.evaluation.suites``: one table row per suite, written to
+``<run>/suites/suites.{md,csv,json}`` and logged as ``suite/<name>/<method>/<metric>``);
+``~data`` leaves the test split out. docs/evaluation.md.
 """
 from __future__ import annotations
 
@@ -21,7 +27,7 @@ from omegaconf import DictConfig, OmegaConf
 
 import src.utils.resolvers  # noqa: F401
 from src.structured_light.decode_options import DecodeOptions
-from src.utils.cli import fail, run_hydra_cli
+from src.utils.cli import CONFIG_DIR, fail, run_hydra_cli
 from src.utils.config import ConfigError, require_number
 from src.utils.instantiators import instantiate_loggers
 from src.utils.logging_utils import log_hyperparameters
@@ -43,21 +49,110 @@ def check_options(cfg: DictConfig) -> None:
     ckpt_path = OmegaConf.select(cfg, "ckpt_path", default=None)  # None too while it is still ??? (eval)
     if ckpt_path is not None and not isinstance(ckpt_path, str):
         raise ConfigError(f"ckpt_path={ckpt_path!r}: expected a .ckpt file, a run folder, 'last' or null")
+    if suite_folders(cfg):
+        suite_options(cfg)
+    if cfg.get("data") is None and not cfg.get("suites"):
+        raise ConfigError("nothing to evaluate: give data (data=synthetic, the default, for the test split) "
+                          "or suites='{name: folder, ...}'")
+
+
+def suite_folders(cfg: DictConfig) -> dict[str, Path]:
+    """``cfg.suites`` as ``{name: folder}`` (empty when null); a ``ConfigError`` naming the key otherwise."""
+    suites = OmegaConf.select(cfg, "suites", default=None)
+    if suites is None:
+        return {}
+    if not OmegaConf.is_dict(suites) or not suites:
+        raise ConfigError(f"suites={suites!r}: expected a mapping {{name: folder, ...}}, e.g. "
+                          "suites='{twin_256: data/suites/twin_rigs/256x256}'")
+    folders = {}
+    for name, folder in suites.items():
+        if not isinstance(folder, str) or not folder:
+            raise ConfigError(f"suites.{name}={folder!r}: expected a folder of scan folders")
+        folders[str(name)] = Path(folder)
+    return folders
+
+
+def suite_options(cfg: DictConfig):
+    """``cfg.suite_options`` (and ``evaluate.device``) as a ``SuiteOptions``; a ``ConfigError`` naming the key."""
+    from src.evaluation.suites import SuiteOptions
+
+    opts = OmegaConf.to_container(cfg.suite_options, resolve=True) if cfg.get("suite_options") else {}
+    try:
+        return SuiteOptions(**{**opts, "classic": tuple(opts.get("classic", SuiteOptions.classic)),
+                               "model": opts.get("model") or {},
+                               "device": OmegaConf.select(cfg, "evaluate.device", default=None)})
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"suite_options: {err}") from None
+
+
+def suite_build_command(folder: Path) -> str:
+    """The command that writes ``folder``: a cached suite of conf/generate.yaml or conf/pathtraced/ when
+    the folder is (inside) one's root, else a ``scans=`` export."""
+    target = folder.resolve()
+    known = [(OmegaConf.load(CONFIG_DIR / "generate.yaml").get("suites") or {}, ""),
+             (OmegaConf.load(CONFIG_DIR / "pathtraced" / "default.yaml").get("suites") or {}, "renderer=pathtraced ")]
+    for suites, renderer in known:
+        for name, spec in suites.items():
+            root = Path(str(spec.get("root", ""))).resolve()
+            if target == root or root in target.parents:
+                return f"python -m src.generate {renderer}suite={name}"
+    return f"python -m src.generate scans={folder} n=8 split=test seed=7 size=[H,W]"
+
+
+def _check_suites(suites: dict[str, Path]) -> None:
+    """Every suite folder holds scans, before anything is evaluated; else a one-line error with the command."""
+    from src.evaluation.suites import suite_scans
+
+    for name, folder in suites.items():
+        if not folder.is_dir():
+            raise ConfigError(f"suites.{name}: {folder} does not exist; build it with `{suite_build_command(folder)}`")
+        if not suite_scans(folder):
+            raise ConfigError(f"suites.{name}: {folder} holds no scan folder (*/scan.yaml); build it with "
+                              f"`{suite_build_command(folder)}`")
+
+
+def run_suites(cfg: DictConfig, suites: dict[str, Path], ckpt: Path, loggers: list, output_dir: Path) -> list:
+    """Evaluate ``ckpt`` on every suite: print the table, write it under ``output_dir/suites``, log the means."""
+    import datetime
+    import platform
+
+    import torch
+
+    from src.evaluation.suites import evaluate_suites, print_suite_table, suite_metrics, write_suite_results
+    from src.utils.logging_utils import log_artifact, log_metrics
+
+    results = evaluate_suites(suites, ckpt, suite_options(cfg), log=log.info)
+    note = (f"checkpoint: {ckpt}; machine: {platform.processor() or platform.machine()}, "
+            f"{torch.get_num_threads()} torch threads; date: {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC")
+    print_suite_table(results, f"test suites ({note})")
+    written = write_suite_results(output_dir / "suites", results, note)
+    log_metrics(loggers, suite_metrics(results))
+    for path in written:
+        log_artifact(loggers, path, "results")
+    return results
 
 
 def run(cfg: DictConfig) -> list[dict]:
-    """Build the test split of ``cfg.data`` and evaluate ``cfg.evaluate`` on it."""
+    """Build the test split of ``cfg.data`` and evaluate ``cfg.evaluate`` on it; with ``cfg.suites``,
+    evaluate the checkpoint on each suite too (``run_suites``). Returns the test split's records."""
     from src.evaluation.pipeline import evaluate_pipeline
     from src.utils.checkpoints import resolve_checkpoint
     from src.utils.output_dirs import OutputPathError, check_output_path
 
     check_options(cfg)
+    suites = suite_folders(cfg)
     ckpt = resolve_checkpoint(cfg.get("ckpt_path"), cfg.paths.log_dir, "train")
-    inputs = [ckpt, OmegaConf.select(cfg, "data.scenes.root", throw_on_resolution_failure=False)]
-    try:  # the results go to <output_dir>/test: never into the data or next to the checkpoint's own files
-        check_output_path(Path(cfg.paths.output_dir) / "test", inputs, key="paths.output_dir")
+    if suites and ckpt is None:
+        raise ConfigError("suites=... evaluates a checkpoint: pass ckpt_path=<.ckpt>")
+    _check_suites(suites)
+    inputs = [ckpt, OmegaConf.select(cfg, "data.scenes.root", throw_on_resolution_failure=False), *suites.values()]
+    try:  # the results go to <output_dir>/test and /suites: never into the data or next to the checkpoint's own files
+        for sub in ("test", "suites"):
+            check_output_path(Path(cfg.paths.output_dir) / sub, inputs, key="paths.output_dir")
     except OutputPathError as err:
         raise ConfigError(str(err)) from None
+    if cfg.get("data") is None:
+        return _suites_only(cfg, suites, ckpt)
     if any(str(m).startswith("model") for m in cfg.evaluate.methods) and ckpt is None:
         raise ConfigError("evaluate.methods has 'model' but ckpt_path is null: pass ckpt_path=<.ckpt>, or "
                           "evaluate.methods=[ps3,ps4,ps12,ps12_sat,me] for the classic baselines alone")
@@ -73,18 +168,40 @@ def run(cfg: DictConfig) -> list[dict]:
     loggers = instantiate_loggers(cfg.get("logger"), tags={"role": "eval", "study": str(cfg.get("study", ""))})
     log_hyperparameters(loggers, cfg)
     records = evaluate_pipeline(cfg.evaluate, datamodule, str(ckpt) if ckpt else None, loggers, Path(cfg.paths.output_dir))
+    if suites:
+        run_suites(cfg, suites, ckpt, loggers, Path(cfg.paths.output_dir))
     for lg in loggers:
         lg.finalize("success")
     return records
+
+
+def _suites_only(cfg: DictConfig, suites: dict[str, Path], ckpt: Path) -> list[dict]:
+    """``~data``: the suites alone (no test split)."""
+    from src.models.restorer import CheckpointError, FringeRestorer
+
+    try:
+        FringeRestorer.from_checkpoint(ckpt, device="cpu")
+    except CheckpointError as err:
+        raise ConfigError(str(err)) from err
+    loggers = instantiate_loggers(cfg.get("logger"), tags={"role": "eval", "study": str(cfg.get("study", ""))})
+    log_hyperparameters(loggers, cfg)
+    run_suites(cfg, suites, ckpt, loggers, Path(cfg.paths.output_dir))
+    for lg in loggers:
+        lg.finalize("success")
+    return []
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="eval")
 def main(cfg: DictConfig) -> None:
     from src.models.checkpoints import CheckpointError
 
+    from src.evaluation.suites import SuiteError
+    from src.models.reconstruction import ReconstructError
+    from src.structured_light.io import ScanFormatError
+
     try:
         run(cfg)
-    except (ConfigError, CheckpointError) as err:
+    except (ConfigError, CheckpointError, SuiteError, ReconstructError, ScanFormatError) as err:
         fail("eval", err)
 
 

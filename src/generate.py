@@ -6,6 +6,7 @@
     python -m src.generate n=0 realism=48                        # only the realism check
     python -m src.generate renderer=pathtraced scans=DIR n=8 split=test seed=0   # Mitsuba 3 scans
     python -m src.generate renderer=pathtraced suite=validation  # the cached path-traced test suite
+    python -m src.generate suite=rigs                            # the cached twin suite at other rigs / sizes
 
 Shards are resumable and atomic (``src/simulate/shards.py``); scan folders
 follow docs/scan_format.md with truth and calibration. Bad input is a
@@ -28,6 +29,7 @@ from src.simulate.mesh import MeshError
 from src.simulate.realism import format_report, realism_report
 from src.simulate.seeding import SceneIndex, SplitError
 from src.simulate.shards import ShardError
+from src.simulate.suites import SuiteError
 from src.utils.cli import fail, run_hydra_cli
 from src.utils.output_dirs import OutputPathError, check_output_path
 
@@ -103,7 +105,13 @@ def run(cfg: DictConfig) -> None:
     if cfg.renderer != "fast":
         raise GenerateError(f"renderer={cfg.renderer}: expected fast or pathtraced")
     if cfg.suite is not None:
-        raise GenerateError("suite= builds a path-traced suite: add renderer=pathtraced")
+        if cfg.scans is not None or cfg.sheet is not None:
+            raise GenerateError("suite= and scans= / sheet= are separate modes; give one of them")
+        from src.simulate.suites import TwinSuiteRenderer, build_suite
+
+        suites = OmegaConf.to_container(cfg.suites, resolve=True) if cfg.get("suites") is not None else {}
+        build_suite(str(cfg.suite), suites, TwinSuiteRenderer(sim, bool(cfg.noise), str(cfg.device)), sim, "suites")
+        return
     n = int(cfg.n)
     start = time.perf_counter()
     if cfg.sheet is not None:
@@ -138,7 +146,7 @@ def run(cfg: DictConfig) -> None:
 def main(cfg: DictConfig) -> None:
     try:
         run(cfg)
-    except (ConfigError, SplitError, MeshError, ShardError, GenerateError, FileExistsError, ValueError) as err:
+    except (ConfigError, SplitError, MeshError, ShardError, SuiteError, GenerateError, FileExistsError, ValueError) as err:
         fail("generate", err)
 
 

@@ -25,6 +25,7 @@ from src.models.reconstruction import (
     TOOL,
     ReconstructError,
     Stages,
+    load_config,
     option,
     progress_enabled,
     reconstruct,
@@ -33,30 +34,7 @@ from src.models.reconstruction import (
 from src.structured_light.decode import DecodeOptions
 from src.structured_light.io import ScanFormatError
 from src.utils.cli import fail, run_hydra_cli
-from src.utils.config import ConfigError, load_group_config
 from src.utils.output_dirs import OutputPathError, check_output_dir, output_directory
-
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "conf"
-
-
-def load_config(**overrides: Any) -> DictConfig:
-    """conf/reconstruct.yaml (without the hydra block) merged with ``overrides``, as ``run`` expects.
-
-    ``decode`` composes like Hydra's group: a name (``decode="strict"``) picks a ``conf/decode/``
-    option, a mapping overrides fields of the default one.
-    """
-    cfg = OmegaConf.load(CONFIG_DIR / "reconstruct.yaml")
-    cfg.pop("hydra", None)
-    groups = {k: v for entry in cfg.pop("defaults", []) if not isinstance(entry, str) for k, v in entry.items()}
-    decode = overrides.pop("decode", None)
-    try:
-        cfg.decode = load_group_config(CONFIG_DIR, "decode", decode if isinstance(decode, str) else groups["decode"])
-    except ConfigError as err:
-        raise ReconstructError(str(err)) from None
-    if decode is not None and not isinstance(decode, str):
-        overrides["decode"] = decode
-    return OmegaConf.merge(cfg, OmegaConf.create(overrides))
-
 
 def _check_options(cfg: DictConfig) -> None:
     known = set(load_config())

@@ -38,10 +38,12 @@ from src.structured_light.io import (
     write_image,
     write_ply,
 )
+from src.utils.config import ConfigError, load_group_config
 from src.utils.output_dirs import marker_fields
 
 from .restorer import CheckpointError, FringeRestorer
 
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "conf"
 STAGES = ("read", "decode", "triangulate", "write")
 TOOL = "reconstruct"
 MARKER = "summary.json"  # holds marker_fields(TOOL): overwrite=true recognises a previous output by it
@@ -65,6 +67,26 @@ class Reconstruction:
     confidence: np.ndarray | None = None  # (H, W) restorer confidence
     restored: dict[str, np.ndarray] = field(default_factory=dict)  # file name -> (H, W)
     exposure_time: np.ndarray | None = None  # (H, W) time of the exposure each pixel used
+
+
+def load_config(**overrides: Any) -> DictConfig:
+    """conf/reconstruct.yaml (without the hydra block) merged with ``overrides``: the options
+    ``reconstruct`` takes, at ``python -m src.reconstruct``'s defaults unless overridden.
+
+    ``decode`` composes like Hydra's group: a name (``decode="strict"``) picks a ``conf/decode/``
+    option, a mapping overrides fields of the default one.
+    """
+    cfg = OmegaConf.load(CONFIG_DIR / "reconstruct.yaml")
+    cfg.pop("hydra", None)
+    groups = {k: v for entry in cfg.pop("defaults", []) if not isinstance(entry, str) for k, v in entry.items()}
+    decode = overrides.pop("decode", None)
+    try:
+        cfg.decode = load_group_config(CONFIG_DIR, "decode", decode if isinstance(decode, str) else groups["decode"])
+    except ConfigError as err:
+        raise ReconstructError(str(err)) from None
+    if decode is not None and not isinstance(decode, str):
+        overrides["decode"] = decode
+    return OmegaConf.merge(cfg, OmegaConf.create(overrides))
 
 
 def option(cfg: DictConfig, key: str) -> Any:

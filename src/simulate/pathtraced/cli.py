@@ -13,25 +13,18 @@
 from __future__ import annotations
 
 import json
-import os
 import time
 from pathlib import Path
 from typing import Any, Mapping
 
-import yaml
-
 from ..config import SimConfig
-from ..export import export_scans, sample_name
-from ..render import TwinRenderer
-from ..seeding import SceneIndex
+from ..export import export_scans
+from ..suites import SuiteError, SuitePart
+from ..suites import build_suite as build_cached_suite
 from .backend import MitsubaMissing
 from .config import PathTracedConfig
 
-__all__ = ["build_suite", "run_pathtraced", "SuiteError"]
-
-
-class SuiteError(ValueError):
-    """A suite that cannot be built or reused; the message names the key or folder."""
+__all__ = ["PathTracedSuiteRenderer", "build_suite", "run_pathtraced", "SuiteError"]
 
 
 def _dataset(split: str, seed: int, size, n: int, sim: SimConfig, pt: PathTracedConfig, noise: bool):
@@ -43,71 +36,27 @@ def _dataset(split: str, seed: int, size, n: int, sim: SimConfig, pt: PathTraced
         raise SuiteError(str(err)) from None
 
 
-class _Names:
-    """What ``export.sample_name`` reads of a dataset, from the scene plans alone (no render)."""
+class PathTracedSuiteRenderer:
+    """``simulate.suites.SuiteRenderer`` of the path-traced twin."""
 
-    def __init__(self, split: str, seed: int, size, sim: SimConfig) -> None:
-        self.split, self.seed = split, seed
-        self.twin = TwinRenderer(sim, tuple(size))
-        self.families = self.twin.families
-        self.index = SceneIndex()
+    def __init__(self, sim: SimConfig, pt: PathTracedConfig, noise: bool = True, log=print) -> None:
+        self.sim, self.pt, self.noise, self.log = sim, pt, noise, log
+        self.label = f"path-traced, {pt.spp} spp"
 
-    def missing(self, folder: Path, n: int) -> list[int]:
-        """Samples of ``range(n)`` whose two scan folders are not both under ``folder`` yet."""
-        out = []
-        for i in range(n):
-            family = self.twin.plan(self.seed, self.index.scene(self.split, i))[0].family
-            name = sample_name(self, i, family)
-            if not ((folder / f"{name}_shiny").is_dir() and (folder / f"{name}_diffuse").is_dir()):
-                out.append(i)
-        return out
+    def manifest(self, part: SuitePart) -> dict:
+        return {"split": part.split, "seed": part.seed, "size": list(part.size), "n": part.n, "noise": self.noise,
+                "simulate": self.sim.to_dict(), "pathtraced": json.loads(json.dumps(self.pt.__dict__))}
 
-
-def _manifest(part: Mapping[str, Any], split: str, seed: int, sim: SimConfig, pt: PathTracedConfig,
-              noise: bool) -> dict:
-    return {"split": split, "seed": seed, "size": list(part["size"]), "n": int(part["n"]), "noise": noise,
-            "simulate": sim.to_dict(), "pathtraced": json.loads(json.dumps(pt.__dict__))}
+    def render(self, part: SuitePart, folder: Path, indices: list[int]) -> None:
+        ds = _dataset(part.split, part.seed, part.size, part.n, self.sim, self.pt, self.noise)
+        self.log(f"  Mitsuba {ds.renderer.variant}")
+        export_scans(ds, folder, indices=indices, log=self.log)
 
 
 def build_suite(name: str, suites: Mapping[str, Any], sim: SimConfig, pt: PathTracedConfig, noise: bool = True,
                 log=print) -> list[Path]:
-    """Render (or reuse) every part of suite ``name``; returns the part folders."""
-    if name not in suites:
-        raise SuiteError(f"suite={name}: not in pathtraced.suites (known: {sorted(suites)})")
-    spec = suites[name]
-    missing = {"root", "split", "seed", "parts"} - set(spec)
-    if missing:
-        raise SuiteError(f"pathtraced.suites.{name}: missing key(s) {sorted(missing)}")
-    folders = []
-    for k, part in enumerate(spec["parts"]):
-        if set(part) != {"size", "n"} or len(part["size"]) != 2:
-            raise SuiteError(f"pathtraced.suites.{name}.parts[{k}]: expected {{size: [H, W], n: N}}, got {dict(part)}")
-        H, W = (int(v) for v in part["size"])
-        folder = Path(spec["root"]) / f"{H}x{W}"
-        manifest = _manifest(part, spec["split"], int(spec["seed"]), sim, pt, noise)
-        path = folder / "suite.yaml"
-        if path.exists():
-            old = yaml.safe_load(path.read_text())
-            if old != manifest:
-                raise SuiteError(f"{path}: this part was rendered with other settings; move the folder away to "
-                                 "render it again (a suite is never mixed)")
-        else:
-            folder.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_suffix(".yaml.tmp")
-            tmp.write_text(yaml.safe_dump(manifest, sort_keys=True))
-            os.replace(tmp, path)
-        folders.append(folder)
-        todo = _Names(spec["split"], int(spec["seed"]), (H, W), sim).missing(folder, int(part["n"]))
-        if not todo:
-            log(f"suite {name}: {folder} complete ({part['n']} scenes), kept")
-            continue
-        start = time.perf_counter()
-        ds = _dataset(spec["split"], int(spec["seed"]), (H, W), int(part["n"]), sim, pt, noise)
-        log(f"suite {name}: {len(todo)} of {part['n']} {spec['split']} scene(s) at {H}x{W} into {folder} "
-            f"(Mitsuba {ds.renderer.variant}, {pt.spp} spp)")
-        export_scans(ds, folder, indices=todo, log=log)
-        log(f"  {H}x{W} done in {time.perf_counter() - start:.1f} s")
-    return folders
+    """Render (or reuse) every part of ``pathtraced.suites.<name>``; returns the part folders."""
+    return build_cached_suite(name, suites, PathTracedSuiteRenderer(sim, pt, noise, log), sim, "pathtraced.suites", log)
 
 
 def run_pathtraced(cfg: Mapping[str, Any], sim: SimConfig) -> None:

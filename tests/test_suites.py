@@ -1,0 +1,160 @@
+"""Test suites: the cached suite builder (src/simulate/suites.py) and ``python -m src.eval suites=...``
+(src/evaluation/suites.py) on a tiny twin suite and a tiny fringe-head checkpoint."""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import shutil
+from pathlib import Path
+
+import pytest
+from omegaconf import OmegaConf
+
+from src.evaluation import suites as suites_mod
+from src.evaluation.suites import COLUMNS, FLOOR_CHECKS, SuiteOptions, floor_checks, measure_scan, suite_scans
+from src.models.reconstruction import load_config
+from src.simulate.config import SimConfig
+from src.simulate.suites import SuiteError, TwinSuiteRenderer, build_suite
+from src.utils.config import ConfigError
+from tests.test_restorer import make_checkpoint
+
+ROOT = Path(__file__).resolve().parents[1]
+# the twin at 64x64 projects ~4 camera px per period: the tiny net is told it trained on that
+CAMERA_PERIOD = {"low": 2.5, "high": 6.0, "median": 4.0, "tile": 64}
+
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
+
+
+def _sim() -> SimConfig:
+    return SimConfig.from_dict(OmegaConf.to_container(OmegaConf.load(ROOT / "conf/simulate/default.yaml")))
+
+
+def _spec(root: Path, parts: list, seed: int = 7) -> dict:
+    return {"tiny": {"root": str(root), "split": "test", "seed": seed, "parts": parts}}
+
+
+@pytest.fixture(scope="module")
+def suite_root(tmp_path_factory) -> Path:
+    """Two parts of one scene each (64x64 and 48x64), through the library's suite builder."""
+    root = tmp_path_factory.mktemp("suite") / "twin"
+    sim = _sim()
+    build_suite("tiny", _spec(root, [{"size": [64, 64], "n": 1}, {"size": [48, 64], "n": 1}]),
+                TwinSuiteRenderer(sim), sim, "suites", log=lambda _: None)
+    return root
+
+
+@pytest.fixture(scope="module")
+def ckpt(tmp_path_factory) -> Path:
+    """A random 3-step kernel-head net with the fringe output (so it has a confidence rule)."""
+    return make_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny_ps3.ckpt", sequence="ps3", frames="N",
+                           randomize=True, output="fringe", kernel_size=5, confidence_floor=0.3,
+                           camera_period=CAMERA_PERIOD)
+
+
+def test_builder_writes_parts_keeps_complete_folders_and_refuses_other_settings(tmp_path):
+    sim, root = _sim(), tmp_path / "s"
+    spec = _spec(root, [{"size": [32, 32], "n": 2}])
+    lines: list[str] = []
+    (folder,) = build_suite("tiny", spec, TwinSuiteRenderer(sim), sim, "suites", log=lines.append)
+    assert folder == root / "32x32" and (folder / "suite.yaml").is_file()
+    assert len(suite_scans(folder)) == 2 and len(list(folder.glob("*_diffuse"))) == 2
+    first = sorted(p.name for p in folder.iterdir())
+    lines.clear()
+    build_suite("tiny", spec, TwinSuiteRenderer(sim), sim, "suites", log=lines.append)
+    assert any("complete (2 scenes), kept" in line for line in lines), lines
+    shutil.rmtree(suite_scans(folder)[1])  # an interrupted run: one folder missing
+    lines.clear()
+    build_suite("tiny", spec, TwinSuiteRenderer(sim), sim, "suites", log=lines.append)
+    assert any("1 of 2 test scene(s)" in line for line in lines), lines
+    assert sorted(p.name for p in folder.iterdir()) == first
+    with pytest.raises(SuiteError, match="rendered with other settings"):
+        build_suite("tiny", spec, TwinSuiteRenderer(sim, noise=False), sim, "suites", log=lambda _: None)
+    with pytest.raises(SuiteError, match=r"suite=other: not in suites"):
+        build_suite("other", spec, TwinSuiteRenderer(sim), sim, "suites")
+
+
+def test_floor_checks_on_suite_means():
+    means = {"model": {"accurate": 0.80, "wrong": 0.05, "retention": 0.999},
+             "ps3": {"accurate": 0.65, "wrong": 0.06}, "ps4": {"accurate": 0.70}}
+    assert floor_checks(means) == {"a_vs_ps4": True, "b_where_lost": True, "c_wrong": True, "d_retention": True}
+    means["model"] |= {"accurate": 0.74, "wrong": 0.07, "retention": 0.99}
+    assert floor_checks(means) == {"a_vs_ps4": True, "b_where_lost": False, "c_wrong": False, "d_retention": False}
+    means["ps3"]["accurate"] = 0.90  # classic 3-step loses < 15 % of the object: (b) does not apply
+    del means["ps4"]
+    assert floor_checks(means) == {"a_vs_ps4": None, "b_where_lost": None, "c_wrong": False, "d_retention": False}
+
+
+def test_model_runs_at_reconstruct_defaults_and_classic_under_the_paper_rule(suite_root, ckpt, monkeypatch):
+    seen = []
+    real = suites_mod.reconstruct
+    monkeypatch.setattr(suites_mod, "reconstruct", lambda cfg: seen.append(cfg) or real(cfg))
+    scan = suite_scans(suite_root / "64x64")[0]
+    row = measure_scan(scan, ckpt)
+    classic, model = seen[:3], seen[3:]
+    assert [c.sequence for c in classic] == ["ps3", "ps4", "ps12"] and len(model) == 2
+    for cfg in classic:
+        assert cfg.ckpt is None and cfg.fuse_exposures is False
+        assert cfg.decode.min_modulation == 1.5 and cfg.decode.saturated == "keep"
+        assert cfg.decode.min_gray_contrast == 0.0 and cfg.decode.order_repair is False  # the tiny ckpt's Gray rule
+    defaults = load_config(scan=str(scan), out="unused", depth=False, ckpt=str(ckpt), sequence="ps3", device=None)
+    assert model[0] == defaults
+    assert model[1] == OmegaConf.merge(defaults, {"confidence_floor": 0.0})
+    for key in ("model/accurate", "model/wrong", "model/retention", "model/retention_unclipped", "ps3/accurate",
+                "ps12/mae_rad", "model/period_px", "model/zoom", "model/seconds"):
+        assert math.isfinite(row[key]), key
+    assert 0 <= row["model/accurate"] + row["model/wrong"] <= 1 + 1e-9
+    assert row["size"] == "64x64"
+
+
+def _eval_cfg(tmp_path: Path, overrides: list[str]):
+    from tests._train_helpers import compose_train
+
+    return compose_train(["~data", "logger=csv", *overrides], tmp_path, config_name="eval")
+
+
+def test_eval_with_suites_writes_one_table_row_per_suite_and_logs_the_means(suite_root, ckpt, tmp_path):
+    from src.eval import run
+
+    suites = f"{{all: {suite_root}, p64: {suite_root / '64x64'}}}"
+    cfg = _eval_cfg(tmp_path, [f"ckpt_path={ckpt}", f"suites={suites}",  # one pass: a few seconds
+                               "suite_options.model={self_ensemble: false, order_ensemble: false}"])
+    run(cfg)
+    out = Path(cfg.paths.output_dir) / "suites"
+    md = (out / "suites.md").read_text()
+    header = next(line for line in md.splitlines() if line.startswith("| suite"))
+    for title in [c[2] for c in COLUMNS] + [t for t, _ in FLOOR_CHECKS.values()]:
+        assert f" {title} |" in header, title
+    rows = [line for line in md.splitlines() if line.startswith("| all ") or line.startswith("| p64 ")]
+    assert len(rows) == 2 and "| 48x64, 64x64 | 2 |" in rows[0] and "| 64x64 | 1 |" in rows[1]
+    assert all(line.split("|")[-5:-1] and set(c.strip() for c in line.split("|")[-5:-1]) <= {"PASS", "FAIL", "n/a"}
+               for line in rows)
+    table = list(csv.DictReader((out / "suites.csv").open()))
+    assert [r["suite"] for r in table] == ["all", "p64"]
+    data = json.loads((out / "suites.json").read_text())
+    by_name = {s["name"]: s for s in data["suites"]}
+    scans = by_name["all"]["rows"]
+    mean = sum(r["model/accurate"] for r in scans) / 2
+    assert by_name["all"]["means"]["model"]["accurate"] == pytest.approx(mean)
+    assert float(table[0]["model/accurate"]) == pytest.approx(mean)
+    logged = next(Path(cfg.paths.output_dir).rglob("metrics.csv")).read_text().splitlines()[0].split(",")
+    for name in ("suite/all/model/accurate", "suite/all/model/retention", "suite/all/ps4/accurate",
+                 "suite/p64/ps3/wrong", "suite/p64/model/mae_rad", "suite/all/floor/c_wrong"):
+        assert name in logged, name
+
+
+def test_missing_or_empty_suite_folder_is_an_error_naming_key_folder_and_command(tmp_path, ckpt):
+    from src.eval import run, suite_build_command
+
+    missing = tmp_path / "nowhere"
+    with pytest.raises(ConfigError, match=rf"suites.twin: {missing} does not exist; build it with `python -m src.generate"):
+        run(_eval_cfg(tmp_path, [f"ckpt_path={ckpt}", f"suites={{twin: {missing}}}"]))
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(ConfigError, match=rf"suites.pt: {empty} holds no scan folder"):
+        run(_eval_cfg(tmp_path, [f"ckpt_path={ckpt}", f"suites={{pt: {empty}}}"]))
+    assert suite_build_command(Path("data/suites/twin_rigs/256x256")) == "python -m src.generate suite=rigs"
+    assert suite_build_command(Path("data/suites/pathtraced_validation/256x256")) == \
+        "python -m src.generate renderer=pathtraced suite=validation"
+    with pytest.raises(ValueError, match="unknown reconstruct option"):
+        SuiteOptions(model={"self_ensembel": False})
