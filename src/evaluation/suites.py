@@ -23,7 +23,8 @@ given: ``accurate`` and ``wrong`` (shares of the object pixels decoded within / 
 reconstruction, s), ``period_px`` (the camera period the restorer measured, camera pixels) and
 ``zoom`` (the resampling it chose), and ``unsure_precision`` / ``unsure_recall``
 (``harm.confidence_separation``: the points the confidence rule leaves out, as a detector of
-wrong points; NaN when the rule leaves none out).
+wrong points; NaN when the rule leaves none out) with ``left_out`` (how many points it left out;
+measured only for nets with a confidence rule).
 
 ``evaluate_suites`` averages the scans of each suite (NaN-skipping means) and applies the floor
 checks (``FLOOR_CHECKS``) to the means; ``suite_table`` / ``write_suite_results`` /
@@ -315,11 +316,11 @@ def print_suite_table(results: list[SuiteResult], title: str) -> None:
 
     header, rows = suite_table(results)
     table = Table(title=title)
-    for i, name in enumerate(header):
-        table.add_column(name, justify="left" if i < 2 else "right")
+    for i, name in enumerate(header):  # the suite and its sizes unbroken; the titles wrap
+        table.add_column(name, justify="left" if i < 2 else "right", no_wrap=i < 2)
     for row in rows:
         table.add_row(*row)
-    Console(width=max(120, 9 * len(header))).print(table)
+    Console(width=max(160, 11 * len(header))).print(table)
 
 
 def suite_metrics(results: list[SuiteResult]) -> dict[str, float]:
