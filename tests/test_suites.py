@@ -158,3 +158,15 @@ def test_missing_or_empty_suite_folder_is_an_error_naming_key_folder_and_command
         "python -m src.generate renderer=pathtraced suite=validation"
     with pytest.raises(ValueError, match="unknown reconstruct option"):
         SuiteOptions(model={"self_ensembel": False})
+
+
+def test_suite_scans_are_the_shiny_folders_below_including_symlinked_ones(suite_root, tmp_path):
+    assert [p.relative_to(suite_root).as_posix() for p in suite_scans(suite_root)] == \
+        ["48x64/test_0000_gear_shiny", "64x64/test_0000_gear_shiny"]
+    (tmp_path / "linked").symlink_to(suite_root / "64x64" / "test_0000_gear_shiny")
+    (tmp_path / "again").symlink_to(suite_root / "64x64" / "test_0000_gear_shiny")  # the same scan once
+    assert [p.name for p in suite_scans(tmp_path)] == ["again"]
+    diffuse_only = tmp_path / "matte"
+    diffuse_only.mkdir()
+    (diffuse_only / "d").symlink_to(suite_root / "64x64" / "test_0000_gear_diffuse")
+    assert [p.name for p in suite_scans(diffuse_only)] == ["d"]  # no *_shiny: every scan folder

@@ -36,6 +36,7 @@ import csv
 import io
 import json
 import math
+import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -121,8 +122,20 @@ class SuiteResult:
 
 
 def suite_scans(folder: str | Path) -> list[Path]:
-    """The scan folders of a suite: every ``scan.yaml`` below ``folder``; only ``*_shiny`` ones when there are any."""
-    folders = sorted(p.parent for p in Path(folder).rglob("scan.yaml"))
+    """The scan folders of a suite: every ``scan.yaml`` below ``folder`` (symlinked folders followed, each
+    real folder once); only ``*_shiny`` ones when there are any."""
+    folders, seen = [], set()
+    for top, dirs, files in os.walk(folder, followlinks=True):
+        real = os.path.realpath(top)
+        if real in seen:
+            dirs.clear()
+            continue
+        seen.add(real)
+        if "scan.yaml" in files:  # a scan folder holds no further scans
+            folders.append(Path(top))
+            dirs.clear()
+        dirs.sort()  # a real folder reached twice is kept under its first name in sorted order
+    folders.sort()
     shiny = [p for p in folders if p.name.endswith("_shiny")]
     return shiny or folders
 
