@@ -33,7 +33,7 @@ renderer: fast         # fast (the training twin) | pathtraced (Mitsuba 3: scans
 suite: null            # NAME: build suites.NAME (renderer=fast) or pathtraced.suites.NAME (renderer=pathtraced)
 # Fixed test suites of the fast twin: `python -m src.generate suite=NAME` writes each part as scan
 # folders under root/<H>x<W>/ (suite.yaml: what it was rendered with) and keeps folders already
-# written. The scene seed is not the training seed. Evaluation only (python -m src.eval suites=...,
+# written. The rigs' scene seed is not the training data's. Evaluation only (python -m src.eval suites=...,
 # docs/evaluation.md): never train on them.
 suites:
   rigs:                          # the twin at other camera sizes (rig scaled to the image)
@@ -44,6 +44,9 @@ suites:
       - {size: [256, 256], n: 8}
       - {size: [480, 640], n: 4}
       - {size: [1240, 1624], n: 1}
+  own:                           # the main job's test scenes: the test split of conf/data/synthetic.yaml (its
+    root: data/suites/twin_own   # scene count, size, seed and split) as scan folders, root/128x128/
+    from_data: synthetic
 
 hydra:
   output_subdir: null

@@ -50,6 +50,30 @@ def _datasets(cfg: DictConfig, sim: SimConfig, n: int) -> list[SyntheticFringeDa
     return [SyntheticFringeDataset(split=name, n=count, **kwargs) for name, count in counts.items() if count > 0]
 
 
+def data_split_suite(name: str, spec: dict) -> dict:
+    """The suite spec of ``{root, from_data: NAME}``: the test split of the data module
+    conf/data/NAME.yaml (its scene count, size, seed, split fractions and split seed) as one part of
+    explicit scene ids, so its scan folders show the scenes ``src.eval`` and the main job test on."""
+    from src.data.split import split_by_scene
+
+    if set(spec) != {"root", "from_data"}:
+        raise GenerateError(f"suites.{name}: a from_data suite takes root and from_data only, got {sorted(spec)}")
+    path = Path(CONFIG_DIR) / "data" / f"{spec['from_data']}.yaml"
+    if not path.is_file():
+        raise GenerateError(f"suites.{name}.from_data={spec['from_data']}: no {path}")
+    data = OmegaConf.load(path)
+    target = OmegaConf.select(data, "scenes._target_", default=None)
+    if target != "src.data.synthetic.SyntheticScenes":
+        raise GenerateError(f"suites.{name}.from_data: {path} renders no twin scenes (scenes._target_={target})")
+    n, size, seed = int(data.scenes.n), [int(v) for v in data.scenes.size], int(data.scenes.seed)
+    split = OmegaConf.to_container(data.split) if data.get("split") is not None else None
+    scenes = split_by_scene(list(range(n)), split or (0.7, 0.2, 0.1), int(data.get("split_seed", 0)))["test"]
+    if not scenes:
+        raise GenerateError(f"suites.{name}: the test split of {path} is empty")
+    return {"root": spec["root"], "split": "test", "seed": seed, "scenes": scenes,
+            "parts": [{"size": size, "n": len(scenes)}]}
+
+
 def realism(cfg: DictConfig, sim: SimConfig, scenes: int) -> dict:
     """The realism check on the first ``scenes`` test scenes at the configured size (printed)."""
     ds = SyntheticFringeDataset("test", int(cfg.seed), tuple(cfg.size), scenes, config=sim, device=cfg.device,
@@ -110,6 +134,7 @@ def run(cfg: DictConfig) -> None:
         from src.simulate.suites import TwinSuiteRenderer, build_suite
 
         suites = OmegaConf.to_container(cfg.suites, resolve=True) if cfg.get("suites") is not None else {}
+        suites = {name: data_split_suite(name, spec) if "from_data" in spec else spec for name, spec in suites.items()}
         build_suite(str(cfg.suite), suites, TwinSuiteRenderer(sim, bool(cfg.noise), str(cfg.device)), sim, "suites")
         return
     n = int(cfg.n)

@@ -8,7 +8,9 @@ import math
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
+import yaml
 from omegaconf import OmegaConf
 
 from src.evaluation import suites as suites_mod
@@ -170,3 +172,39 @@ def test_suite_scans_are_the_shiny_folders_below_including_symlinked_ones(suite_
     diffuse_only.mkdir()
     (diffuse_only / "d").symlink_to(suite_root / "64x64" / "test_0000_gear_diffuse")
     assert [p.name for p in suite_scans(diffuse_only)] == ["d"]  # no *_shiny: every scan folder
+
+
+def test_a_part_of_explicit_scene_ids_is_the_data_modules_test_split_byte_for_byte(tmp_path):
+    """``scenes``: the test split of a ``SyntheticScenes`` data module as scan folders, the same frames and truth."""
+    from src.data.datamodule import FringeDataModule
+    from src.data.synthetic import SyntheticScenes
+    from src.structured_light.io import read_scan
+
+    dm = FringeDataModule(SyntheticScenes(n=30, size=(32, 32), seed=0), split={"train": 0.7, "val": 0.2, "test": 0.1},
+                          split_seed=3, test_keys=["shiny/ps3", "truth/phase"])
+    dm.setup("test")
+    ids = dm.indices["test"]
+    sim = SimConfig.from_dict({})  # the data module's simulator: the defaults
+    spec = {"own": {"root": str(tmp_path), "split": "test", "seed": 0, "scenes": ids,
+                    "parts": [{"size": [32, 32], "n": len(ids)}]}}
+    (folder,) = build_suite("own", spec, TwinSuiteRenderer(sim), sim, "suites", log=lambda _: None)
+    scans = suite_scans(folder)
+    assert len(scans) == len(ids) == 3
+    for scan, sample in zip(scans, dm.test_scenes()):
+        read = read_scan(scan)
+        assert read.phase_shift["ps3"].float().equal(sample["shiny/ps3"].float()), scan.name
+        assert np.array_equal(read.truth["phase"], sample["truth/phase"].numpy(), equal_nan=True), scan.name
+    assert yaml.safe_load((folder / "suite.yaml").read_text())["scenes"] == ids
+
+
+def test_the_own_suite_is_the_synthetic_data_modules_test_split():
+    from src.data.split import split_by_scene
+    from src.generate import data_split_suite
+
+    data = OmegaConf.load(ROOT / "conf/data/synthetic.yaml")
+    spec = data_split_suite("own", {"root": "r", "from_data": "synthetic"})
+    expected = split_by_scene(list(range(data.scenes.n)), OmegaConf.to_container(data.split), data.split_seed)["test"]
+    assert spec["scenes"] == expected and spec["seed"] == data.scenes.seed
+    assert spec["parts"] == [{"size": list(data.scenes.size), "n": len(expected)}]
+    with pytest.raises(ValueError, match="from_data=nope: no "):
+        data_split_suite("own", {"root": "r", "from_data": "nope"})

@@ -52,13 +52,18 @@ class SyntheticFringeDataset(Dataset):
             a quarter of the bytes, so DataLoader workers hand samples over about twice as
             fast on a small CPU; convert with ``frames.float() / 255`` where the batch lands,
             e.g. on the GPU).
+
+        scenes: explicit global scene ids, ``len == n`` (sample ``i`` is scene ``scenes[i]``, named
+            after ``split``), e.g. a data module's test split of ``SyntheticScenes``; None: the
+            split's scenes of the scene index.
     """
 
     def __init__(self, split: str = "train", seed: int = 0, size: Sequence[int] = (256, 256), n: int = 1000,
                  config: SimConfig | Mapping[str, Any] | None = None, device: str | torch.device = "cpu",
                  meshes: Sequence[str] | None = None, mesh_pose: str = "random",
                  splits: Mapping[str, float] | None = None, noise: bool = True,
-                 keys: Sequence[str] | None = None, frames_dtype: torch.dtype = torch.float32) -> None:
+                 keys: Sequence[str] | None = None, frames_dtype: torch.dtype = torch.float32,
+                 scenes: Sequence[int] | None = None) -> None:
         self.config = config if isinstance(config, SimConfig) else SimConfig.from_dict(config)
         self.index = SceneIndex(splits)
         self.index.check(split)
@@ -67,6 +72,9 @@ class SyntheticFringeDataset(Dataset):
         if len(size) != 2 or any(int(s) < 8 for s in size):
             raise ValueError(f"size: expected (H, W) with both >= 8 pixels, got {tuple(size)}")
         self.split, self.seed, self.n, self.noise = split, int(seed), n, noise
+        self._explicit = None if scenes is None else [int(v) for v in scenes]
+        if self._explicit is not None and (len(self._explicit) != n or min(self._explicit, default=0) < 0):
+            raise SplitError(f"scenes: expected {n} scene ids >= 0 (one per sample), got {len(self._explicit)}")
         self.keys = None if keys is None else list(keys)
         if frames_dtype not in (torch.float32, torch.uint8):
             raise ValueError(f"frames_dtype: expected torch.float32 or torch.uint8, got {frames_dtype!r}")
@@ -110,7 +118,7 @@ class SyntheticFringeDataset(Dataset):
     @property
     def scene_ids(self) -> list[int]:
         """Global scene index of every sample (each sample is its own scene)."""
-        return [self.index.scene(self.split, i) for i in range(self.n)]
+        return [self._scene(i) for i in range(self.n)]
 
     # ----------------------------------------------------------------------------- access
     def __len__(self) -> int:
@@ -123,7 +131,7 @@ class SyntheticFringeDataset(Dataset):
             i += self.n
         if not 0 <= i < self.n:
             raise IndexError(f"sample {i} out of range for a dataset of {self.n} ({self.split!r} split)")
-        return self.index.scene(self.split, i)
+        return self._explicit[i] if self._explicit is not None else self.index.scene(self.split, i)
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         batch = self.renderer.render(self.seed, [self._scene(i)], noise=self.noise, keys=self.keys,
@@ -162,4 +170,4 @@ class DatasetView(Dataset):
 
     @property
     def scene_ids(self) -> list[int]:
-        return [self.base.index.scene(self.base.split, i) for i in self.indices]
+        return [self.base._scene(i) for i in self.indices]

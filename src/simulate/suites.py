@@ -1,7 +1,8 @@
 """Cached test suites of scan folders: every part of a suite under ``<root>/<H>x<W>/``.
 
 A suite is a mapping ``{root, split, seed, parts: [{size: [H, W], n: N}, ...]}`` (conf/generate.yaml
-``suites:``, conf/pathtraced/default.yaml ``suites:``). ``build_suite`` writes each part's scan
+``suites:``, conf/pathtraced/default.yaml ``suites:``), optionally with ``scenes``: the global scene
+ids of the samples (e.g. a data module's test split; each part takes the first ``n``). ``build_suite`` writes each part's scan
 folders through a renderer's ``render(part, folder, indices)`` and records what the part was
 rendered with in ``<part>/suite.yaml`` (the renderer's ``manifest(part)``). Scan folders already
 there are complete (atomic writes) and are kept, so a second run costs nothing and an interrupted
@@ -33,12 +34,18 @@ class SuiteError(ValueError):
 
 @dataclass(frozen=True)
 class SuitePart:
-    """One part of a suite: ``n`` scenes of ``split`` (scene seed ``seed``) at ``size = (H, W)`` pixels."""
+    """One part of a suite: ``n`` scenes of ``split`` (scene seed ``seed``) at ``size = (H, W)`` pixels;
+    ``scenes``: their global scene ids when given (else the split's scenes of the scene index)."""
 
     split: str
     seed: int
     size: tuple[int, int]
     n: int
+    scenes: tuple[int, ...] | None = None
+
+    def scene(self, i: int, index: SceneIndex) -> int:
+        """The global scene id of sample ``i``."""
+        return self.scenes[i] if self.scenes is not None else index.scene(self.split, i)
 
     @property
     def name(self) -> str:
@@ -67,15 +74,16 @@ class TwinSuiteRenderer:
         self.sim, self.noise, self.device, self.log = sim, noise, device, log
 
     def manifest(self, part: SuitePart) -> dict:
+        explicit = {} if part.scenes is None else {"scenes": list(part.scenes)}
         return {"renderer": "fast", "split": part.split, "seed": part.seed, "size": list(part.size), "n": part.n,
-                "noise": self.noise, "simulate": self.sim.to_dict()}
+                "noise": self.noise, "simulate": self.sim.to_dict(), **explicit}
 
     def render(self, part: SuitePart, folder: Path, indices: list[int]) -> None:
         from .dataset import SyntheticFringeDataset
         from .export import export_scans
 
         ds = SyntheticFringeDataset(split=part.split, seed=part.seed, size=part.size, n=part.n, config=self.sim,
-                                    device=self.device, noise=self.noise)
+                                    device=self.device, noise=self.noise, scenes=part.scenes)
         export_scans(ds, folder, indices=indices, log=self.log)
 
 
@@ -94,7 +102,11 @@ def suite_parts(name: str, suites: Mapping[str, Any], key: str) -> tuple[Path, l
         size = tuple(int(v) for v in part["size"])
         if min(size) < 8 or int(part["n"]) < 1:
             raise SuiteError(f"{key}.{name}.parts[{k}]: expected size >= 8 pixels and n >= 1, got {dict(part)}")
-        parts.append(SuitePart(str(spec["split"]), int(spec["seed"]), size, int(part["n"])))
+        scenes = spec.get("scenes")
+        if scenes is not None and len(scenes) < int(part["n"]):
+            raise SuiteError(f"{key}.{name}.parts[{k}]: n={part['n']} but {key}.{name}.scenes lists {len(scenes)}")
+        parts.append(SuitePart(str(spec["split"]), int(spec["seed"]), size, int(part["n"]),
+                               None if scenes is None else tuple(int(v) for v in scenes[: int(part["n"])])))
     return Path(str(spec["root"])), parts
 
 
@@ -117,7 +129,7 @@ def missing_samples(part: SuitePart, folder: Path, sim: SimConfig) -> list[int]:
     names = _Names(part.split, part.seed, part.size, sim)
     out = []
     for i in range(part.n):
-        family = names.twin.plan(part.seed, names.index.scene(part.split, i))[0].family
+        family = names.twin.plan(part.seed, part.scene(i, names.index))[0].family
         name = sample_name(names, i, family)
         if not ((folder / f"{name}_shiny").is_dir() and (folder / f"{name}_diffuse").is_dir()):
             out.append(i)

@@ -44,6 +44,8 @@ class PathTracedSuiteRenderer:
         self.label = f"path-traced, {pt.spp} spp"
 
     def manifest(self, part: SuitePart) -> dict:
+        if part.scenes is not None:
+            raise SuiteError("pathtraced.suites: `scenes` (explicit scene ids) is a fast-twin option")
         return {"split": part.split, "seed": part.seed, "size": list(part.size), "n": part.n, "noise": self.noise,
                 "simulate": self.sim.to_dict(), "pathtraced": json.loads(json.dumps(self.pt.__dict__))}
 
