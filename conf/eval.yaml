@@ -33,7 +33,8 @@ evaluate:
 suites: null                   # {name: folder of scan folders}: e.g. '{twin_256: data/suites/twin_rigs/256x256}'
                                # (python -m src.generate suite=rigs; renderer=pathtraced suite=validation)
 suite_options:                 # how each suite scan is measured (src/evaluation/suites.py SuiteOptions)
-  sequence: ps3                # the model's sequence; the model runs at python -m src.reconstruct's defaults
+  sequence: null               # the model's input sequence; null: the one it was trained on (main job: ps3).
+                               # The model runs at python -m src.reconstruct's defaults
   classic: [ps3, ps4, ps12]    # classic baselines: the capture alone (no exposure fusion), the checkpoint's Gray rule
   classic_decode: paper        # conf/decode/ option of the classic decodes (B >= 1.5, clipped pixels kept)
   unsure: true                 # measure the confidence rule (a second, ungated restoration per scan)

@@ -157,12 +157,7 @@ def run(cfg: DictConfig) -> list[dict]:
         raise ConfigError("evaluate.methods has 'model' but ckpt_path is null: pass ckpt_path=<.ckpt>, or "
                           "evaluate.methods=[ps3,ps4,ps12,ps12_sat,me] for the classic baselines alone")
     if ckpt is not None:
-        from src.models.restorer import CheckpointError, FringeRestorer
-
-        try:
-            FringeRestorer.from_checkpoint(ckpt, device="cpu")
-        except CheckpointError as err:
-            raise ConfigError(str(err)) from err
+        _check_checkpoint(ckpt)
     datamodule = hydra.utils.instantiate(cfg.data, mgaf=None)
     datamodule.setup("test")
     loggers = instantiate_loggers(cfg.get("logger"), tags={"role": "eval", "study": str(cfg.get("study", ""))})
@@ -175,14 +170,19 @@ def run(cfg: DictConfig) -> list[dict]:
     return records
 
 
-def _suites_only(cfg: DictConfig, suites: dict[str, Path], ckpt: Path) -> list[dict]:
-    """``~data``: the suites alone (no test split)."""
+def _check_checkpoint(ckpt: Path) -> None:
+    """The checkpoint loads as a restorer, before anything is evaluated."""
     from src.models.restorer import CheckpointError, FringeRestorer
 
     try:
         FringeRestorer.from_checkpoint(ckpt, device="cpu")
     except CheckpointError as err:
         raise ConfigError(str(err)) from err
+
+
+def _suites_only(cfg: DictConfig, suites: dict[str, Path], ckpt: Path) -> list[dict]:
+    """``~data``: the suites alone (no test split)."""
+    _check_checkpoint(ckpt)
     loggers = instantiate_loggers(cfg.get("logger"), tags={"role": "eval", "study": str(cfg.get("study", ""))})
     log_hyperparameters(loggers, cfg)
     run_suites(cfg, suites, ckpt, loggers, Path(cfg.paths.output_dir))

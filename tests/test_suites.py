@@ -99,7 +99,7 @@ def test_model_runs_at_reconstruct_defaults_and_classic_under_the_paper_rule(sui
         assert cfg.ckpt is None and cfg.fuse_exposures is False
         assert cfg.decode.min_modulation == 1.5 and cfg.decode.saturated == "keep"
         assert cfg.decode.min_gray_contrast == 0.0 and cfg.decode.order_repair is False  # the tiny ckpt's Gray rule
-    defaults = load_config(scan=str(scan), out="unused", depth=False, ckpt=str(ckpt), sequence="ps3", device=None)
+    defaults = load_config(scan=str(scan), out="unused", depth=False, ckpt=str(ckpt))  # nothing else set
     assert model[0] == defaults
     assert model[1] == OmegaConf.merge(defaults, {"confidence_floor": 0.0})
     for key in ("model/accurate", "model/wrong", "model/retention", "model/retention_unclipped", "ps3/accurate",

@@ -10,7 +10,8 @@ Per scan (``measure_scan``), against the truth phase on the object mask:
 
 - ``model``: ``src.models.reconstruction.reconstruct`` at ``python -m src.reconstruct``'s defaults
   (conf/reconstruct.yaml: ensembles, ``keep_reliable``, the saturation-aware decode, the
-  checkpoint's Gray rule, its confidence rule) on ``SuiteOptions.sequence`` (ps3);
+  checkpoint's Gray rule, its confidence rule) on the sequence it was trained on (ps3 for the main
+  job; ``SuiteOptions.sequence`` to choose);
 - ``ps3`` / ``ps4`` / ``ps12``: classic decoding of the capture alone (no exposure fusion) under
   ``SuiteOptions.classic_decode`` (conf/decode/paper.yaml: B >= 1.5 grey levels, clipped pixels
   kept) with the checkpoint's Gray rule (``min_gray_contrast``, ``order_repair``).
@@ -72,7 +73,8 @@ class SuiteOptions:
     """What ``evaluate_suites`` runs per scan.
 
     Args:
-        sequence: the phase-shift sequence the model restores (the main job: ``ps3``).
+        sequence: the phase-shift sequence the model restores; ``None``: the one it was trained on
+            (the main job: ``ps3``), as ``reconstruct`` chooses.
         classic: the classic baselines, phase-shift sequences decoded from the capture alone.
         classic_decode: the conf/decode/ option of the classic decodes (``paper``: B >= 1.5, clipped kept).
         unsure: also reconstruct without the confidence rule (``confidence_floor=0``) to measure how
@@ -82,7 +84,7 @@ class SuiteOptions:
             False, "order_ensemble": False}`` for one pass); empty: the defaults.
     """
 
-    sequence: str = "ps3"
+    sequence: str | None = None
     classic: tuple[str, ...] = ("ps3", "ps4", "ps12")
     classic_decode: str = "paper"
     unsure: bool = True
@@ -169,7 +171,7 @@ def measure_scan(scan: str | Path, ckpt: str | Path, options: SuiteOptions = Sui
     data = read_scan(scan)
     if "phase" not in data.truth:
         raise SuiteError(f"{scan / 'scan.yaml'}: no truth phase; a suite scan needs truth (truth/phase.npy)")
-    if options.sequence not in data.phase_shift:
+    if options.sequence is not None and options.sequence not in data.phase_shift:
         raise SuiteError(f"{scan / 'scan.yaml'}: has no {options.sequence} (has {sorted(data.phase_shift)})")
     truth = data.truth["phase"]
     mask = data.truth.get("mask", np.ones(truth.shape, bool)).astype(bool)
