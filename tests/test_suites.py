@@ -109,10 +109,12 @@ def test_model_runs_at_reconstruct_defaults_and_classic_under_the_paper_rule(sui
     assert row["size"] == "64x64"
 
 
-def _eval_cfg(tmp_path: Path, overrides: list[str]):
+def _eval_cfg(tmp_path: Path, overrides: list[str], data: list[str] | None = None):
+    """src.eval's config: the suites alone (``~data``), or beside the test split of ``data`` overrides."""
     from tests._train_helpers import compose_train
 
-    return compose_train(["~data", "logger=csv", *overrides], tmp_path, config_name="eval")
+    head = ["~data"] if data is None else list(data)
+    return compose_train([*head, "logger=csv", *overrides], tmp_path, config_name="eval")
 
 
 def test_eval_with_suites_writes_one_table_row_per_suite_and_logs_the_means(suite_root, ckpt, tmp_path):
@@ -208,3 +210,20 @@ def test_the_own_suite_is_the_synthetic_data_modules_test_split():
     assert spec["parts"] == [{"size": list(data.scenes.size), "n": len(expected)}]
     with pytest.raises(ValueError, match="from_data=nope: no "):
         data_split_suite("own", {"root": "r", "from_data": "nope"})
+
+
+def test_eval_with_data_evaluates_the_test_split_and_the_suites(suite_root, ckpt, tmp_path):
+    from src.eval import run
+
+    one_pass = ["evaluate.self_ensemble=false", "evaluate.order_ensemble=false"]
+    data = ["data.scenes.n=10", "data.scenes.size=[64,64]", "data.scenes.cache=none", "data.eval_batch_size=2",
+            "evaluate.methods=[model,ps3]", "evaluate.figure_scenes=0", *one_pass]
+    cfg = _eval_cfg(tmp_path, [f"ckpt_path={ckpt}", f"suites={{p64: {suite_root / '64x64'}}}",
+                               "suite_options.model={self_ensemble: false, order_ensemble: false}",
+                               "suite_options.unsure=false"], data=data)
+    records = run(cfg)
+    out = Path(cfg.paths.output_dir)
+    assert records and (out / "test" / "results.md").is_file() and (out / "suites" / "suites.md").is_file()
+    logged = next(out.rglob("metrics.csv")).read_text().splitlines()[0].split(",")
+    assert "suite/p64/model/accurate" in logged and any(k.startswith("test_pipeline/model/") for k in logged)
+    assert "suite/p64/model/unsure_precision" not in logged  # unsure=false: not measured
