@@ -6,6 +6,7 @@
     python -m src.generate n=0 realism=48                        # only the realism check
     python -m src.generate renderer=pathtraced scans=DIR n=8 split=test seed=0   # Mitsuba 3 scans
     python -m src.generate renderer=pathtraced suite=validation  # the cached path-traced test suite
+    python -m src.generate suite=rigs                            # the cached twin suite at other rigs / sizes
 
 Shards are resumable and atomic (``src/simulate/shards.py``); scan folders
 follow docs/scan_format.md with truth and calibration. Bad input is a
@@ -28,6 +29,7 @@ from src.simulate.mesh import MeshError
 from src.simulate.realism import format_report, realism_report
 from src.simulate.seeding import SceneIndex, SplitError
 from src.simulate.shards import ShardError
+from src.simulate.suites import SuiteError
 from src.utils.cli import fail, run_hydra_cli
 from src.utils.output_dirs import OutputPathError, check_output_path
 
@@ -46,6 +48,30 @@ def _datasets(cfg: DictConfig, sim: SimConfig, n: int) -> list[SyntheticFringeDa
     index = SceneIndex()
     counts = {name: round(n * frac) for name, frac in index.fractions.items()}
     return [SyntheticFringeDataset(split=name, n=count, **kwargs) for name, count in counts.items() if count > 0]
+
+
+def data_split_suite(name: str, spec: dict) -> dict:
+    """The suite spec of ``{root, from_data: NAME}``: the test split of the data module
+    conf/data/NAME.yaml (its scene count, size, seed, split fractions and split seed) as one part of
+    explicit scene ids, so its scan folders show the scenes ``src.eval`` and the main job test on."""
+    from src.data.split import split_by_scene
+
+    if set(spec) != {"root", "from_data"}:
+        raise GenerateError(f"suites.{name}: a from_data suite takes root and from_data only, got {sorted(spec)}")
+    path = Path(CONFIG_DIR) / "data" / f"{spec['from_data']}.yaml"
+    if not path.is_file():
+        raise GenerateError(f"suites.{name}.from_data={spec['from_data']}: no {path}")
+    data = OmegaConf.load(path)
+    target = OmegaConf.select(data, "scenes._target_", default=None)
+    if target != "src.data.synthetic.SyntheticScenes":
+        raise GenerateError(f"suites.{name}.from_data: {path} renders no twin scenes (scenes._target_={target})")
+    n, size, seed = int(data.scenes.n), [int(v) for v in data.scenes.size], int(data.scenes.seed)
+    split = OmegaConf.to_container(data.split) if data.get("split") is not None else None
+    scenes = split_by_scene(list(range(n)), split or (0.7, 0.2, 0.1), int(data.get("split_seed", 0)))["test"]
+    if not scenes:
+        raise GenerateError(f"suites.{name}: the test split of {path} is empty")
+    return {"root": spec["root"], "split": "test", "seed": seed, "scenes": scenes,
+            "parts": [{"size": size, "n": len(scenes)}]}
 
 
 def realism(cfg: DictConfig, sim: SimConfig, scenes: int) -> dict:
@@ -103,7 +129,14 @@ def run(cfg: DictConfig) -> None:
     if cfg.renderer != "fast":
         raise GenerateError(f"renderer={cfg.renderer}: expected fast or pathtraced")
     if cfg.suite is not None:
-        raise GenerateError("suite= builds a path-traced suite: add renderer=pathtraced")
+        if cfg.scans is not None or cfg.sheet is not None:
+            raise GenerateError("suite= and scans= / sheet= are separate modes; give one of them")
+        from src.simulate.suites import TwinSuiteRenderer, build_suite
+
+        suites = OmegaConf.to_container(cfg.suites, resolve=True) if cfg.get("suites") is not None else {}
+        suites = {name: data_split_suite(name, spec) if "from_data" in spec else spec for name, spec in suites.items()}
+        build_suite(str(cfg.suite), suites, TwinSuiteRenderer(sim, bool(cfg.noise), str(cfg.device)), sim, "suites")
+        return
     n = int(cfg.n)
     start = time.perf_counter()
     if cfg.sheet is not None:
@@ -138,7 +171,7 @@ def run(cfg: DictConfig) -> None:
 def main(cfg: DictConfig) -> None:
     try:
         run(cfg)
-    except (ConfigError, SplitError, MeshError, ShardError, GenerateError, FileExistsError, ValueError) as err:
+    except (ConfigError, SplitError, MeshError, ShardError, SuiteError, GenerateError, FileExistsError, ValueError) as err:
         fail("generate", err)
 
 

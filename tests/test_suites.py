@@ -1,0 +1,229 @@
+"""Test suites: the cached suite builder (src/simulate/suites.py) and ``python -m src.eval suites=...``
+(src/evaluation/suites.py) on a tiny twin suite and a tiny fringe-head checkpoint."""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from omegaconf import OmegaConf
+
+from src.evaluation import suites as suites_mod
+from src.evaluation.suites import COLUMNS, FLOOR_CHECKS, SuiteOptions, floor_checks, measure_scan, suite_scans
+from src.models.reconstruction import load_config
+from src.simulate.config import SimConfig
+from src.simulate.suites import SuiteError, TwinSuiteRenderer, build_suite
+from src.utils.config import ConfigError
+from tests.test_restorer import make_checkpoint
+
+ROOT = Path(__file__).resolve().parents[1]
+# the twin at 64x64 projects ~4 camera px per period: the tiny net is told it trained on that
+CAMERA_PERIOD = {"low": 2.5, "high": 6.0, "median": 4.0, "tile": 64}
+
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
+
+
+def _sim() -> SimConfig:
+    return SimConfig.from_dict(OmegaConf.to_container(OmegaConf.load(ROOT / "conf/simulate/default.yaml")))
+
+
+def _spec(root: Path, parts: list, seed: int = 7) -> dict:
+    return {"tiny": {"root": str(root), "split": "test", "seed": seed, "parts": parts}}
+
+
+@pytest.fixture(scope="module")
+def suite_root(tmp_path_factory) -> Path:
+    """Two parts of one scene each (64x64 and 48x64), through the library's suite builder."""
+    root = tmp_path_factory.mktemp("suite") / "twin"
+    sim = _sim()
+    build_suite("tiny", _spec(root, [{"size": [64, 64], "n": 1}, {"size": [48, 64], "n": 1}]),
+                TwinSuiteRenderer(sim), sim, "suites", log=lambda _: None)
+    return root
+
+
+@pytest.fixture(scope="module")
+def ckpt(tmp_path_factory) -> Path:
+    """A random 3-step kernel-head net with the fringe output (so it has a confidence rule)."""
+    return make_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny_ps3.ckpt", sequence="ps3", frames="N",
+                           randomize=True, output="fringe", kernel_size=5, confidence_floor=0.3,
+                           camera_period=CAMERA_PERIOD)
+
+
+def test_builder_writes_parts_keeps_complete_folders_and_refuses_other_settings(tmp_path):
+    sim, root = _sim(), tmp_path / "s"
+    spec = _spec(root, [{"size": [32, 32], "n": 2}])
+    lines: list[str] = []
+    (folder,) = build_suite("tiny", spec, TwinSuiteRenderer(sim), sim, "suites", log=lines.append)
+    assert folder == root / "32x32" and (folder / "suite.yaml").is_file()
+    assert len(suite_scans(folder)) == 2 and len(list(folder.glob("*_diffuse"))) == 2
+    first = sorted(p.name for p in folder.iterdir())
+    lines.clear()
+    build_suite("tiny", spec, TwinSuiteRenderer(sim), sim, "suites", log=lines.append)
+    assert any("complete (2 scenes), kept" in line for line in lines), lines
+    shutil.rmtree(suite_scans(folder)[1])  # an interrupted run: one folder missing
+    lines.clear()
+    build_suite("tiny", spec, TwinSuiteRenderer(sim), sim, "suites", log=lines.append)
+    assert any("1 of 2 test scene(s)" in line for line in lines), lines
+    assert sorted(p.name for p in folder.iterdir()) == first
+    with pytest.raises(SuiteError, match="rendered with other settings"):
+        build_suite("tiny", spec, TwinSuiteRenderer(sim, noise=False), sim, "suites", log=lambda _: None)
+    with pytest.raises(SuiteError, match=r"suite=other: not in suites"):
+        build_suite("other", spec, TwinSuiteRenderer(sim), sim, "suites")
+
+
+def test_floor_checks_on_suite_means():
+    means = {"model": {"accurate": 0.80, "wrong": 0.05, "retention": 0.999},
+             "ps3": {"accurate": 0.65, "wrong": 0.06}, "ps4": {"accurate": 0.70}}
+    assert floor_checks(means) == {"a_vs_ps4": True, "b_where_lost": True, "c_wrong": True, "d_retention": True}
+    means["model"] |= {"accurate": 0.74, "wrong": 0.07, "retention": 0.99}
+    assert floor_checks(means) == {"a_vs_ps4": True, "b_where_lost": False, "c_wrong": False, "d_retention": False}
+    means["ps3"]["accurate"] = 0.90  # classic 3-step loses < 15 % of the object: (b) does not apply
+    del means["ps4"]
+    assert floor_checks(means) == {"a_vs_ps4": None, "b_where_lost": None, "c_wrong": False, "d_retention": False}
+
+
+def test_model_runs_at_reconstruct_defaults_and_classic_under_the_paper_rule(suite_root, ckpt, monkeypatch):
+    seen = []
+    real = suites_mod.reconstruct
+    monkeypatch.setattr(suites_mod, "reconstruct", lambda cfg: seen.append(cfg) or real(cfg))
+    scan = suite_scans(suite_root / "64x64")[0]
+    row = measure_scan(scan, ckpt)
+    classic, model = seen[:3], seen[3:]
+    assert [c.sequence for c in classic] == ["ps3", "ps4", "ps12"] and len(model) == 2
+    for cfg in classic:
+        assert cfg.ckpt is None and cfg.fuse_exposures is False
+        assert cfg.decode.min_modulation == 1.5 and cfg.decode.saturated == "keep"
+        assert cfg.decode.min_gray_contrast == 0.0 and cfg.decode.order_repair is False  # the tiny ckpt's Gray rule
+    defaults = load_config(scan=str(scan), out="unused", depth=False, ckpt=str(ckpt))  # nothing else set
+    assert model[0] == defaults
+    assert model[1] == OmegaConf.merge(defaults, {"confidence_floor": 0.0})
+    for key in ("model/accurate", "model/wrong", "model/retention", "model/retention_unclipped", "ps3/accurate",
+                "ps12/mae_rad", "model/period_px", "model/zoom", "model/seconds"):
+        assert math.isfinite(row[key]), key
+    assert 0 <= row["model/accurate"] + row["model/wrong"] <= 1 + 1e-9
+    assert row["size"] == "64x64"
+
+
+def _eval_cfg(tmp_path: Path, overrides: list[str], data: list[str] | None = None):
+    """src.eval's config: the suites alone (``~data``), or beside the test split of ``data`` overrides."""
+    from tests._train_helpers import compose_train
+
+    head = ["~data"] if data is None else list(data)
+    return compose_train([*head, "logger=csv", *overrides], tmp_path, config_name="eval")
+
+
+def test_eval_with_suites_writes_one_table_row_per_suite_and_logs_the_means(suite_root, ckpt, tmp_path):
+    from src.eval import run
+
+    suites = f"{{all: {suite_root}, p64: {suite_root / '64x64'}}}"
+    cfg = _eval_cfg(tmp_path, [f"ckpt_path={ckpt}", f"suites={suites}",  # one pass: a few seconds
+                               "suite_options.model={self_ensemble: false, order_ensemble: false}"])
+    run(cfg)
+    out = Path(cfg.paths.output_dir) / "suites"
+    md = (out / "suites.md").read_text()
+    header = next(line for line in md.splitlines() if line.startswith("| suite"))
+    for title in [c[2] for c in COLUMNS] + [t for t, _ in FLOOR_CHECKS.values()]:
+        assert f" {title} |" in header, title
+    rows = [line for line in md.splitlines() if line.startswith("| all ") or line.startswith("| p64 ")]
+    assert len(rows) == 2 and "| 48x64, 64x64 | 2 |" in rows[0] and "| 64x64 | 1 |" in rows[1]
+    assert all(line.split("|")[-5:-1] and set(c.strip() for c in line.split("|")[-5:-1]) <= {"PASS", "FAIL", "n/a"}
+               for line in rows)
+    table = list(csv.DictReader((out / "suites.csv").open()))
+    assert [r["suite"] for r in table] == ["all", "p64"]
+    data = json.loads((out / "suites.json").read_text())
+    by_name = {s["name"]: s for s in data["suites"]}
+    scans = by_name["all"]["rows"]
+    mean = sum(r["model/accurate"] for r in scans) / 2
+    assert by_name["all"]["means"]["model"]["accurate"] == pytest.approx(mean)
+    assert float(table[0]["model/accurate"]) == pytest.approx(mean)
+    logged = next(Path(cfg.paths.output_dir).rglob("metrics.csv")).read_text().splitlines()[0].split(",")
+    for name in ("suite/all/model/accurate", "suite/all/model/retention", "suite/all/ps4/accurate",
+                 "suite/p64/ps3/wrong", "suite/p64/model/mae_rad", "suite/all/floor/c_wrong"):
+        assert name in logged, name
+
+
+def test_missing_or_empty_suite_folder_is_an_error_naming_key_folder_and_command(tmp_path, ckpt):
+    from src.eval import run, suite_build_command
+
+    missing = tmp_path / "nowhere"
+    with pytest.raises(ConfigError, match=rf"suites.twin: {missing} does not exist; build it with `python -m src.generate"):
+        run(_eval_cfg(tmp_path, [f"ckpt_path={ckpt}", f"suites={{twin: {missing}}}"]))
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(ConfigError, match=rf"suites.pt: {empty} holds no scan folder"):
+        run(_eval_cfg(tmp_path, [f"ckpt_path={ckpt}", f"suites={{pt: {empty}}}"]))
+    assert suite_build_command(Path("data/suites/twin_rigs/256x256")) == "python -m src.generate suite=rigs"
+    assert suite_build_command(Path("data/suites/pathtraced_validation/256x256")) == \
+        "python -m src.generate renderer=pathtraced suite=validation"
+    with pytest.raises(ValueError, match="unknown reconstruct option"):
+        SuiteOptions(model={"self_ensembel": False})
+
+
+def test_suite_scans_are_the_shiny_folders_below_including_symlinked_ones(suite_root, tmp_path):
+    assert [p.relative_to(suite_root).as_posix() for p in suite_scans(suite_root)] == \
+        ["48x64/test_0000_gear_shiny", "64x64/test_0000_gear_shiny"]
+    (tmp_path / "linked").symlink_to(suite_root / "64x64" / "test_0000_gear_shiny")
+    (tmp_path / "again").symlink_to(suite_root / "64x64" / "test_0000_gear_shiny")  # the same scan once
+    assert [p.name for p in suite_scans(tmp_path)] == ["again"]
+    diffuse_only = tmp_path / "matte"
+    diffuse_only.mkdir()
+    (diffuse_only / "d").symlink_to(suite_root / "64x64" / "test_0000_gear_diffuse")
+    assert [p.name for p in suite_scans(diffuse_only)] == ["d"]  # no *_shiny: every scan folder
+
+
+def test_a_part_of_explicit_scene_ids_is_the_data_modules_test_split_byte_for_byte(tmp_path):
+    """``scenes``: the test split of a ``SyntheticScenes`` data module as scan folders, the same frames and truth."""
+    from src.data.datamodule import FringeDataModule
+    from src.data.synthetic import SyntheticScenes
+    from src.structured_light.io import read_scan
+
+    dm = FringeDataModule(SyntheticScenes(n=30, size=(32, 32), seed=0), split={"train": 0.7, "val": 0.2, "test": 0.1},
+                          split_seed=3, test_keys=["shiny/ps3", "truth/phase"])
+    dm.setup("test")
+    ids = dm.indices["test"]
+    sim = SimConfig.from_dict({})  # the data module's simulator: the defaults
+    spec = {"own": {"root": str(tmp_path), "split": "test", "seed": 0, "scenes": ids,
+                    "parts": [{"size": [32, 32], "n": len(ids)}]}}
+    (folder,) = build_suite("own", spec, TwinSuiteRenderer(sim), sim, "suites", log=lambda _: None)
+    scans = suite_scans(folder)
+    assert len(scans) == len(ids) == 3
+    for scan, sample in zip(scans, dm.test_scenes()):
+        read = read_scan(scan)
+        assert read.phase_shift["ps3"].float().equal(sample["shiny/ps3"].float()), scan.name
+        assert np.array_equal(read.truth["phase"], sample["truth/phase"].numpy(), equal_nan=True), scan.name
+    assert yaml.safe_load((folder / "suite.yaml").read_text())["scenes"] == ids
+
+
+def test_the_own_suite_is_the_synthetic_data_modules_test_split():
+    from src.data.split import split_by_scene
+    from src.generate import data_split_suite
+
+    data = OmegaConf.load(ROOT / "conf/data/synthetic.yaml")
+    spec = data_split_suite("own", {"root": "r", "from_data": "synthetic"})
+    expected = split_by_scene(list(range(data.scenes.n)), OmegaConf.to_container(data.split), data.split_seed)["test"]
+    assert spec["scenes"] == expected and spec["seed"] == data.scenes.seed
+    assert spec["parts"] == [{"size": list(data.scenes.size), "n": len(expected)}]
+    with pytest.raises(ValueError, match="from_data=nope: no "):
+        data_split_suite("own", {"root": "r", "from_data": "nope"})
+
+
+def test_eval_with_data_evaluates_the_test_split_and_the_suites(suite_root, ckpt, tmp_path):
+    from src.eval import run
+
+    one_pass = ["evaluate.self_ensemble=false", "evaluate.order_ensemble=false"]
+    data = ["data.scenes.n=10", "data.scenes.size=[64,64]", "data.scenes.cache=none", "data.eval_batch_size=2",
+            "evaluate.methods=[model,ps3]", "evaluate.figure_scenes=0", *one_pass]
+    cfg = _eval_cfg(tmp_path, [f"ckpt_path={ckpt}", f"suites={{p64: {suite_root / '64x64'}}}",
+                               "suite_options.model={self_ensemble: false, order_ensemble: false}",
+                               "suite_options.unsure=false"], data=data)
+    records = run(cfg)
+    out = Path(cfg.paths.output_dir)
+    assert records and (out / "test" / "results.md").is_file() and (out / "suites" / "suites.md").is_file()
+    logged = next(out.rglob("metrics.csv")).read_text().splitlines()[0].split(",")
+    assert "suite/p64/model/accurate" in logged and any(k.startswith("test_pipeline/model/") for k in logged)
+    assert "suite/p64/model/unsure_precision" not in logged  # unsure=false: not measured
