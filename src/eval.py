@@ -121,11 +121,14 @@ def run_suites(cfg: DictConfig, suites: dict[str, Path], ckpt: Path, loggers: li
     from src.evaluation.suites import evaluate_suites, print_suite_table, suite_metrics, write_suite_results
     from src.utils.logging_utils import log_artifact, log_metrics
 
-    results = evaluate_suites(suites, ckpt, suite_options(cfg), log=log.info)
-    note = (f"checkpoint: {ckpt}; machine: {platform.processor() or platform.machine()}, "
+    options = suite_options(cfg)
+    results = evaluate_suites(suites, ckpt, options, log=log.info)
+    model = ", ".join(f"{k}={v}" for k, v in options.model.items()) or "reconstruct's defaults"
+    note = (f"checkpoint: {ckpt}; model: {model}; classic: {options.classic_decode} rule; "
+            f"machine: {platform.processor() or platform.machine()}, "
             f"{torch.get_num_threads()} torch threads; date: {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC")
     print_suite_table(results, f"test suites ({note})")
-    written = write_suite_results(output_dir / "suites", results, note)
+    written = write_suite_results(output_dir / "suites", results, note, options)
     log_metrics(loggers, suite_metrics(results))
     for path in written:
         log_artifact(loggers, path, "results")

@@ -374,15 +374,17 @@ def _plain(value):
     return value
 
 
-def write_suite_results(out: str | Path, results: list[SuiteResult], note: str = "") -> list[Path]:
+def write_suite_results(out: str | Path, results: list[SuiteResult], note: str = "",
+                        options: SuiteOptions | None = None) -> list[Path]:
     """``suites.md`` (``note``, the table and the floor checks' wording), ``suites.csv`` (one line per
-    suite) and ``suites.json`` (means, checks and every scan's row) in the folder ``out``, each
-    written atomically; an existing file is never overwritten."""
+    suite) and ``suites.json`` (the ``options`` measured with, means, checks and every scan's row) in
+    the folder ``out``, each written atomically; an existing file is never overwritten."""
     out = Path(out)
     header, rows = suite_table(results)
     legend = "\n".join(f"- {title}: {what}" for title, what in FLOOR_CHECKS.values())
     md = (f"{note}\n\n" if note else "") + markdown_table(header, rows) + "\nFloor checks (on the suite means):\n\n" + legend + "\n"
-    payload = _plain({"suites": [asdict(res) | {"sizes": res.sizes} for res in results],
+    payload = _plain({"note": note, "options": asdict(options) if options is not None else None,
+                      "suites": [asdict(res) | {"sizes": res.sizes} for res in results],
                       "floor_checks": {k: what for k, (_, what) in FLOOR_CHECKS.items()}})
     return [atomic_write_text(out / "suites.md", md), atomic_write_text(out / "suites.csv", _csv(results)),
             atomic_write_text(out / "suites.json", json.dumps(payload, indent=1, allow_nan=False) + "\n")]
