@@ -77,10 +77,11 @@ def test_builder_writes_parts_keeps_complete_folders_and_refuses_other_settings(
 
 
 def test_floor_checks_on_suite_means():
-    means = {"model": {"accurate": 0.80, "wrong": 0.05, "retention": 0.999},
+    means = {"model": {"accurate": 0.80, "wrong": 0.05, "retention": 0.97, "retention_unclipped": 0.999},
              "ps3": {"accurate": 0.65, "wrong": 0.06}, "ps4": {"accurate": 0.70}}
+    # (d) is over the unclipped pixels (the "neither clipped nor dark"), not every pixel
     assert floor_checks(means) == {"a_vs_ps4": True, "b_where_lost": True, "c_wrong": True, "d_retention": True}
-    means["model"] |= {"accurate": 0.74, "wrong": 0.07, "retention": 0.99}
+    means["model"] |= {"accurate": 0.74, "wrong": 0.07, "retention": 0.999, "retention_unclipped": 0.99}
     assert floor_checks(means) == {"a_vs_ps4": True, "b_where_lost": False, "c_wrong": False, "d_retention": False}
     means["ps3"]["accurate"] = 0.90  # classic 3-step loses < 15 % of the object: (b) does not apply
     del means["ps4"]

@@ -232,7 +232,7 @@ def floor_checks(means: Mapping[str, Mapping[str, float]]) -> dict[str, bool | N
     (no ps4 in the suite; (b) where classic 3-step decodes >= 85 % of the object accurately)."""
     model_acc, model_wrong = _value(means, MODEL, "accurate"), _value(means, MODEL, "wrong")
     ps3_acc, ps3_wrong, ps4_acc = _value(means, "ps3", "accurate"), _value(means, "ps3", "wrong"), _value(means, "ps4", "accurate")
-    kept = _value(means, MODEL, "retention")
+    kept = _value(means, MODEL, "retention_unclipped")  # the issue's pixels "neither clipped nor dark"
 
     def check(ok: bool, *values: float) -> bool | None:
         return None if any(math.isnan(v) for v in values) else bool(ok)
@@ -250,7 +250,9 @@ FLOOR_CHECKS = {  # check key -> (table title, what it asks)
     "a_vs_ps4": ("(a) acc >= ps4", "model accurate >= classic 4-step accurate"),
     "b_where_lost": ("(b) +10 where lost", "where classic 3-step accurate < 85 %: model accurate >= classic 3-step + 10 points"),
     "c_wrong": ("(c) wrong <= ps3", "model wrong <= classic 3-step wrong"),
-    "d_retention": ("(d) retention >= 99.5", "model keeps >= 99.5 % of classic 3-step's right pixels"),
+    "d_retention": ("(d) retention unclipped >= 99.5", "of the pixels with no clipped frame that classic 3-step "
+                    "decodes right, the model keeps >= 99.5 % right (dark pixels, B < 1.5, make no classic point; "
+                    "the retention over every pixel is in its own column)"),
 }
 
 
