@@ -271,9 +271,9 @@ def split_baselines(cfg: DictConfig, datamodule, loggers: list,
     return cfg.evaluate, [baseline], {}
 
 
-def start_system_metrics(loggers: list):
-    """MLflow's CPU, memory, disk (and GPU) sampler on the run, every 10 s, when ``psutil`` is installed
-    (MLflow needs it for these); None otherwise."""
+def start_system_metrics(loggers: list, sampling_interval: float = 10.0):
+    """MLflow's CPU, memory, disk (and GPU) sampler on the run, every ``sampling_interval`` s, when
+    ``psutil`` is installed (a dependency; MLflow needs it for these); None otherwise."""
     import importlib.util
 
     from src.utils.callbacks import mlflow_logger_of
@@ -283,7 +283,8 @@ def start_system_metrics(loggers: list):
         return None
     from mlflow.system_metrics.system_metrics_monitor import SystemMetricsMonitor
 
-    monitor = SystemMetricsMonitor(logger.run_id, tracking_uri=logger._tracking_uri)
+    monitor = SystemMetricsMonitor(logger.run_id, sampling_interval=sampling_interval, samples_before_logging=1,
+                                   tracking_uri=logger._tracking_uri)
     monitor.start()
     return monitor
 

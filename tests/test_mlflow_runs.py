@@ -49,3 +49,23 @@ def test_budget_line_of_a_time_boxed_fit():
     timer.time_elapsed = lambda stage="train": 185.0
     assert budget_progress(SimpleNamespace(callbacks=[timer])) == "3:05 of 8:15 budget (37%)"
     assert budget_progress(SimpleNamespace(callbacks=[])) is None
+
+
+def test_system_metrics_reach_the_training_run(tmp_path):
+    """psutil is a dependency, so every training run carries MLflow's system metrics (CPU, memory)."""
+    import time
+
+    from lightning.pytorch.loggers import MLFlowLogger
+    from mlflow.tracking import MlflowClient
+
+    from src.train import start_system_metrics
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    logger = MLFlowLogger(experiment_name="sys", tracking_uri=uri, artifact_location=str(tmp_path / "art"))
+    monitor = start_system_metrics([logger], sampling_interval=0.2)
+    assert monitor is not None, "psutil missing: MLflow cannot sample system metrics"
+    time.sleep(1.0)
+    monitor.finish()
+    names = set(MlflowClient(uri).get_run(logger.run_id).data.metrics)
+    assert {"system/cpu_utilization_percentage", "system/system_memory_usage_megabytes"} <= names, names
+    assert start_system_metrics([]) is None  # no MLflow logger: nothing to sample into
