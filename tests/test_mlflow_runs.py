@@ -51,7 +51,7 @@ def test_budget_line_of_a_time_boxed_fit():
     assert budget_progress(SimpleNamespace(callbacks=[])) is None
 
 
-def test_system_metrics_reach_the_training_run(tmp_path):
+def test_system_metrics_reach_the_training_run(tmp_path, monkeypatch):
     """psutil is a dependency, so every training run carries MLflow's system metrics (CPU, memory)."""
     import time
 
@@ -61,6 +61,7 @@ def test_system_metrics_reach_the_training_run(tmp_path):
     from src.train import start_system_metrics
 
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)  # Lightning's logger exports it: undone after the test
     logger = MLFlowLogger(experiment_name="sys", tracking_uri=uri, artifact_location=str(tmp_path / "art"))
     monitor = start_system_metrics([logger], sampling_interval=0.2)
     assert monitor is not None, "psutil missing: MLflow cannot sample system metrics"
