@@ -99,20 +99,27 @@ def phase_noise(frames: Tensor, bound: NoiseBound) -> Tensor:
     return sigma * math.sqrt(2.0 / frames.shape[0]) / amplitude.clamp_min(1e-12)
 
 
+def _harmonic(frames: Tensor) -> Tensor:
+    """``(N, H, W)`` frames -> ``(H, W)`` complex first harmonic ``b e^{i phi}`` (``fringe_space.harmonic``)."""
+    b_cos, b_sin = harmonic(frames[None])
+    return torch.complex(b_cos, b_sin)[0, 0]
+
+
+def _with_harmonic(like: Tensor, z: Tensor) -> Tensor:
+    """``(N, H, W)`` frames with the background of ``like`` and the first harmonic ``z (H, W)``."""
+    return like.mean(0) - 0.5 + from_harmonic(z.real[None, None], z.imag[None, None], like.shape[0])[0]
+
+
 def bounded_phase_frames(captured: Tensor, restored: Tensor, bound: NoiseBound,
                          ceiling: float = SATURATION_LEVEL) -> Tensor:
     """``(N, H, W)`` captured frames with their phase moved towards ``restored``'s by at most
     ``bound.k`` phase-noise sigmas; background and modulation are the captured ones. Values stay
     in ``[0, ceiling - CEILING_MARGIN]`` so that an unclipped pixel stays unclipped."""
-    c_cos, c_sin = harmonic(captured[None])
-    r_cos, r_sin = harmonic(restored[None])
-    captured_z, restored_z = torch.complex(c_cos, c_sin), torch.complex(r_cos, r_sin)
-    delta = torch.angle(restored_z * captured_z.conj())  # wrap(phi_net - phi_captured), (1, 1, H, W)
-    limit = bound.k * phase_noise(captured, bound)[None, None]
+    captured_z = _harmonic(captured)
+    delta = torch.angle(_harmonic(restored) * captured_z.conj())  # wrap(phi_net - phi_captured)
+    limit = bound.k * phase_noise(captured, bound)
     step = torch.polar(torch.ones_like(delta), torch.maximum(torch.minimum(delta, limit), -limit))
-    moved = captured_z * step
-    frames = captured.mean(0, keepdim=True)[None] - 0.5 + from_harmonic(moved.real, moved.imag, captured.shape[0])
-    return frames[0].clamp(0.0, ceiling - CEILING_MARGIN)
+    return _with_harmonic(captured, captured_z * step).clamp(0.0, ceiling - CEILING_MARGIN)
 
 
 def consistent_phase_frames(captured: Tensor, restored: Tensor, saturation_level: float = SATURATION_LEVEL) -> Tensor:
@@ -126,9 +133,7 @@ def consistent_phase_frames(captured: Tensor, restored: Tensor, saturation_level
     spans half a turn or more, the restored frames are unchanged.
     """
     steps = captured.shape[0]
-    c_cos, c_sin = harmonic(captured[None])
-    r_cos, r_sin = harmonic(restored[None])
-    z0, zr = torch.complex(c_cos, c_sin)[0, 0], torch.complex(r_cos, r_sin)[0, 0]
+    z0, zr = _harmonic(captured), _harmonic(restored)
     clipped = captured >= saturation_level  # (N, H, W)
     theta0 = torch.angle(z0)
     shifts = torch.arange(steps, dtype=captured.dtype, device=captured.device) * (2 * math.pi / steps)
@@ -137,11 +142,9 @@ def consistent_phase_frames(captured: Tensor, restored: Tensor, saturation_level
     high = torch.where(clipped, rel, torch.zeros_like(rel)).amax(0).clamp(min=0.0)
     bounded = clipped.any(0) & (high - low < math.pi) & (z0.abs() > 0)
     offset = torch.angle(zr * torch.polar(torch.ones_like(theta0), -theta0))  # wrap(phi_restored - theta0)
-    clamped = torch.maximum(torch.minimum(offset, high), low)
-    turn = torch.where(bounded, clamped - offset, torch.zeros_like(offset))
+    turn = torch.where(bounded, torch.maximum(torch.minimum(offset, high), low) - offset, torch.zeros_like(offset))
     moved = zr * torch.polar(torch.ones_like(turn), turn)
-    frames = restored.mean(0, keepdim=True)[None] - 0.5 + from_harmonic(moved.real[None, None], moved.imag[None, None], steps)
-    return torch.where(bounded[None], frames[0], restored)
+    return torch.where(bounded[None], _with_harmonic(restored, moved), restored)
 
 
 def keep_reliable(captured: Tensor, restored: Tensor, min_modulation: float | None,
