@@ -26,6 +26,7 @@ from omegaconf import DictConfig, OmegaConf
 from PIL import Image
 
 from src.models.functional import accurate_coverage, coverage, phase_aae
+from src.simulate.config import ConfigError as KeyCheckError, build_dataclass
 from src.structured_light.decode import (
     DecodeOptions,
     DecodeResult,
@@ -214,11 +215,10 @@ def harm_bound(cfg: DictConfig) -> NoiseBound | None:
         raise ValueError(f"harm_bound: expected null or a mapping of {sorted(NoiseBound.__dataclass_fields__)}, "
                          f"got {value!r}")
     data = dict(OmegaConf.to_container(value) if OmegaConf.is_dict(value) else value)
-    unknown = sorted(set(data) - set(NoiseBound.__dataclass_fields__))
-    if unknown:
-        raise ValueError(f"harm_bound: unknown key(s) {unknown}; known: {sorted(NoiseBound.__dataclass_fields__)}")
-    try:
-        return NoiseBound(**data)
+    try:  # the config builder's key and type checks, then NoiseBound's ranges
+        return build_dataclass(NoiseBound, data, "harm_bound")
+    except KeyCheckError:
+        raise  # names harm_bound.<key> already
     except ValueError as err:
         raise ValueError(f"harm_bound: {err}") from None
 
