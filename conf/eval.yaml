@@ -28,7 +28,7 @@ evaluate:
   self_ensemble: true          # as the main job's test: the mean over the 4 mirror images (false: one pass)
   order_ensemble: true         # ... and over the 2N orderings of the N-step stack (false: the mirrors only)
   keep_reliable: 1.5           # unclipped pixels with modulation >= this (grey levels) keep their captured frames
-                               # (do no harm, src.models.period_scale); null: every pixel takes the model's output
+                               # (do no harm, src.models.do_no_harm); null: every pixel takes the model's output
 
 suites: null                   # {name: folder of scan folders}: e.g. '{twin_256: data/suites/twin_rigs/256x256}'
                                # (python -m src.generate suite=rigs; renderer=pathtraced suite=validation)
@@ -38,4 +38,5 @@ suite_options:                 # how each suite scan is measured (src/evaluation
   classic: [ps3, ps4, ps12]    # classic baselines: the capture alone (no exposure fusion), the checkpoint's Gray rule
   classic_decode: paper        # conf/decode/ option of the classic decodes (B >= 1.5, clipped pixels kept)
   unsure: true                 # measure the confidence rule (a second, ungated restoration per scan)
+  depth: false                 # true: depth MAE and SSIM too (scans with a calibration and truth depth)
   model: null                  # reconstruct options over its defaults, e.g. {self_ensemble: false, order_ensemble: false}

@@ -15,6 +15,7 @@ defaults:
   - simulate: null             # simulate=wide: train on the widened twin (conf/simulate/, docs/simulate.md)
   - _self_                     # after the groups: the settings below win over theirs
   - hparams_search: null       # after _self_: a search sets optimized_metric and evaluate
+  - sweep: null                # sweep=paper_tables: the paper's study (conf/sweep/, docs/results.md)
   # experiment/ is deliberately not listed: select one with +experiment=NAME
 
 task_name: train
@@ -49,4 +50,13 @@ evaluate:
   order_ensemble: true         # ... and over the 6 orderings of the 3-step stack that are 3-step stacks again (shifted or
                                # negated phase; FringeRestorer.order_ensemble): 24 passes with self_ensemble
   keep_reliable: 1.5           # unclipped pixels with modulation >= this (grey levels) keep their captured frames
-                               # (do no harm, src.models.period_scale); null: every pixel takes the model's output
+                               # (do no harm, src.models.do_no_harm); null: every pixel takes the model's output
+  suites: null                 # {name: folder of scan folders}: the best checkpoint is also tested on these
+                               # (src.evaluation.suites; e.g. '{pathtraced_256: data/suites/pathtraced_validation/256x256}'),
+                               # logged as suite/<name>/<method>/<metric>
+  suite_options:               # as python -m src.eval's suite_options (the model at python -m src.reconstruct's defaults)
+    classic: [ps3, ps4, ps12]
+    classic_decode: paper
+    unsure: false              # true: a second, ungated restoration per scan to measure the confidence rule
+    depth: true                # depth MAE and SSIM too (scans with a calibration and truth depth)
+    model: null

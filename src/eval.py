@@ -27,7 +27,7 @@ from omegaconf import DictConfig, OmegaConf
 
 import src.utils.resolvers  # noqa: F401
 from src.structured_light.decode_options import DecodeOptions
-from src.utils.cli import CONFIG_DIR, fail, run_hydra_cli
+from src.utils.cli import fail, run_hydra_cli
 from src.utils.config import ConfigError, require_number
 from src.utils.instantiators import instantiate_loggers
 from src.utils.logging_utils import log_hyperparameters
@@ -58,87 +58,30 @@ def check_options(cfg: DictConfig) -> None:
 
 def suite_folders(cfg: DictConfig) -> dict[str, Path]:
     """``cfg.suites`` as ``{name: folder}`` (empty when null); a ``ConfigError`` naming the key otherwise."""
-    suites = OmegaConf.select(cfg, "suites", default=None)
-    if suites is None:
-        return {}
-    if not OmegaConf.is_dict(suites) or not suites:
-        raise ConfigError(f"suites={suites!r}: expected a mapping {{name: folder, ...}}, e.g. "
-                          "suites='{twin_256: data/suites/twin_rigs/256x256}'")
-    folders = {}
-    for name, folder in suites.items():
-        if not isinstance(folder, str) or not folder:
-            raise ConfigError(f"suites.{name}={folder!r}: expected a folder of scan folders")
-        folders[str(name)] = Path(folder)
-    return folders
+    from src.evaluation.suite_runs import suite_folders as folders
+
+    return folders(OmegaConf.select(cfg, "suites", default=None))
 
 
 def suite_options(cfg: DictConfig):
     """``cfg.suite_options`` (and ``evaluate.device``) as a ``SuiteOptions``; a ``ConfigError`` naming the key."""
-    from src.evaluation.suites import SuiteOptions
+    from src.evaluation.suite_runs import suite_options as options
 
-    opts = OmegaConf.to_container(cfg.suite_options, resolve=True) if cfg.get("suite_options") else {}
-    try:
-        return SuiteOptions(**{**opts, "classic": tuple(opts.get("classic", SuiteOptions.classic)),
-                               "model": opts.get("model") or {},
-                               "device": OmegaConf.select(cfg, "evaluate.device", default=None)})
-    except (TypeError, ValueError) as err:
-        raise ConfigError(f"suite_options: {err}") from None
-
-
-def suite_build_command(folder: Path) -> str:
-    """The command that writes ``folder``: a cached suite of conf/generate.yaml or conf/pathtraced/ when
-    the folder is (inside) one's root, else a ``scans=`` export."""
-    target = folder.resolve()
-    known = [(OmegaConf.load(CONFIG_DIR / "generate.yaml").get("suites") or {}, ""),
-             (OmegaConf.load(CONFIG_DIR / "pathtraced" / "default.yaml").get("suites") or {}, "renderer=pathtraced ")]
-    for suites, renderer in known:
-        for name, spec in suites.items():
-            root = Path(str(spec.get("root", ""))).resolve()
-            if target == root or root in target.parents:
-                return f"python -m src.generate {renderer}suite={name}"
-    return f"python -m src.generate scans={folder} n=8 split=test seed=7 size=[H,W]"
-
-
-def _check_suites(suites: dict[str, Path]) -> None:
-    """Every suite folder holds scans, before anything is evaluated; else a one-line error with the command."""
-    from src.evaluation.suites import suite_scans
-
-    for name, folder in suites.items():
-        if not folder.is_dir():
-            raise ConfigError(f"suites.{name}: {folder} does not exist; build it with `{suite_build_command(folder)}`")
-        if not suite_scans(folder):
-            raise ConfigError(f"suites.{name}: {folder} holds no scan folder (*/scan.yaml); build it with "
-                              f"`{suite_build_command(folder)}`")
+    return options(cfg.get("suite_options"), OmegaConf.select(cfg, "evaluate.device", default=None))
 
 
 def run_suites(cfg: DictConfig, suites: dict[str, Path], ckpt: Path, loggers: list, output_dir: Path) -> list:
-    """Evaluate ``ckpt`` on every suite: print the table, write it under ``output_dir/suites``, log the means."""
-    import datetime
-    import platform
+    """Evaluate ``ckpt`` on every suite (``src.evaluation.suite_runs.run_suites``)."""
+    from src.evaluation.suite_runs import run_suites as evaluate
 
-    import torch
-
-    from src.evaluation.suites import evaluate_suites, print_suite_table, suite_metrics, write_suite_results
-    from src.utils.logging_utils import log_artifact, log_metrics
-
-    options = suite_options(cfg)
-    results = evaluate_suites(suites, ckpt, options, log=log.info)
-    model = ", ".join(f"{k}={v}" for k, v in options.model.items()) or "reconstruct's defaults"
-    note = (f"checkpoint: {ckpt}; model: {model}; classic: {options.classic_decode} rule; "
-            f"machine: {platform.processor() or platform.machine()}, "
-            f"{torch.get_num_threads()} torch threads; date: {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC")
-    print_suite_table(results, f"test suites ({note})")
-    written = write_suite_results(output_dir / "suites", results, note, options)
-    log_metrics(loggers, suite_metrics(results))
-    for path in written:
-        log_artifact(loggers, path, "results")
-    return results
+    return evaluate(suites, ckpt, suite_options(cfg), loggers, output_dir)
 
 
 def run(cfg: DictConfig) -> list[dict]:
     """Build the test split of ``cfg.data`` and evaluate ``cfg.evaluate`` on it; with ``cfg.suites``,
     evaluate the checkpoint on each suite too (``run_suites``). Returns the test split's records."""
     from src.evaluation.pipeline import evaluate_pipeline
+    from src.evaluation.suite_runs import check_suites
     from src.utils.checkpoints import resolve_checkpoint
     from src.utils.output_dirs import OutputPathError, check_output_path
 
@@ -147,7 +90,7 @@ def run(cfg: DictConfig) -> list[dict]:
     ckpt = resolve_checkpoint(cfg.get("ckpt_path"), cfg.paths.log_dir, "train")
     if suites and ckpt is None:
         raise ConfigError("suites=... evaluates a checkpoint: pass ckpt_path=<.ckpt>")
-    _check_suites(suites)
+    check_suites(suites)
     inputs = [ckpt, OmegaConf.select(cfg, "data.scenes.root", throw_on_resolution_failure=False), *suites.values()]
     try:  # the results go to <output_dir>/test and /suites: never into the data or next to the checkpoint's own files
         for sub in ("test", "suites"):

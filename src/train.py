@@ -58,6 +58,21 @@ def check_options(cfg: DictConfig) -> None:
     ckpt_path = OmegaConf.select(cfg, "ckpt_path", default=None)  # None too while it is still ??? (eval)
     if ckpt_path is not None and not isinstance(ckpt_path, str):
         raise ConfigError(f"ckpt_path={ckpt_path!r}: expected a .ckpt file, a run folder, 'last' or null")
+    check_test_suites(cfg)
+
+
+def check_test_suites(cfg: DictConfig) -> dict[str, Path]:
+    """``evaluate.suites`` (folders of scan folders the trained model is also tested on) and their
+    ``evaluate.suite_options``: checked, and every folder holding scans, before anything is built."""
+    suites = OmegaConf.select(cfg, "evaluate.suites", default=None)
+    if suites is None:
+        return {}
+    from src.evaluation.suite_runs import check_suites, suite_folders, suite_options
+
+    folders = suite_folders(suites, "evaluate.suites")
+    suite_options(OmegaConf.select(cfg, "evaluate.suite_options", default=None), key="evaluate.suite_options")
+    check_suites(folders, "evaluate.suites")
+    return folders
 
 
 def check_config(cfg: DictConfig) -> Path | None:
@@ -222,6 +237,8 @@ def train(cfg: DictConfig) -> dict[str, Any]:
             records = evaluate_pipeline(evaluate_cfg, datamodule, best if not trainer.fast_dev_run else None,
                                         loggers, output_dir, fast=bool(trainer.fast_dev_run), module=model,
                                         baseline_loggers=baselines, shown=shown)
+            if best and not trainer.fast_dev_run:
+                test_on_suites(cfg, Path(best), loggers, output_dir, baselines)
             for lg in baselines or []:
                 lg.finalize("success")
             result["records"] = records
@@ -269,6 +286,40 @@ def split_baselines(cfg: DictConfig, datamodule, loggers: list,
     logger.experiment.set_tag(logger.run_id, "baselines_run", baseline.run_id)
     log.info("classic baselines of test set %s go to MLflow run %s", digest, baseline.run_id)
     return cfg.evaluate, [baseline], {}
+
+
+def test_on_suites(cfg: DictConfig, ckpt: Path, loggers: list, output_dir: Path, baselines: list | None) -> None:
+    """The best checkpoint on ``evaluate.suites`` (``src.evaluation.suite_runs``), model metrics into this
+    run. The classic methods' suite metrics go where the test split's do: into the study's ``baselines``
+    run when this run opened it (``baselines``), into the existing one when it lacks them, else nowhere."""
+    folders = check_test_suites(cfg)
+    if not folders:
+        return
+    from src.evaluation.suite_runs import run_suites, suite_options
+    from src.utils.callbacks import mlflow_logger_of
+
+    options = suite_options(cfg.evaluate.get("suite_options"), cfg.evaluate.get("device"), "evaluate.suite_options")
+    classic_loggers = baselines
+    logger = mlflow_logger_of(loggers)
+    if baselines == [] and logger is not None:  # the test set's baselines run exists: add what it lacks
+        found = logger.experiment.get_run(logger.run_id).data.tags.get("baselines_run")
+        known = logger.experiment.get_run(found).data.metrics if found else {}
+        missing = [n for n in folders if f"suite/{n}/ps3/accurate" not in known]
+        classic_loggers = [_RunLogger(logger.experiment, found)] if found and missing else []
+    run_suites(folders, ckpt, options, loggers, output_dir, classic_loggers)
+
+
+class _RunLogger:
+    """``log_metrics`` into an existing (finished) MLflow run, for ``src.utils.logging_utils.log_metrics``."""
+
+    def __init__(self, client, run_id: str) -> None:
+        self.client, self.run_id = client, run_id
+
+    def log_metrics(self, metrics: dict, step: int | None = None) -> None:
+        from mlflow.entities import Metric
+
+        now = int(time.time() * 1000)
+        self.client.log_batch(self.run_id, metrics=[Metric(k, float(v), now, step or 0) for k, v in metrics.items()])
 
 
 def start_system_metrics(loggers: list, sampling_interval: float = 10.0):

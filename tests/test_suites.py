@@ -149,7 +149,8 @@ def test_eval_with_suites_writes_one_table_row_per_suite_and_logs_the_means(suit
 
 
 def test_missing_or_empty_suite_folder_is_an_error_naming_key_folder_and_command(tmp_path, ckpt):
-    from src.eval import run, suite_build_command
+    from src.eval import run
+    from src.evaluation.suite_runs import suite_build_command
 
     missing = tmp_path / "nowhere"
     with pytest.raises(ConfigError, match=rf"suites.twin: {missing} does not exist; build it with `python -m src.generate"):

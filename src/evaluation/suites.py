@@ -18,7 +18,9 @@ Per scan (``measure_scan``), against the truth phase on the object mask:
 
 Metrics (``src.models.harm``, tolerance 0.1 rad), all fractions in [0, 1] except where a unit is
 given: ``accurate`` and ``wrong`` (shares of the object pixels decoded within / beyond 0.1 rad),
-``mae_rad`` (phase MAE over the method's own object points, rad); for the model also
+``coverage`` (their sum: the object pixels with a point), ``mae_rad`` (phase MAE over the method's
+own object points, rad), with ``SuiteOptions.depth`` also ``depth_mae`` (mm) and ``depth_ssim``
+(``depth_quality``); for the model also
 ``retention`` (share of classic 3-step's right pixels it keeps right), ``retention_unclipped``
 (the same over the pixels with no clipped 3-step frame), ``seconds`` (wall time of the
 reconstruction, s), ``period_px`` (the camera period the restorer measured, camera pixels) and
@@ -80,6 +82,9 @@ class SuiteOptions:
         unsure: also reconstruct without the confidence rule (``confidence_floor=0``) to measure how
             well the points it leaves out are the wrong ones (a second restoration per scan).
         device: torch device of the model (``None``: the restorer's choice).
+        depth: also triangulate every method's points (scans with a calibration and truth depth) and
+            measure ``depth_mae`` (mm, over the points both maps have) and ``depth_ssim`` (holes score
+            0), as the test split's Table 2 metrics (``src.models.metrics``).
         model: ``reconstruct`` options of the model run over its defaults (e.g. ``{"self_ensemble":
             False, "order_ensemble": False}`` for one pass); empty: the defaults.
     """
@@ -89,6 +94,7 @@ class SuiteOptions:
     classic_decode: str = "paper"
     unsure: bool = True
     device: str | None = None
+    depth: bool = False
     model: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -151,14 +157,42 @@ def checkpoint_gray_rule(ckpt: str | Path) -> dict:
     return {"min_gray_contrast": float(trained.min_gray_contrast), "order_repair": bool(trained.order_repair)}
 
 
-def _phase(scan: Path, **options) -> tuple[np.ndarray, dict]:
-    """``(phase (H, W) rad, NaN where no point; summary)`` of ``reconstruct`` with ``options`` over its defaults."""
+def _phase(scan: Path, depth: bool = False, **options) -> tuple[np.ndarray, dict, np.ndarray | None]:
+    """``(phase (H, W) rad, NaN where no point; summary; depth (H, W) mm or None)`` of ``reconstruct``
+    with ``options`` over its defaults (``depth``: triangulate too)."""
     decode = options.pop("decode_fields", None)
-    cfg = load_config(scan=str(scan), out="unused", depth=False, **options)
+    cfg = load_config(scan=str(scan), out="unused", depth="auto" if depth else False, **options)
     if decode:
         cfg = OmegaConf.merge(cfg, {"decode": decode})
     rec = reconstruct(cfg)
-    return rec.phase, rec.summary
+    return rec.phase, rec.summary, rec.depth
+
+
+def depth_quality(depth: np.ndarray | None, truth: np.ndarray | None, mask: np.ndarray) -> dict:
+    """``depth_mae`` (mm) and ``depth_ssim`` of ``depth (H, W)`` (NaN where no point) against ``truth (H, W)``
+    on ``mask``, with the test split's metrics (``DepthMAE``, ``DepthSSIM``); empty without either map."""
+    if depth is None or truth is None:
+        return {}
+    import torch
+
+    from src.models.metrics import DepthMAE, DepthSSIM
+
+    pred, ref, region = (torch.from_numpy(np.asarray(a))[None] for a in (depth, truth, mask))
+    out = {}
+    for key, metric in (("depth_mae", DepthMAE()), ("depth_ssim", DepthSSIM())):
+        metric.update(pred, ref, region.bool())
+        out[key] = float(metric.compute())
+    return out
+
+
+def _quality(phase: np.ndarray, depth: np.ndarray | None, data, mask: np.ndarray) -> dict:
+    """``point_quality`` with ``coverage`` (accurate + wrong: the object pixels with a point) and, with
+    ``depth``, ``depth_quality``."""
+    quality = point_quality(phase, data.truth["phase"], mask)
+    quality["coverage"] = quality["accurate"] + quality["wrong"]
+    if depth is not None:
+        quality.update(depth_quality(depth, data.truth.get("depth"), mask))
+    return quality
 
 
 def measure_scan(scan: str | Path, ckpt: str | Path, options: SuiteOptions = SuiteOptions(),
@@ -184,15 +218,15 @@ def measure_scan(scan: str | Path, ckpt: str | Path, options: SuiteOptions = Sui
     for seq in options.classic:
         if seq not in data.phase_shift:
             continue
-        phase, _ = _phase(scan, sequence=seq, fuse_exposures=False, decode=options.classic_decode,
-                          decode_fields=gray_rule)
-        row.update({f"{seq}/{k}": v for k, v in point_quality(phase, truth, mask).items()})
+        phase, _, depth = _phase(scan, options.depth, sequence=seq, fuse_exposures=False,
+                                 decode=options.classic_decode, decode_fields=gray_rule)
+        row.update({f"{seq}/{k}": v for k, v in _quality(phase, depth, data, mask).items()})
         classic3 = phase if seq == "ps3" else classic3
     started = time.perf_counter()
-    phase, summary = _phase(scan, ckpt=str(ckpt), sequence=options.sequence, device=options.device,
-                            **dict(options.model))
+    phase, summary, depth = _phase(scan, options.depth, ckpt=str(ckpt), sequence=options.sequence,
+                                   device=options.device, **dict(options.model))
     row[f"{MODEL}/seconds"] = time.perf_counter() - started
-    row.update({f"{MODEL}/{k}": v for k, v in point_quality(phase, truth, mask).items()})
+    row.update({f"{MODEL}/{k}": v for k, v in _quality(phase, depth, data, mask).items()})
     if classic3 is not None:
         row[f"{MODEL}/retention"] = retention(phase, classic3, truth, mask)
         row[f"{MODEL}/retention_unclipped"] = retention(phase, classic3, truth, mask, region=unclipped)
@@ -201,8 +235,8 @@ def measure_scan(scan: str | Path, ckpt: str | Path, options: SuiteOptions = Sui
     row[f"{MODEL}/zoom"] = float(period.get("zoom", math.nan))
     # nets without the fringe output head have no confidence rule (summary: confidence_floor None)
     if options.unsure and summary["options"].get("confidence_floor") is not None:
-        ungated, _ = _phase(scan, ckpt=str(ckpt), sequence=options.sequence, device=options.device,
-                            confidence_floor=0.0, **dict(options.model))
+        ungated, _, _ = _phase(scan, ckpt=str(ckpt), sequence=options.sequence, device=options.device,
+                               confidence_floor=0.0, **dict(options.model))
         sep = confidence_separation(ungated, phase, truth, mask)
         row[f"{MODEL}/unsure_precision"], row[f"{MODEL}/unsure_recall"] = sep["unsure_precision"], sep["unsure_recall"]
         row[f"{MODEL}/left_out"] = float(sep["left_out"])
