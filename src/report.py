@@ -1,62 +1,49 @@
 """The paper's tables from a study's MLflow runs.
 
-    python -m src.report                            # the default study (shinyscan)
-    python -m src.report study=ablations            # another study (one MLflow experiment each)
-    python -m src.report "filter=tags.budget = 'max_time 00:00:20:00, max_epochs 300'"
+    python -m src.report                                            # the default study (shinyscan)
+    python -m src.report study=paper_tables publish=docs/results.md # the paper's study, into the docs
+    python -m src.report "filter=tags.budget = 'max_epochs 30'"
 
-Runs are picked by study and tag, never by age: every FINISHED training run
-(tag ``role=train``) of the study whose ``experiment`` tag is listed takes
-part, and runs of one experiment with different budgets make separate rows,
-so a short trial run never stands in for the real one. Each cell is the mean
-± std over the runs (seeds) of its row; the classic baselines come from the
-study's ``baselines`` run of the same test set (``src.utils.baselines``).
+Runs are picked by study and tag, never by age (``src.evaluation.study``): every FINISHED training
+run (tag ``role=train``) of the study whose ``experiment`` tag is listed takes part, and runs of one
+experiment with different budgets make separate rows. Each cell is the mean ± std over the runs
+(seeds) of its row; the classic baselines come from the study's ``baselines`` run of the same test
+set (``src.utils.baselines``), on the twin's test split and on the suite ``suite`` the runs were
+also tested on (``evaluate.suites``).
 
-Table 1: point-cloud coverage per scene family and mean, per method.
-Table 2: depth MAE (mm) and depth SSIM per family and mean.
-Table 3: the ablations (MGAF / DC / RAMA switches from each run's tags).
-Written as Markdown, CSV and bar plots into the report's run folder, with
-``runs_used.csv`` naming every run, and logged as artifacts of a ``report``
-run in the experiment ``<study>-reports``.
+Written into the report's run folder (and, with ``publish``, as that Markdown file with its figures
+beside it in ``figures/results/``): the budget and convergence of every row, Table 1 (coverage and
+accurate coverage), Table 2 (depth MAE and SSIM), Table 3 (the ablations), the paper's figures in a
+column beside ours, the conclusions (each component's effect against its standard error), the AAE
+heatmap per test scene (paper fig. 10), bar plots, ``runs_used.csv`` naming every run; all logged
+as artifacts of a ``report`` run in the experiment ``<study>-reports``.
 """
 from __future__ import annotations
 
+import datetime
 import logging
 import math
-import statistics
+import platform
+import tempfile
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import hydra
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 import src.utils.resolvers  # noqa: F401
+from src.evaluation.study import (Column, RunGroup, Row, ablation_rows, baseline_groups, cell, compare, families_of,
+                                  group_runs, method_rows, metric_table, stats, suite_metric, switch, twin_metric)
 from src.utils.config import ConfigError
 
 log = logging.getLogger("src.report")
 
-PREFIX = "test_pipeline"
-LABEL_COLUMNS = ["method", "runs of", "budget", "epochs", "n"]
-
-
-@dataclass
-class RunGroup:
-    """Runs that make one table row: one ``experiment`` tag at one ``budget`` (or one ``baselines`` run)."""
-
-    experiment: str
-    budget: str
-    runs: list = field(default_factory=list)
-
-    @property
-    def epochs(self) -> str:
-        """Epochs trained (last logged ``epoch`` + 1), as a value or a range over the runs."""
-        done = sorted({int(r.data.metrics["epoch"]) + 1 for r in self.runs if "epoch" in r.data.metrics})
-        if not done:
-            return "-"
-        return str(done[0]) if len(done) == 1 else f"{done[0]}-{done[-1]}"
-
-    def labels(self, method: str) -> list[str]:
-        return [method, self.experiment, self.budget, self.epochs, str(len(self.runs))]
+LOWER, HIGHER = True, False
+# (title, test-split metric, scale, digits, lower is better): the conclusions' metrics, suite ones marked
+CONCLUSION_METRICS = (("twin AAE (rad)", "aae_ref12", 1.0, 4, LOWER), ("twin depth MAE (mm)", "depth_mae", 1.0, 4, LOWER),
+                      ("twin depth SSIM", "depth_ssim", 1.0, 4, HIGHER),
+                      ("twin accurate cov. (%)", "coverage_accurate", 100.0, 1, HIGHER))
+SUITE_CONCLUSION_METRICS = (("accurate cov. (%)", "coverage_accurate", 100.0, 1, HIGHER), ("AAE vs truth (rad)", "aae", 1.0, 4, LOWER))
 
 
 def study_runs(client, experiment_id: str, role: str, extra_filter: str | None = None) -> list:
@@ -68,157 +55,215 @@ def study_runs(client, experiment_id: str, role: str, extra_filter: str | None =
                                    max_results=50000))
 
 
-def group_runs(runs: Sequence, experiments: Sequence[str]) -> list[RunGroup]:
-    """``runs`` grouped by (``experiment`` tag, ``budget`` tag), in the order of ``experiments``."""
-    groups: dict[tuple[str, str], RunGroup] = {}
-    for name in experiments:
-        for run in runs:
-            if run.data.tags.get("experiment") == name:
-                key = (name, run.data.tags.get("budget", "?"))
-                groups.setdefault(key, RunGroup(*key)).runs.append(run)
-    return list(groups.values())
+# ----------------------------------------------------------------------------- sections
 
 
-def baseline_groups(groups: Sequence[RunGroup], baselines: Sequence) -> list[RunGroup]:
-    """The ``baselines`` runs of the test sets that ``groups``' runs were tested on, one group each."""
-    digests = list(dict.fromkeys(r.data.tags.get("test_set") for g in groups for r in g.runs))
+def _names(cfg: DictConfig) -> dict[str, str]:
+    return {str(k): str(v) for k, v in (cfg.get("names") or {}).items()}
+
+
+def _paper(cfg: DictConfig, key: str) -> dict[str, float] | None:
+    node = OmegaConf.select(cfg, f"paper.{key}", default=None)
+    return None if node is None else {str(k): v for k, v in OmegaConf.to_container(node).items()}
+
+
+def coverage_tables(cfg, rows: Sequence[Row], families: Sequence[str], suite: str | None) -> list[tuple]:
+    """Table 1 (coverage, eq. 17) and 1b (accurate coverage) as ``(title, header, rows, plot, errors)``."""
     out = []
-    for digest in digests:
-        found = [b for b in baselines if digest is not None and b.data.tags.get("test_set") == digest]
-        if found:
-            out.append(RunGroup("baselines", "-", found[:1]))
+    for key, title, paper in (("coverage_raw", "Table 1: coverage (%, eq. 17: object pixels with a point)", "table1_coverage"),
+                              ("coverage_accurate", "Table 1b: accurate coverage (%, points within 0.1 rad of the reference)", None)):
+        columns = [Column(f"twin {f}", twin_metric(key, f), 100, 1) for f in families]
+        columns.append(Column("twin mean", twin_metric(key), 100, 1))
+        if suite:
+            columns.append(Column(f"{suite}", suite_metric(suite, key), 100, 1))
+        header, text, plot, errors = metric_table(rows, columns, _paper(cfg, paper) if paper else None, "paper (mean)")
+        out.append((title, header, text, plot, errors))
     return out
 
 
-def stats(runs: Sequence, key: str) -> tuple[float, float, int]:
-    """Mean and sample std of metric ``key`` over ``runs`` that logged it (std NaN below two runs)."""
-    values = [float(r.data.metrics[key]) for r in runs if key in r.data.metrics and math.isfinite(r.data.metrics[key])]
-    if not values:
-        return math.nan, math.nan, 0
-    return statistics.fmean(values), statistics.stdev(values) if len(values) > 1 else math.nan, len(values)
+def depth_tables(cfg, rows: Sequence[Row], families: Sequence[str], suite: str | None) -> list[tuple]:
+    """Table 2a (depth MAE, mm) and 2b (depth SSIM)."""
+    out = []
+    for key, title, paper in (("depth_mae", "Table 2a: depth MAE (mm, over the points both maps have)", "table2_depth_mae"),
+                              ("depth_ssim", "Table 2b: depth SSIM (holes score 0)", "table2_depth_ssim")):
+        columns = [Column(f"twin {f}", twin_metric(key, f)) for f in families] + [Column("twin mean", twin_metric(key))]
+        if suite:
+            columns.append(Column(f"{suite}", suite_metric(suite, key)))
+        header, text, plot, errors = metric_table(rows, columns, _paper(cfg, paper), "paper (all scenes)")
+        out.append((title, header, text, plot, errors))
+    return out
 
 
-def _cell(mean: float, std: float = math.nan, scale: float = 1.0, digits: int = 4) -> str:
-    if math.isnan(mean):
-        return "-"
-    text = f"{mean * scale:.{digits}f}"
-    return text if math.isnan(std) else f"{text} ± {std * scale:.{digits}f}"
+def ablation_table(cfg, groups: Sequence[RunGroup], suite: str | None) -> tuple:
+    """Table 3: one row per ablation experiment and budget, its switches, the model's metrics, the paper's."""
+    rows, missing = ablation_rows(groups, list(cfg.ablations))
+    columns = [Column("twin depth MAE (mm)", twin_metric("depth_mae")), Column("twin depth SSIM", twin_metric("depth_ssim")),
+               Column("twin AAE (rad)", twin_metric("aae_ref12")),
+               Column("twin accurate cov. (%)", twin_metric("coverage_accurate"), 100, 1)]
+    if suite:
+        columns += [Column(f"{suite} accurate cov. (%)", suite_metric(suite, "coverage_accurate"), 100, 1),
+                    Column(f"{suite} AAE (rad)", suite_metric(suite, "aae"))]
+    header, text, plot, errors = metric_table(rows, columns, None, lead=("experiment", "budget", "epochs", "n"))
+    paper = _paper(cfg, "table3") or {}
+    header = header[:1] + ["MGAF", "DC", "RAMA"] + header[1:] + ["paper MAE", "paper SSIM"]
+    for row, line in zip(rows, text):
+        first = row.group.runs[0]
+        figures = paper.get(row.group.experiment) or [None, None]
+        line[1:1] = [switch(first, "mgaf"), switch(first, "dc"), switch(first, "rama")]
+        line += ["-" if v is None else str(v) for v in figures]
+    text += [[name, "", "", "", "", "", "0", "no finished run"] + [""] * (len(header) - 8) for name in missing]
+    return ("Table 3: ablations (the model's default output)", header, text, plot, errors)
 
 
-def families_of(runs: Sequence, method: str) -> list[str]:
-    """Scene families with per-family metrics of ``method`` in any of ``runs``."""
-    names = set()
-    for run in runs:
-        for key in run.data.metrics:
-            parts = key.split("/")
-            if len(parts) == 4 and parts[0] == PREFIX and parts[1] == method:
-                names.add(parts[2])
-    return sorted(names)
-
-
-def method_rows(method: str, groups: Sequence[RunGroup], baselines: Sequence[RunGroup], key: str) -> list[RunGroup]:
-    """The groups that hold ``method``'s metric ``key``: the training groups for a network, the
-    baselines run (or, for runs logged with their baselines, the training groups) for a classic method."""
-    metric = f"{PREFIX}/{method}/{key}"
-    found = [RunGroup(g.experiment, g.budget, [r for r in g.runs if metric in r.data.metrics]) for g in groups]
-    found = [g for g in found if g.runs]
-    if not found:
-        found = [g for g in baselines if any(metric in r.data.metrics for r in g.runs)]
-    return found
-
-
-def _label(method: str, group: RunGroup) -> str:
-    return method if group.experiment == "baselines" else f"{method} ({group.experiment}, {group.budget})"
-
-
-def table1(groups: Sequence[RunGroup], baselines: Sequence[RunGroup], methods: Sequence[str],
-           key: str = "coverage_raw") -> tuple[list[str], list[list[str]], dict, dict, list[str]]:
-    """Coverage (%) per family and mean ± std over seeds (``key``: ``coverage_raw`` = eq. 17, or
-    ``coverage_accurate``). Returns header, rows, ``{family: {label: mean}}``, the same for the std
-    and the row labels in table order (for the plot)."""
-    every = [r for g in [*groups, *baselines] for r in g.runs]
-    families = sorted({f for m in methods for f in families_of(every, m)})
-    header = LABEL_COLUMNS + families + ["mean"]
-    rows, plot, errors, order = [], {f: {} for f in families + ["mean"]}, {f: {} for f in families + ["mean"]}, []
-    for method in methods:
-        for group in method_rows(method, groups, baselines, key):
-            label = _label(method, group)
-            row = group.labels(method)
-            for family in families + ["mean"]:
-                metric = f"{PREFIX}/{method}/{key}" if family == "mean" else f"{PREFIX}/{method}/{family}/{key}"
-                mean, std, _ = stats(group.runs, metric)
-                row.append(_cell(mean, std, 100, 1))
-                if not math.isnan(mean):
-                    plot[family][label], errors[family][label] = 100 * mean, 100 * std
-            rows.append(row)
-            order.append(label)
-    return header, rows, plot, errors, order
-
-
-def table2(groups: Sequence[RunGroup], baselines: Sequence[RunGroup],
-           methods: Sequence[str]) -> tuple[list[str], list[list[str]], dict, dict, list[str]]:
-    """Depth MAE (mm) and SSIM per family and mean ± std over seeds; plot data of the MAE."""
-    every = [r for g in [*groups, *baselines] for r in g.runs]
-    families = sorted({f for m in methods for f in families_of(every, m)})
-    header = LABEL_COLUMNS + ["metric"] + families + ["mean"]
-    rows, plot, errors, order = [], {f: {} for f in families + ["mean"]}, {f: {} for f in families + ["mean"]}, []
-    for method in methods:
-        for group in method_rows(method, groups, baselines, "depth_mae"):
-            label = _label(method, group)
-            for key, name in (("depth_mae", "MAE (mm)"), ("depth_ssim", "SSIM")):
-                row = group.labels(method) + [name]
-                for family in families + ["mean"]:
-                    metric = f"{PREFIX}/{method}/{key}" if family == "mean" else f"{PREFIX}/{method}/{family}/{key}"
-                    mean, std, _ = stats(group.runs, metric)
-                    row.append(_cell(mean, std))
-                    if key == "depth_mae" and not math.isnan(mean):
-                        plot[family][label], errors[family][label] = mean, std
-                rows.append(row)
-            order.append(label)
-    return header, rows, plot, errors, order
-
-
-ABLATION_METRICS = (("depth MAE (mm)", "depth_mae", 1.0, 4), ("depth SSIM", "depth_ssim", 1.0, 4),
-                    ("AAE (rad)", "aae_ref12", 1.0, 4), ("coverage (%)", "coverage_raw", 100.0, 1),
-                    ("accurate cov. (%)", "coverage_accurate", 100.0, 1))
-
-
-def _switch(run, tag: str, param: str, on: str = "True") -> str:
-    value = run.data.tags.get(tag)
-    if value is None:  # a run logged before the switches were tags
-        value = run.data.params.get(param)
-        value = None if value is None else str(value == on).lower()
-    return {"true": "✓", "false": "×", "n/a": "n/a"}.get(value, "?")
-
-
-def table3(groups: Sequence[RunGroup], names: Sequence[str]) -> tuple[list[str], list[list[str]], dict, dict, list[str]]:
-    """Ablation rows, one per (experiment, budget): switches from tags, the model's pipeline metrics
-    as mean ± std over seeds; an experiment without finished runs says so."""
-    header = ["experiment", "MGAF", "DC", "RAMA", "budget", "epochs", "n"] + [m[0] for m in ABLATION_METRICS]
-    plot, errors, order, rows = {"depth MAE (mm)": {}, "AAE (rad)": {}}, {"depth MAE (mm)": {}, "AAE (rad)": {}}, [], []
-    for name in names:
-        found = [g for g in groups if g.experiment == name]
-        if not found:
-            rows.append([name, "", "", "", "", "", "0", "no finished run"] + [""] * (len(ABLATION_METRICS) - 1))
+def conclusions(cfg, groups: Sequence[RunGroup], suite: str | None) -> tuple[list[str], list[list[str]], list[str]]:
+    """Each component (its ablation against ``cfg.reference``) and each baseline net against the
+    reference, on ``CONCLUSION_METRICS`` (and the suite's): a table and one sentence per comparison."""
+    by_name: dict[str, RunGroup] = {}
+    for group in groups:  # an experiment at several budgets: the study's own one, with the most seeds
+        if len(group.runs) > len(by_name.get(group.experiment, RunGroup("", "")).runs):
+            by_name[group.experiment] = group
+    reference = by_name.get(cfg.reference)
+    header = ["comparison", "metric", str(cfg.reference), "other", "Δ (other - reference)", "SE of Δ", "verdict"]
+    rows, sentences = [], []
+    if reference is None:
+        return header, rows, [f"No finished run of the reference experiment `{cfg.reference}`: no conclusions."]
+    metrics = [(t, f"test_pipeline/model/{k}", s, d, low) for t, k, s, d, low in CONCLUSION_METRICS]
+    if suite:
+        metrics += [(f"{suite} {t}", suite_metric(suite, k)(Row("", "model", reference)), s, d, low)
+                    for t, k, s, d, low in SUITE_CONCLUSION_METRICS]
+    # (title, experiment, what "the other run is better" means, what "worse" means)
+    plans = [(f"without {c}", e, "removing it is better: it hurts", "removing it is worse: it helps")
+             for c, e in (cfg.components or {}).items()]
+    plans += [(f"{_names(cfg).get(e, e)} instead", e, "the baseline is better", "the baseline is worse")
+              for e in (cfg.baseline_nets or [])]
+    for title, experiment, better, worse in plans:
+        other = by_name.get(experiment)
+        if other is None:
+            sentences.append(f"- **{title}** (`{experiment}`): no finished run.")
             continue
-        for group in found:
-            first = group.runs[0]
-            row = [name, _switch(first, "mgaf", "augment.name", "mgaf"), _switch(first, "dc", "model.net.use_dc"),
-                   _switch(first, "rama", "model.net.use_rama"), group.budget, group.epochs, str(len(group.runs))]
-            label = name if len(found) == 1 else f"{name} ({group.budget})"
-            for title, metric, scale, digits in ABLATION_METRICS:
-                mean, std, _ = stats(group.runs, f"{PREFIX}/model/{metric}")
-                row.append(_cell(mean, std, scale, digits))
-                if title in plot and not math.isnan(mean):
-                    plot[title][label], errors[title][label] = mean, std
-            rows.append(row)
-            order.append(label)
-    return header, rows, plot, errors, order
+        counts = {better: 0, worse: 0}
+        for name, metric, scale, digits, low in metrics:
+            result = compare(reference, other, metric, low, better, worse)
+            rows.append([title, name, cell(result.a, math.nan, scale, digits), cell(result.b, math.nan, scale, digits),
+                         cell(result.delta, math.nan, scale, digits), cell(result.se, math.nan, scale, digits), result.verdict])
+            counts[result.verdict] = counts.get(result.verdict, 0) + 1
+        rest = len(metrics) - counts[better] - counts[worse]
+        seeds = f"n = {len(other.runs)} vs {len(reference.runs)}"
+        if experiment in (cfg.components or {}).values():
+            sentences.append(f"- **{title}** (`{experiment}`, {seeds}): the component helps on {counts[worse]} of "
+                             f"{len(metrics)} metrics, hurts on {counts[better]}, and is within seed noise (or unmeasured) on {rest}.")
+        else:
+            sentences.append(f"- **{title}** (`{experiment}`, {seeds}): `{cfg.reference}` is better on {counts[worse]} "
+                             f"of {len(metrics)} metrics, worse on {counts[better]}, and within seed noise (or unmeasured) on {rest}.")
+    return header, rows, sentences
+
+
+# ----------------------------------------------------------------------------- convergence
+
+
+def _history(client, run, key: str) -> list[tuple[int, float]]:
+    return [(m.step, m.value) for m in client.get_metric_history(run.info.run_id, key)]
+
+
+def convergence(client, groups: Sequence[RunGroup], key: str, names: Mapping[str, str]) -> tuple[list[str], list[list[str]], dict]:
+    """The validation curve ``key`` of every training group: a table (value at the first validation, at
+    two thirds of the fit, at the end; the change over the last third) and ``{label: [(step, mean, std)]}``."""
+    header = ["experiment", "budget", "epochs", "n", "fit s per run", f"{key} first", f"{key} at 2/3", f"{key} last",
+              "change over the last third (%)"]
+    rows, curves = [], {}
+    for group in groups:
+        per_step: dict[int, list[float]] = {}
+        for run in group.runs:
+            for step, value in _history(client, run, key):
+                per_step.setdefault(step, []).append(value)
+        steps = sorted(s for s, v in per_step.items() if len(v) == len(group.runs))
+        fit, fit_std, _ = stats(group.runs, "time/fit_s")
+        label = names.get(group.experiment, group.experiment)
+        if not steps:
+            rows.append([label, group.budget, group.epochs, str(len(group.runs)), cell(fit, fit_std, 1, 0), "-", "-", "-", "-"])
+            continue
+        mean = {s: sum(per_step[s]) / len(per_step[s]) for s in steps}
+        std = {s: _std(per_step[s]) for s in steps}
+        curves[label] = [(s, mean[s], std[s]) for s in steps]
+        two_thirds = min(steps, key=lambda s: abs(s - steps[-1] * 2 / 3))
+        change = 100 * (mean[steps[-1]] - mean[two_thirds]) / abs(mean[two_thirds]) if mean[two_thirds] else math.nan
+        rows.append([label, group.budget, group.epochs, str(len(group.runs)), cell(fit, fit_std, 1, 0),
+                     cell(mean[steps[0]]), cell(mean[two_thirds]), cell(mean[steps[-1]], std[steps[-1]]), cell(change, math.nan, 1, 1)])
+    return header, rows, curves
+
+
+def _std(values: Sequence[float]) -> float:
+    import statistics
+
+    return statistics.stdev(values) if len(values) > 1 else math.nan
+
+
+# ----------------------------------------------------------------------------- per-scene heatmap
+
+
+def scene_aae(client, rows: Sequence[Row], metric: str = "aae_ref12") -> dict[str, list[float]]:
+    """``{row label: [AAE per test scene, mean over the row's runs]}`` from the runs' ``results/results.csv``."""
+    tables: dict[str, dict[tuple[str, str], float]] = {}
+    out: dict[str, list[float]] = {}
+    scenes: list[str] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for row in rows:
+            per_scene: dict[str, list[float]] = {}
+            for run in row.group.runs:
+                if run.info.run_id not in tables:
+                    try:
+                        path = client.download_artifacts(run.info.run_id, "results/results.csv", tmp)
+                    except Exception as err:  # a run without the artifact (e.g. an older run) leaves its cells empty
+                        log.warning("run %s: no results/results.csv (%s)", run.info.run_id, err)
+                        tables[run.info.run_id] = {}
+                        continue
+                    tables[run.info.run_id] = _scene_values(Path(path), metric)
+                    Path(path).unlink()
+                for (method, scene), value in tables[run.info.run_id].items():
+                    if method == row.method:
+                        per_scene.setdefault(scene, []).append(value)
+                        if scene not in scenes:
+                            scenes.append(scene)
+            out[row.label] = per_scene
+    order = sorted(scenes, key=lambda s: (len(s), s))
+    return {label: [_mean(values.get(s, [])) for s in order] for label, values in out.items() if values}
+
+
+def _scene_values(path: Path, metric: str) -> dict[tuple[str, str], float]:
+    """``{(method, scene): value of metric}`` of a ``results.csv``. Files whose ``label`` column holds
+    unquoted commas (``src.evaluation.scenes.records_csv`` quotes them; older files do not) are read
+    by taking the surplus fields as part of the label, the only free-text column."""
+    import csv
+
+    with open(path, newline="") as fh:
+        lines = list(csv.reader(fh))
+    if not lines or metric not in lines[0]:
+        return {}
+    header = lines[0]
+    label = header.index("label") if "label" in header else None
+    out = {}
+    for fields in lines[1:]:
+        extra = len(fields) - len(header)
+        if extra > 0 and label is not None:
+            fields = fields[:label] + [",".join(fields[label:label + extra + 1])] + fields[label + extra + 1:]
+        if len(fields) != len(header):
+            continue
+        record = dict(zip(header, fields))
+        out[(record["method"], record["scene"])] = float(record[metric] or "nan")
+    return out
+
+
+def _mean(values: Sequence[float]) -> float:
+    finite = [v for v in values if math.isfinite(v)]
+    return sum(finite) / len(finite) if finite else math.nan
+
+
+# ----------------------------------------------------------------------------- the report
 
 
 def _csv(header, rows) -> str:
-    def quote(cell) -> str:
-        text = str(cell)
+    def quote(text) -> str:
+        text = str(text)
         return f'"{text}"' if "," in text else text
 
     return "\n".join(",".join(quote(c) for c in r) for r in [header, *rows]) + "\n"
@@ -226,21 +271,32 @@ def _csv(header, rows) -> str:
 
 def runs_used(sections: Mapping[str, Sequence[RunGroup]]) -> list[list[str]]:
     """``[table, experiment, budget, seed, run name, run id]`` of every run a table used."""
-    rows = []
-    for table, groups in sections.items():
-        for group in groups:
-            for run in group.runs:
-                rows.append([table, group.experiment, group.budget, run.data.tags.get("seed", "-"),
-                             run.info.run_name or "-", run.info.run_id])
-    return rows
+    return [[table, group.experiment, group.budget, run.data.tags.get("seed", "-"), run.info.run_name or "-", run.info.run_id]
+            for table, groups in sections.items() for group in groups for run in group.runs]
 
 
-def build_report(cfg: DictConfig) -> tuple[dict[str, Path], list[list[str]]]:
-    """Tables, plots and ``runs_used.csv`` into the run folder; returns the files and the runs used."""
+def _header(cfg: DictConfig, used: list, groups: Sequence[RunGroup]) -> str:
+    budgets = sorted({g.budget for g in groups})
+    commands = list((cfg.get("commands") or {}).get(cfg.study) or [])
+    lines = [f"# Results of study `{cfg.study}`", "",
+             "Written by `src.report` from the study's MLflow runs, never by hand; rerun to refresh.",
+             "", f"- Made by: {'; '.join(f'`{c}`' for c in commands)}" if commands else "",
+             f"- Report: {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC on "
+             f"{platform.processor() or platform.machine()} ({platform.node()}), from {len(used)} runs "
+             f"(`runs_used.csv`); training budget {', '.join(f'`{b}`' for b in budgets)}.",
+             "- Each cell: mean ± sample std over the row's runs (n, one per seed). The classic rows come from "
+             "the study's one `baselines` run of the same test set, so they carry no std.",
+             "- The paper's figures are for its own captures (4 scenes, real blades), beside ours for the "
+             "ranking, not the absolute values."]
+    return "\n".join(line for line in lines if line != "") + "\n"
+
+
+def build_report(cfg: DictConfig) -> tuple[dict[str, Path], list[list[str]], str]:
+    """Tables, plots and ``runs_used.csv`` into the run folder; returns the files, the runs used and the Markdown."""
     from mlflow.tracking import MlflowClient
 
     from src.utils.atomic import atomic_write_text
-    from src.utils.figures import bar_plot
+    from src.utils.figures import aae_heatmap, bar_plot, curve_plot
     from src.utils.tables import markdown_table
 
     client = MlflowClient(tracking_uri=cfg.tracking_uri)
@@ -257,42 +313,86 @@ def build_report(cfg: DictConfig) -> tuple[dict[str, Path], list[list[str]]]:
                           + f"; its experiments: {sorted({r.data.tags.get('experiment', '?') for r in train_runs})}")
     baselines = baseline_groups(main, study_runs(client, experiment.experiment_id, "baselines"))
     ablations = group_runs(train_runs, list(cfg.ablations))
-    methods = list(cfg.methods)
-    h1, r1, p1, e1, o1 = table1(main, baselines, methods)
-    h1a, r1a, p1a, e1a, o1a = table1(main, baselines, methods, "coverage_accurate")
-    h2, r2, p2, e2, o2 = table2(main, baselines, methods)
-    h3, r3, p3, e3, o3 = table3(ablations, list(cfg.ablations))
+    every_group = group_runs(train_runs, list(dict.fromkeys([*cfg.table_experiments, *cfg.ablations])))
+    names, suite = _names(cfg), cfg.get("suite")
+    rows = method_rows(list(cfg.methods), main, baselines, names)
+    families = sorted({f for m in cfg.methods for f in families_of([r for g in [*main, *baselines] for r in g.runs], m)})
     used = runs_used({"tables 1-2": main, "tables 1-2 baselines": baselines, "table 3": ablations})
 
     out = Path(cfg.paths.output_dir)
-    cells = "Each cell: mean ± std over the row's runs (n; one per seed)."
-    md = (f"# Results of study `{cfg.study}`\n\n{cells} Runs: `runs_used.csv`.\n\n"
-          "## Table 1: coverage (%) per scene family\n\n" + markdown_table(h1, r1)
-          + "\n## Table 1b: accurate coverage (%, points within 0.1 rad of the reference)\n\n" + markdown_table(h1a, r1a)
-          + "\n## Table 2: depth MAE (mm) and SSIM per scene family\n\n" + markdown_table(h2, r2)
-          + "\n## Table 3: ablations (the model's metrics)\n\n" + markdown_table(h3, r3))
-    files = {"report.md": atomic_write_text(out / "report.md", md)}
-    tables = {"table1_coverage": (h1, r1), "table1b_accurate_coverage": (h1a, r1a), "table2_depth": (h2, r2),
-              "table3_ablations": (h3, r3),
+    files: dict[str, Path] = {}
+    conv_header, conv_rows, curves = convergence(client, every_group, cfg.convergence_metric, names)
+    if curves:
+        files["convergence.png"] = curve_plot(curves, out / "convergence.png", "optimizer step",
+                                              f"{cfg.convergence_metric} (mean over seeds)", better="lower")
+    sections = [*coverage_tables(cfg, rows, families, suite), *depth_tables(cfg, rows, families, suite),
+                ablation_table(cfg, ablations, suite)]
+    c_header, c_rows, sentences = conclusions(cfg, every_group, suite)
+    heat = scene_aae(client, rows)
+    if heat:
+        files["aae_per_scene.png"] = aae_heatmap(heat, out / "aae_per_scene.png")
+
+    md = _header(cfg, used, every_group)
+    md += ("\n## Budget and convergence\n\nEvery net trains under the same budget on the same data. The validation "
+           f"curve ({cfg.convergence_metric}, the phase error of the restored fringes on the validation split) says "
+           "how far from convergence that budget stops: a last third that still lowers it by several percent "
+           "is below convergence.\n\n" + markdown_table(conv_header, conv_rows))
+    md += "\n![validation curves](figures/results/convergence.png)\n" if curves else ""
+    for title, header, text, _, _ in sections:
+        md += f"\n## {title}\n\n" + markdown_table(header, text)
+    md += ("\n## Conclusions\n\nEach component is judged by its ablation against the full net, each baseline net "
+           f"against the full net: a difference counts when it exceeds 2 standard errors of the difference over the "
+           "seeds; otherwise it is within seed noise at this scale.\n\n" + "\n".join(sentences) + "\n\n"
+           + markdown_table(c_header, c_rows))
+    if heat:
+        md += ("\n## AAE per test scene (paper fig. 10)\n\nMean over seeds; darker is a larger phase error (eq. 16, "
+               "against the 12-step reference).\n\n![AAE per test scene](figures/results/aae_per_scene.png)\n")
+    md += "\n## Plots\n\n" + "".join(f"![{n}](figures/results/{n})\n" for n in
+                                       ("coverage.png", "accurate_coverage.png", "depth_mae.png", "ablations.png"))
+    plots = (("coverage.png", sections[0], "coverage (%)", "higher"), ("accurate_coverage.png", sections[1], "accurate coverage (%)", "higher"),
+             ("depth_mae.png", sections[2], "depth MAE (mm)", "lower"), ("ablations.png", sections[4], "AAE (rad)", "lower"))
+    for name, (_, _, _, plot, errors), ylabel, better in plots:
+        values = {k: v for k, v in plot.items() if v and (name != "ablations.png" or "AAE" in k)}
+        if values:
+            order = list(dict.fromkeys(label for column in values.values() for label in column))
+            files[name] = bar_plot(values, out / name, ylabel, order=order, errors=errors, better=better)
+    md = md.replace("figures/results/", "") if not cfg.get("publish") else md
+    files["report.md"] = atomic_write_text(out / "report.md", md)
+    tables = {"convergence": (conv_header, conv_rows), "conclusions": (c_header, c_rows),
               "runs_used": (["table", "experiment", "budget", "seed", "run name", "run id"], used)}
+    for k, (title, header, text, _, _) in enumerate(sections):
+        tables[f"table{['1', '1b', '2a', '2b', '3'][k]}"] = (header, text)
     for name, (h, r) in tables.items():
         files[f"{name}.csv"] = atomic_write_text(out / f"{name}.csv", _csv(h, r))
-    plots = (("coverage.png", p1, e1, o1, "coverage (%)", "higher"),
-             ("accurate_coverage.png", p1a, e1a, o1a, "accurate coverage (%)", "higher"),
-             ("depth_mae.png", p2, e2, o2, "depth MAE (mm)", "lower"),
-             ("ablations.png", {k: v for k, v in p3.items() if v}, e3, o3, "value", "lower"))
-    for name, values, errors, order, ylabel, better in plots:
-        if any(values.values()):
-            files[name] = bar_plot(values, out / name, ylabel, order=order, errors=errors, better=better)
     print(md)
-    return files, used
+    return files, used, md
+
+
+def publish(cfg: DictConfig, files: Mapping[str, Path], md: str) -> list[Path]:
+    """``md`` to ``cfg.publish`` and the figures to ``figures/results/`` beside it, each written atomically."""
+    import shutil
+
+    from src.utils.atomic import atomic_write, atomic_write_text
+
+    target = Path(str(cfg.publish))
+    if not target.is_absolute():
+        target = Path(str(cfg.paths.root_dir)) / target
+    if target.suffix != ".md":
+        raise ConfigError(f"publish={cfg.publish!r}: expected a Markdown file path (e.g. docs/results.md)")
+    # publishing replaces the previous report on purpose (the docs are versioned); the run folder keeps every report
+    written = [atomic_write_text(target, md, overwrite=True)]
+    for name, path in files.items():
+        if path.suffix == ".png":
+            written.append(atomic_write(target.parent / "figures" / "results" / name,
+                                        lambda tmp, p=path: shutil.copyfile(p, tmp), overwrite=True))
+    return written
 
 
 def run(cfg: DictConfig) -> dict[str, Path]:
     from src.utils.instantiators import instantiate_loggers
     from src.utils.logging_utils import log_artifact
 
-    files, used = build_report(cfg)
+    files, used, md = build_report(cfg)
     tags = {"role": "report", "study": str(cfg.study), "runs": ",".join(r[-1] for r in used)[:5000]}
     loggers = instantiate_loggers(cfg.get("logger"), tags=tags)
     for lg in loggers:
@@ -304,6 +404,9 @@ def run(cfg: DictConfig) -> dict[str, Path]:
         lg.finalize("success")
     out = Path(cfg.paths.output_dir)
     print(f"report written to {out}: " + ", ".join(sorted(files)))
+    if cfg.get("publish"):
+        written = publish(cfg, files, md)
+        print(f"published to {written[0]} (figures in {written[0].parent / 'figures' / 'results'})")
     return files
 
 

@@ -229,3 +229,46 @@ def test_eval_with_data_evaluates_the_test_split_and_the_suites(suite_root, ckpt
     logged = next(out.rglob("metrics.csv")).read_text().splitlines()[0].split(",")
     assert "suite/p64/model/accurate" in logged and any(k.startswith("test_pipeline/model/") for k in logged)
     assert "suite/p64/model/unsure_precision" not in logged  # unsure=false: not measured
+
+
+class _Recorder:
+    """A logger that keeps what ``log_metrics`` sends it."""
+
+    def __init__(self) -> None:
+        self.metrics: dict = {}
+
+    def log_metrics(self, metrics: dict, step=None) -> None:
+        self.metrics.update(metrics)
+
+
+def test_run_suites_sends_classic_metrics_to_the_baselines_loggers_and_measures_depth(suite_root, ckpt, tmp_path):
+    from src.evaluation.suite_runs import run_suites
+
+    model, classic = _Recorder(), _Recorder()
+    options = SuiteOptions(unsure=False, depth=True, model={"self_ensemble": False, "order_ensemble": False})
+    run_suites({"p64": suite_root / "64x64"}, ckpt, options, [model], tmp_path, classic_loggers=[classic])
+    assert model.metrics and not any(k.split("/")[2] in options.classic for k in model.metrics)
+    assert {k.split("/")[2] for k in classic.metrics} == set(options.classic)
+    logged = {**model.metrics, **classic.metrics}
+    for key in ("suite/p64/model/depth_mae", "suite/p64/ps3/depth_mae", "suite/p64/ps12/depth_ssim"):
+        assert math.isfinite(logged[key]) and logged[key] >= 0, key
+    for method in ("model", "ps3"):
+        assert logged[f"suite/p64/{method}/coverage"] == pytest.approx(
+            logged[f"suite/p64/{method}/accurate"] + logged[f"suite/p64/{method}/wrong"])
+    assert 0 <= logged["suite/p64/model/depth_ssim"] <= 1
+    assert (tmp_path / "suites" / "suites.json").is_file()
+
+
+def test_training_refuses_test_suites_that_do_not_exist_before_any_work(tmp_path):
+    from src.train import check_options
+    from tests._train_helpers import TINY, compose_train
+
+    cfg = compose_train([*TINY, f"evaluate.suites={{pt: {tmp_path / 'none'}}}"], tmp_path)
+    with pytest.raises(ConfigError, match=r"evaluate\.suites\.pt: .*none does not exist; build it with"):
+        check_options(cfg)
+    cfg = compose_train([*TINY, "evaluate.suites=[a, b]"], tmp_path)
+    with pytest.raises(ConfigError, match=r"evaluate\.suites=.*expected a mapping"):
+        check_options(cfg)
+    cfg = compose_train([*TINY, f"evaluate.suites={{pt: {tmp_path}}}", "evaluate.suite_options.classic=[ps4]"], tmp_path)
+    with pytest.raises(ConfigError, match=r"evaluate\.suite_options: .*needs ps3"):
+        check_options(cfg)

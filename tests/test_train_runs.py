@@ -101,13 +101,13 @@ def test_eval_and_report_read_the_store(multirun_store, tmp_path):
     assert report.returncode == 0, report.stderr[-3000:]
     assert "Table 1" in report.stdout and "Table 3" in report.stdout
     budget = "max_time 00:00:05:00, max_epochs 2"
-    assert f"| model | main | {budget} | 2 | 2 |" in report.stdout  # both seeds in one row, with their budget
-    assert "| ps3 | baselines | - | - | 1 |" in report.stdout
+    assert f"| MA-FusionNet (main job) | main | {budget} | 2 | 2 |" in report.stdout  # both seeds in one row, with their budget
+    assert "| classic 3-step | baselines | - | - | 1 |" in report.stdout
     assert f"| main | ✓ | ✓ | ✓ | {budget} | 2 | 2 |" in report.stdout and "| full |" in report.stdout
     out = next(Path(log_dir).glob("report/runs/*"))
     assert f"report written to {out}" in report.stdout
-    assert {"report.md", "table1_coverage.csv", "table2_depth.csv", "table3_ablations.csv", "coverage.png",
-            "runs_used.csv"} <= {p.name for p in out.iterdir()}
+    assert {"report.md", "table1.csv", "table1b.csv", "table2a.csv", "table2b.csv", "table3.csv", "conclusions.csv",
+            "convergence.csv", "convergence.png", "aae_per_scene.png", "coverage.png", "runs_used.csv"} <= {p.name for p in out.iterdir()}
     client, train_runs = _runs(log_dir, "tiny", "train")
     _, reports = _runs(log_dir, "tiny-reports", "report")
     assert len(reports) == 1 and {r.info.run_id for r in train_runs} <= set(reports[0].data.tags["runs"].split(","))

@@ -232,9 +232,14 @@ def summarize(records: Sequence[Mapping], by: str | None = None) -> dict:
 
 
 def records_csv(records: Sequence[Mapping]) -> str:
-    """Per-scene records as CSV text."""
+    """Per-scene records as CSV text (RFC 4180: a label with a comma is quoted)."""
+    import csv
+    import io
+
     columns = list(dict.fromkeys(k for r in records for k in r))
-    lines = [",".join(columns)]
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(columns)
     for r in records:
-        lines.append(",".join(str(r.get(c, "")) for c in columns))
-    return "\n".join(lines) + "\n"
+        writer.writerow([r.get(c, "") for c in columns])
+    return buf.getvalue()

@@ -137,3 +137,20 @@ def bar_plot(values: Mapping[str, Mapping[str, float]], path: str | Path, ylabel
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     fig.tight_layout()
     return _save(fig, path)
+
+
+def curve_plot(curves: Mapping[str, Sequence[tuple[float, float, float]]], path: str | Path, xlabel: str, ylabel: str,
+               better: str | None = None) -> Path:
+    """Line per ``curves[label]`` of ``(x, mean, std)`` points, a band of ± std where it is finite, the
+    legend outside the axes and ``better`` ("lower" / "higher") said on the value axis."""
+    fig, ax = plt.subplots(figsize=(8.5, 4))
+    for label, points in curves.items():
+        x, mean, std = (np.array(v, dtype=float) for v in zip(*points)) if points else ([], [], [])
+        line, = ax.plot(x, mean, marker="o", markersize=3, label=label)
+        if len(x) and np.isfinite(std).any():
+            ax.fill_between(x, mean - np.nan_to_num(std), mean + np.nan_to_num(std), color=line.get_color(), alpha=0.15)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(f"{ylabel}, {better} is better" if better else ylabel)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+    fig.tight_layout()
+    return _save(fig, path)
