@@ -38,6 +38,18 @@ from src.utils.config import ConfigError
 
 log = logging.getLogger("src.report")
 
+
+def _missing_artifact() -> tuple[type[BaseException], ...]:
+    """What MLflow raises for an artifact a run does not have (a local store: OSError)."""
+    try:
+        from mlflow.exceptions import MlflowException
+    except ImportError:  # pragma: no cover - mlflow is a dependency
+        return (OSError,)
+    return (OSError, MlflowException)
+
+
+MISSING_ARTIFACT = _missing_artifact()
+
 LOWER, HIGHER = True, False
 # (title, test-split metric, scale, digits, lower is better): the conclusions' metrics, suite ones marked
 CONCLUSION_METRICS = (("twin AAE (rad)", "aae_ref12", 1.0, 4, LOWER), ("twin depth MAE (mm)", "depth_mae", 1.0, 4, LOWER),
@@ -213,7 +225,7 @@ def scene_aae(client, rows: Sequence[Row], metric: str = "aae_ref12") -> dict[st
                 if run.info.run_id not in tables:
                     try:
                         path = client.download_artifacts(run.info.run_id, "results/results.csv", tmp)
-                    except Exception as err:  # a run without the artifact (e.g. an older run) leaves its cells empty
+                    except MISSING_ARTIFACT as err:  # a run without the artifact (e.g. an older run) leaves its cells empty
                         log.warning("run %s: no results/results.csv (%s)", run.info.run_id, err)
                         tables[run.info.run_id] = {}
                         continue
@@ -227,6 +239,42 @@ def scene_aae(client, rows: Sequence[Row], metric: str = "aae_ref12") -> dict[st
             out[row.label] = per_scene
     order = sorted(scenes, key=lambda s: (len(s), s))
     return {label: [_mean(values.get(s, [])) for s in order] for label, values in out.items() if values}
+
+
+def suite_scene_aae(client, rows: Sequence[Row], suite: str, donors: Sequence) -> dict[str, list[float]]:
+    """``{row label: [phase MAE vs truth per suite scan, mean over the row's runs]}`` from the training
+    runs' ``results/suites.json`` (their model's rows; a classic row from the first of ``donors``, the
+    study's training runs, whose files hold every classic method's per-scan values too)."""
+    import json
+
+    cache: dict[str, dict] = {}
+
+    def scans(run_id: str) -> dict[str, dict]:
+        if run_id not in cache:
+            cache[run_id] = {}
+            with tempfile.TemporaryDirectory() as tmp:
+                try:
+                    path = Path(client.download_artifacts(run_id, "results/suites.json", tmp))
+                except MISSING_ARTIFACT as err:  # a run tested on no suite
+                    log.warning("run %s: no results/suites.json (%s)", run_id, err)
+                    return cache[run_id]
+                for entry in json.loads(path.read_text()).get("suites", []):
+                    if entry.get("name") == suite:
+                        cache[run_id] = {Path(r["scan"]).name: r for r in entry.get("rows", [])}
+        return cache[run_id]
+
+    out: dict[str, dict[str, list[float]]] = {}
+    for row in rows:
+        if row.method in ("model_raw", "model_npr"):
+            continue
+        runs = row.group.runs if row.method == "model" else list(donors)[:1]
+        for run in runs:
+            for name, values in scans(run.info.run_id).items():
+                value = values.get(f"{row.method}/mae_rad")
+                if value is not None:
+                    out.setdefault(row.label, {}).setdefault(name, []).append(float(value))
+    names = sorted({n for per in out.values() for n in per})
+    return {label: [_mean(per.get(n, [])) for n in names] for label, per in out.items()}
 
 
 def _scene_values(path: Path, metric: str) -> dict[tuple[str, str], float]:
@@ -331,6 +379,10 @@ def build_report(cfg: DictConfig) -> tuple[dict[str, Path], list[list[str]], str
     heat = scene_aae(client, rows)
     if heat:
         files["aae_per_scene.png"] = aae_heatmap(heat, out / "aae_per_scene.png")
+    heat_suite = suite_scene_aae(client, rows, suite, [r for g in main for r in g.runs]) if suite else {}
+    if heat_suite:
+        files[f"aae_per_scene_{suite}.png"] = aae_heatmap(heat_suite, out / f"aae_per_scene_{suite}.png",
+                                                          f"{suite} scan")
 
     md = _header(cfg, used, every_group)
     md += ("\n## Budget and convergence\n\nEvery net trains under the same budget on the same data. The validation "
@@ -347,6 +399,9 @@ def build_report(cfg: DictConfig) -> tuple[dict[str, Path], list[list[str]], str
     if heat:
         md += ("\n## AAE per test scene (paper fig. 10)\n\nMean over seeds; darker is a larger phase error (eq. 16, "
                "against the 12-step reference).\n\n![AAE per test scene](figures/results/aae_per_scene.png)\n")
+    if heat_suite:
+        md += (f"\nThe same on the suite `{suite}`: phase MAE against the truth over each method's own points, "
+               f"per scan.\n\n![AAE per {suite} scan](figures/results/aae_per_scene_{suite}.png)\n")
     md += "\n## Plots\n\n" + "".join(f"![{n}](figures/results/{n})\n" for n in
                                        ("coverage.png", "accurate_coverage.png", "depth_mae.png", "ablations.png"))
     plots = (("coverage.png", sections[0], "coverage (%)", "higher"), ("accurate_coverage.png", sections[1], "accurate coverage (%)", "higher"),

@@ -238,7 +238,7 @@ def train(cfg: DictConfig) -> dict[str, Any]:
                                         loggers, output_dir, fast=bool(trainer.fast_dev_run), module=model,
                                         baseline_loggers=baselines, shown=shown)
             if best and not trainer.fast_dev_run:
-                test_on_suites(cfg, Path(best), loggers, output_dir, baselines)
+                evaluate_on_suites(cfg, Path(best), loggers, output_dir, baselines)
             for lg in baselines or []:
                 lg.finalize("success")
             result["records"] = records
@@ -288,7 +288,7 @@ def split_baselines(cfg: DictConfig, datamodule, loggers: list,
     return cfg.evaluate, [baseline], {}
 
 
-def test_on_suites(cfg: DictConfig, ckpt: Path, loggers: list, output_dir: Path, baselines: list | None) -> None:
+def evaluate_on_suites(cfg: DictConfig, ckpt: Path, loggers: list, output_dir: Path, baselines: list | None) -> None:
     """The best checkpoint on ``evaluate.suites`` (``src.evaluation.suite_runs``), model metrics into this
     run. The classic methods' suite metrics go where the test split's do: into the study's ``baselines``
     run when this run opened it (``baselines``), into the existing one when it lacks them, else nowhere."""
@@ -296,6 +296,7 @@ def test_on_suites(cfg: DictConfig, ckpt: Path, loggers: list, output_dir: Path,
     if not folders:
         return
     from src.evaluation.suite_runs import run_suites, suite_options
+    from src.utils.baselines import ExistingRunLogger
     from src.utils.callbacks import mlflow_logger_of
 
     options = suite_options(cfg.evaluate.get("suite_options"), cfg.evaluate.get("device"), "evaluate.suite_options")
@@ -305,21 +306,8 @@ def test_on_suites(cfg: DictConfig, ckpt: Path, loggers: list, output_dir: Path,
         found = logger.experiment.get_run(logger.run_id).data.tags.get("baselines_run")
         known = logger.experiment.get_run(found).data.metrics if found else {}
         missing = [n for n in folders if f"suite/{n}/ps3/accurate" not in known]
-        classic_loggers = [_RunLogger(logger.experiment, found)] if found and missing else []
+        classic_loggers = [ExistingRunLogger(logger.experiment, found)] if found and missing else []
     run_suites(folders, ckpt, options, loggers, output_dir, classic_loggers)
-
-
-class _RunLogger:
-    """``log_metrics`` into an existing (finished) MLflow run, for ``src.utils.logging_utils.log_metrics``."""
-
-    def __init__(self, client, run_id: str) -> None:
-        self.client, self.run_id = client, run_id
-
-    def log_metrics(self, metrics: dict, step: int | None = None) -> None:
-        from mlflow.entities import Metric
-
-        now = int(time.time() * 1000)
-        self.client.log_batch(self.run_id, metrics=[Metric(k, float(v), now, step or 0) for k, v in metrics.items()])
 
 
 def start_system_metrics(loggers: list, sampling_interval: float = 10.0):

@@ -70,3 +70,17 @@ def test_system_metrics_reach_the_training_run(tmp_path, monkeypatch):
     names = set(MlflowClient(uri).get_run(logger.run_id).data.metrics)
     assert {"system/cpu_utilization_percentage", "system/system_memory_usage_megabytes"} <= names, names
     assert start_system_metrics([]) is None  # no MLflow logger: nothing to sample into
+
+
+def test_a_later_job_adds_metrics_to_a_finished_baselines_run(tmp_path):
+    from mlflow.tracking import MlflowClient
+
+    from src.utils.baselines import ExistingRunLogger
+    from src.utils.logging_utils import log_metrics
+
+    client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    run = client.create_run(client.create_experiment("s", artifact_location=f"file://{tmp_path / 'art'}"))
+    client.set_terminated(run.info.run_id)
+    log_metrics([ExistingRunLogger(client, run.info.run_id)], {"suite/pt/ps3/accurate": 0.7, "suite/pt/ps3/wrong": float("nan")})
+    done = client.get_run(run.info.run_id)
+    assert done.info.status == "FINISHED" and done.data.metrics == {"suite/pt/ps3/accurate": 0.7}  # NaN left out

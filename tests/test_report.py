@@ -1,6 +1,7 @@
 """Report tables from run metrics and tags (pure functions; the CLI on a real
 two-run sweep runs in test_train_runs)."""
 import math
+from pathlib import Path
 from types import SimpleNamespace
 
 from omegaconf import OmegaConf
@@ -110,3 +111,42 @@ def test_conclusions_judge_each_component_and_baseline_net_against_the_reference
     assert by_metric["pt accurate cov. (%)"].startswith("within seed noise")
     assert "helps on 2 of 6 metrics, hurts on 1, and is within seed noise (or unmeasured) on 3" in sentences[0]
     assert "no finished run" in sentences[1]
+
+
+def test_per_scene_values_read_quoted_and_unquoted_labels(tmp_path):
+    from src.report import _scene_values
+
+    path = tmp_path / "results.csv"
+    path.write_text('method,label,scene,aae_ref12\nmodel,"Net, every pixel",3,0.5\n'
+                    'model_raw,Net, every pixel,4,0.25\nps3,3-step,4,\n')
+    values = _scene_values(path, "aae_ref12")
+    assert sorted(values) == [("model", "3"), ("model_raw", "4"), ("ps3", "4")]
+    assert values[("model", "3")] == 0.5 and values[("model_raw", "4")] == 0.25 and math.isnan(values[("ps3", "4")])
+    assert _scene_values(path, "other") == {}
+
+
+def test_suite_heatmap_rows_average_a_nets_seeds_and_take_classic_rows_from_one_run(tmp_path):
+    import json
+
+    from src.evaluation.study import Row
+    from src.report import suite_scene_aae
+
+    def suites_json(offset):
+        rows = [{"scan": f"/x/test_000{k}_gear_shiny", "model/mae_rad": 0.1 * k + offset, "ps3/mae_rad": 0.3} for k in (1, 2)]
+        return json.dumps({"suites": [{"name": "pt", "rows": rows}, {"name": "other", "rows": []}]})
+
+    class Client:
+        def download_artifacts(self, run_id, path, dst):
+            if run_id == "none":
+                raise OSError("no such artifact")
+            out = Path(dst) / path
+            out.parent.mkdir(parents=True, exist_ok=True)
+            out.write_text(suites_json({"a": 0.0, "b": 0.1}[run_id]))
+            return str(out)
+
+    net = RunGroup("full", "b", [_run("a"), _run("b"), _run("none")])
+    classic = RunGroup("baselines", "-", [_run("base", role="baselines")])
+    rows = [Row("Net", "model", net), Row("Net [model_raw]", "model_raw", net), Row("3-step", "ps3", classic)]
+    heat = suite_scene_aae(Client(), rows, "pt", net.runs)
+    assert list(heat) == ["Net", "3-step"]
+    assert [round(v, 6) for v in heat["Net"]] == [0.15, 0.25] and heat["3-step"] == [0.3, 0.3]

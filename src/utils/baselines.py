@@ -56,6 +56,22 @@ def open_baselines_run(logger_node: DictConfig, cfg: DictConfig, digest: str):
 
 
 
+class ExistingRunLogger:
+    """``log_metrics`` into an existing (e.g. finished) MLflow run by id: a later job adding what a
+    study's ``baselines`` run lacks (``src.utils.logging_utils.log_metrics`` takes it like a logger)."""
+
+    def __init__(self, client, run_id: str) -> None:
+        self.client, self.run_id = client, run_id
+
+    def log_metrics(self, metrics: dict, step: int | None = None) -> None:
+        import time
+
+        from mlflow.entities import Metric
+
+        now = int(time.time() * 1000)
+        self.client.log_batch(self.run_id, metrics=[Metric(k, float(v), now, step or 0) for k, v in metrics.items()])
+
+
 def baselines_means(run, methods: Sequence[str]) -> dict[str, dict[str, float]]:
     """``{method: {metric: mean over the test scenes}}`` of ``methods`` from a ``baselines`` run's
     ``test_pipeline/<method>/<metric>`` values (per-family values left out)."""

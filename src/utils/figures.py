@@ -85,7 +85,7 @@ def phase_error_figure(errors: Mapping[str, torch.Tensor], path: str | Path, vma
     return _save(fig, path)
 
 
-def aae_heatmap(aae: Mapping[str, Sequence[float]], path: str | Path) -> Path:
+def aae_heatmap(aae: Mapping[str, Sequence[float]], path: str | Path, xlabel: str = "test scene") -> Path:
     """Methods x test scenes AAE heatmap (paper figure 10); darker = larger error."""
     names = list(aae)
     matrix = np.array([list(aae[n]) for n in names], dtype=np.float32)
@@ -94,7 +94,7 @@ def aae_heatmap(aae: Mapping[str, Sequence[float]], path: str | Path) -> Path:
     vmax = float(np.percentile(finite, 98)) if finite.size else 1.0
     im = ax.imshow(matrix, aspect="auto", cmap="Blues", vmin=0, vmax=max(vmax, 1e-6))
     ax.set_yticks(range(len(names)), names)
-    ax.set_xlabel("test scene")
+    ax.set_xlabel(xlabel)
     fig.colorbar(im, ax=ax, label="AAE (rad)")
     return _save(fig, path)
 
