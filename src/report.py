@@ -135,7 +135,7 @@ def conclusions(cfg, groups: Sequence[RunGroup], suite: str | None) -> tuple[lis
         if len(group.runs) > len(by_name.get(group.experiment, RunGroup("", "")).runs):
             by_name[group.experiment] = group
     reference = by_name.get(cfg.reference)
-    header = ["comparison", "metric", str(cfg.reference), "other", "Δ (other - reference)", "SE of Δ", "verdict"]
+    header = ["comparison", "metric", str(cfg.reference), "other", "Δ (other - reference)", "SE of Δ", "t", "verdict"]
     rows, sentences = [], []
     if reference is None:
         return header, rows, [f"No finished run of the reference experiment `{cfg.reference}`: no conclusions."]
@@ -157,7 +157,8 @@ def conclusions(cfg, groups: Sequence[RunGroup], suite: str | None) -> tuple[lis
         for name, metric, scale, digits, low in metrics:
             result = compare(reference, other, metric, low, better, worse)
             rows.append([title, name, cell(result.a, math.nan, scale, digits), cell(result.b, math.nan, scale, digits),
-                         cell(result.delta, math.nan, scale, digits), cell(result.se, math.nan, scale, digits), result.verdict])
+                         cell(result.delta, math.nan, scale, digits), cell(result.se, math.nan, scale, digits),
+                         cell(result.threshold, math.nan, 1, 1), result.verdict])
             counts[result.verdict] = counts.get(result.verdict, 0) + 1
         rest = len(metrics) - counts[better] - counts[worse]
         seeds = f"n = {len(other.runs)} vs {len(reference.runs)}"
@@ -393,8 +394,9 @@ def build_report(cfg: DictConfig) -> tuple[dict[str, Path], list[list[str]], str
     for title, header, text, _, _ in sections:
         md += f"\n## {title}\n\n" + markdown_table(header, text)
     md += ("\n## Conclusions\n\nEach component is judged by its ablation against the full net, each baseline net "
-           f"against the full net: a difference counts when it exceeds 2 standard errors of the difference over the "
-           "seeds; otherwise it is within seed noise at this scale.\n\n" + "\n".join(sentences) + "\n\n"
+           f"against the full net, metric by metric: a difference counts when Welch's two-sided t test over the "
+           "seeds rejects \"no difference\" at 95 % (|Δ| above t x SE, t about 2.8 for 3 seeds each); otherwise it is "
+           "within seed noise at this scale.\n\n" + "\n".join(sentences) + "\n\n"
            + markdown_table(c_header, c_rows))
     if heat:
         md += ("\n## AAE per test scene (paper fig. 10)\n\nMean over seeds; darker is a larger phase error (eq. 16, "

@@ -104,7 +104,7 @@ def test_conclusions_judge_each_component_and_baseline_net_against_the_reference
     worse = [_run(f"x{k}", experiment="ablation_x", offset=0.3 + o) for k, o in enumerate((0.0, 0.01, -0.01))]
     groups = group_runs(full + worse, ["full", "ablation_x", "baseline_y"])
     header, rows, sentences = conclusions(_cfg(), groups, "pt")
-    assert header[2] == "full" and len(rows) == 6  # 4 twin metrics + 2 suite metrics, one comparison
+    assert header[2] == "full" and header[-2] == "t" and len(rows) == 6  # 4 twin metrics + 2 suite metrics, one comparison
     by_metric = {r[1]: r[-1] for r in rows}
     assert by_metric["twin AAE (rad)"] == "removing it is worse: it helps"
     assert by_metric["twin accurate cov. (%)"] == "removing it is better: it hurts"  # offset raises coverage too
@@ -150,3 +150,11 @@ def test_suite_heatmap_rows_average_a_nets_seeds_and_take_classic_rows_from_one_
     heat = suite_scene_aae(Client(), rows, "pt", net.runs)
     assert list(heat) == ["Net", "3-step"]
     assert [round(v, 6) for v in heat["Net"]] == [0.15, 0.25] and heat["3-step"] == [0.3, 0.3]
+
+
+def test_welch_threshold_is_the_t_quantile_at_welch_satterthwaite_degrees_of_freedom():
+    from src.evaluation.study import welch_threshold
+
+    assert round(welch_threshold(1.0, 3, 1.0, 3), 3) == 2.776  # equal variances, 3 + 3 runs: df 4
+    assert round(welch_threshold(1.0, 30, 1.0, 30), 2) == 2.00
+    assert welch_threshold(1.0, 3, 0.001, 3) > welch_threshold(1.0, 3, 1.0, 3)  # one noisy side: df -> 2

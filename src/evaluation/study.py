@@ -9,7 +9,7 @@ the same test set (``src.utils.baselines``).
 Cells are the mean ± sample std over a row's runs. Metrics are read from the names the training
 runs log: the twin's test split ``test_pipeline/<method>/[<family>/]<metric>`` and a suite's
 ``suite/<suite>/<method>/<metric>`` (``src.evaluation.suites``). ``compare`` says whether two rows
-differ by more than the seed noise (the difference against its standard error).
+differ by more than the seed noise: Welch's t test of the difference against its standard error.
 """
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ PREFIX = "test_pipeline"
 NETS = ("model", "model_raw", "model_npr")   # evaluation methods that run the network
 SUITE_KEYS = {"coverage_raw": "coverage", "coverage_accurate": "accurate", "depth_mae": "depth_mae",
               "depth_ssim": "depth_ssim", "aae": "mae_rad"}   # test-split metric -> its suite metric
-SE_FACTOR = 2.0   # a difference counts when it exceeds this many standard errors (about 95 %)
+CONFIDENCE = 0.95  # a difference counts when Welch's two-sided t test rejects "no difference" at this level
 
 
 @dataclass
@@ -197,34 +197,49 @@ def ablation_rows(groups: Sequence[RunGroup], experiments: Sequence[str]) -> tup
 
 @dataclass(frozen=True)
 class Comparison:
-    """``b`` against ``a`` on one metric: ``delta`` = mean(b) - mean(a), its standard error, and what it says."""
+    """``b`` against ``a`` on one metric: ``delta`` = mean(b) - mean(a), its standard error, the t
+    threshold it was held to (``delta`` counts beyond ``threshold * se``), and what it says."""
 
     metric: str
     a: float
     b: float
     delta: float
     se: float
+    threshold: float
     verdict: str
 
 
+def welch_threshold(sa: float, na: int, sb: float, nb: int, confidence: float = CONFIDENCE) -> float:
+    """The two-sided Student t quantile at Welch-Satterthwaite's degrees of freedom for the difference
+    of two means (sample stds ``sa``, ``sb`` over ``na``, ``nb`` runs); about 2.8 for 3 seeds each."""
+    from scipy.stats import t
+
+    va, vb = sa * sa / na, sb * sb / nb
+    if va + vb == 0:
+        return float(t.ppf(0.5 + confidence / 2, na + nb - 2))
+    df = (va + vb) ** 2 / (va * va / (na - 1) + vb * vb / (nb - 1))
+    return float(t.ppf(0.5 + confidence / 2, df))
+
+
 def compare(a: RunGroup, b: RunGroup, metric: str, lower_is_better: bool, better: str, worse: str) -> Comparison:
-    """Whether ``b`` differs from ``a`` on ``metric`` by more than ``SE_FACTOR`` standard errors of the
-    difference (``sqrt(s_a^2 / n_a + s_b^2 / n_b)``, Welch); ``better`` / ``worse`` name what ``b``
-    is when it does."""
+    """Whether ``b`` differs from ``a`` on ``metric`` by more than the seed noise: Welch's t test,
+    ``|delta| > t * SE`` with ``SE = sqrt(s_a^2 / n_a + s_b^2 / n_b)`` (``welch_threshold``);
+    ``better`` / ``worse`` name what ``b`` is when it does."""
     ma, sa, na = stats(a.runs, metric)
     mb, sb, nb = stats(b.runs, metric)
     delta = mb - ma
     if na < 2 or nb < 2:
-        return Comparison(metric, ma, mb, delta, math.nan, "no seed noise to compare with (fewer than 2 runs)")
+        return Comparison(metric, ma, mb, delta, math.nan, math.nan, "no seed noise to compare with (fewer than 2 runs)")
     se = math.sqrt(sa * sa / na + sb * sb / nb)
+    threshold = welch_threshold(sa, na, sb, nb)
     if math.isnan(delta):
-        return Comparison(metric, ma, mb, delta, se, "not measured")
-    if abs(delta) <= SE_FACTOR * se:
-        return Comparison(metric, ma, mb, delta, se, f"within seed noise (|Δ| <= {SE_FACTOR:g} SE)")
+        return Comparison(metric, ma, mb, delta, se, threshold, "not measured")
+    if abs(delta) <= threshold * se:
+        return Comparison(metric, ma, mb, delta, se, threshold, f"within seed noise (|Δ| <= {threshold:.1f} SE)")
     improved = (delta < 0) == lower_is_better
-    return Comparison(metric, ma, mb, delta, se, better if improved else worse)
+    return Comparison(metric, ma, mb, delta, se, threshold, better if improved else worse)
 
 
 __all__ = ["Column", "Comparison", "RunGroup", "Row", "ablation_rows", "baseline_groups", "cell", "compare",
            "display_name", "families_of", "group_runs", "method_rows", "metric_table", "stats", "suite_metric",
-           "switch", "twin_metric"]
+           "switch", "twin_metric", "welch_threshold"]
