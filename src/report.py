@@ -23,7 +23,6 @@ from __future__ import annotations
 import datetime
 import logging
 import math
-import platform
 import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -325,19 +324,24 @@ def runs_used(sections: Mapping[str, Sequence[RunGroup]]) -> list[list[str]]:
 
 
 def _header(cfg: DictConfig, used: list, groups: Sequence[RunGroup]) -> str:
+    from src.utils.machine import describe_machine
+
     budgets = sorted({g.budget for g in groups})
     commands = list((cfg.get("commands") or {}).get(cfg.study) or [])
+    runs = ", ".join(f"`{g.experiment}` at `{g.budget}` (seeds {', '.join(sorted(r.data.tags.get('seed', '?') for r in g.runs))})"
+                     for g in groups)
     lines = [f"# Results of study `{cfg.study}`", "",
-             "Written by `src.report` from the study's MLflow runs, never by hand; rerun to refresh.",
-             "", f"- Made by: {'; '.join(f'`{c}`' for c in commands)}" if commands else "",
-             f"- Report: {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC on "
-             f"{platform.processor() or platform.machine()} ({platform.node()}), from {len(used)} runs "
-             f"(`runs_used.csv`); training budget {', '.join(f'`{b}`' for b in budgets)}.",
-             "- Each cell: mean ± sample std over the row's runs (n, one per seed). The classic rows come from "
-             "the study's one `baselines` run of the same test set, so they carry no std.",
-             "- The paper's figures are for its own captures (4 scenes, real blades), beside ours for the "
-             "ranking, not the absolute values."]
-    return "\n".join(line for line in lines if line != "") + "\n"
+             "Written by `src.report` from the study's MLflow runs, never by hand; rerun to refresh.", ""]
+    lines += [f"- Made by: {'; '.join(f'`{c}`' for c in commands)}."] if commands else []
+    lines += [f"- Report: {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC on {describe_machine()}, "
+              f"from {len({r[-1] for r in used})} runs (`runs_used.csv`); training budget "
+              f"{', '.join(f'`{b}`' for b in budgets)}.",
+              f"- Training runs: {runs}.",
+              "- Each cell: mean ± sample std over the row's runs (n, one per seed). The classic rows come from "
+              "the study's one `baselines` run of the same test set, so they carry no std.",
+              "- The paper's figures are for its own captures (4 scenes, real blades), beside ours for the "
+              "ranking, not the absolute values."]
+    return "\n".join(lines) + "\n"
 
 
 def build_report(cfg: DictConfig) -> tuple[dict[str, Path], list[list[str]], str]:

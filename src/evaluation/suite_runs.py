@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import datetime
 import logging
-import platform
 from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
@@ -77,12 +76,12 @@ def run_suites(suites: dict[str, Path], ckpt: Path, options: SuiteOptions, logge
     import torch
 
     from src.utils.logging_utils import log_artifact, log_metrics
+    from src.utils.machine import describe_machine
 
     results = evaluate_suites(suites, ckpt, options, log=log.info)
     model = ", ".join(f"{k}={v}" for k, v in options.model.items()) or "reconstruct's defaults"
     note = (f"checkpoint: {ckpt}; model: {model}; classic: {options.classic_decode} rule; "
-            f"machine: {platform.processor() or platform.machine()}, "
-            f"{torch.get_num_threads()} torch threads; date: {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC")
+            f"machine: {describe_machine()}, {torch.get_num_threads()} torch threads; date: {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC")
     print_suite_table(results, f"test suites ({note})")
     written = write_suite_results(output_dir / "suites", results, note, options)
     metrics = suite_metrics(results)
