@@ -191,6 +191,8 @@ def convergence(client, groups: Sequence[RunGroup], key: str, names: Mapping[str
         steps = sorted(s for s, v in per_step.items() if len(v) == len(group.runs))
         fit, fit_std, _ = stats(group.runs, "time/fit_s")
         label = names.get(group.experiment, group.experiment)
+        if sum(g.experiment == group.experiment for g in groups) > 1:  # one curve per budget
+            label = f"{label} ({group.budget})"
         if not steps:
             rows.append([label, group.budget, group.epochs, str(len(group.runs)), cell(fit, fit_std, 1, 0), "-", "-", "-", "-"])
             continue
@@ -208,6 +210,29 @@ def _std(values: Sequence[float]) -> float:
     import statistics
 
     return statistics.stdev(values) if len(values) > 1 else math.nan
+
+
+def budget_sentences(groups: Sequence[RunGroup], suite: str | None, key: str) -> list[str]:
+    """For every experiment trained at several budgets: its other budgets against the one with the most
+    runs (the study's), on the final ``key``, twin accurate coverage and the suite's."""
+    metrics = [(key, key, 1.0, 4), ("twin accurate cov. (%)", "test_pipeline/model/coverage_accurate", 100.0, 1)]
+    if suite:
+        metrics.append((f"{suite} accurate cov. (%)", f"suite/{suite}/model/accurate", 100.0, 1))
+    out = []
+    for name in dict.fromkeys(g.experiment for g in groups):
+        same = [g for g in groups if g.experiment == name]
+        if len(same) < 2:
+            continue
+        base = max(same, key=lambda g: len(g.runs))
+        for other in (g for g in same if g is not base):
+            parts = []
+            for title, metric, scale, digits in metrics:
+                a, _, _ = stats(base.runs, metric)
+                b, _, _ = stats(other.runs, metric)
+                parts.append(f"{title} {cell(b, math.nan, scale, digits)} against {cell(a, math.nan, scale, digits)}")
+            out.append(f"- `{name}` at `{other.budget}` ({len(other.runs)} run(s)) against `{base.budget}` "
+                       f"({len(base.runs)}): " + "; ".join(parts) + ".")
+    return out
 
 
 # ----------------------------------------------------------------------------- per-scene heatmap
@@ -377,7 +402,8 @@ def build_report(cfg: DictConfig) -> tuple[dict[str, Path], list[list[str]], str
     conv_header, conv_rows, curves = convergence(client, every_group, cfg.convergence_metric, names)
     if curves:
         files["convergence.png"] = curve_plot(curves, out / "convergence.png", "optimizer step",
-                                              f"{cfg.convergence_metric} (mean over seeds)", better="lower")
+                                              f"{cfg.convergence_metric} (mean over seeds, log)", better="lower",
+                                              log=True)
     sections = [*coverage_tables(cfg, rows, families, suite), *depth_tables(cfg, rows, families, suite),
                 ablation_table(cfg, ablations, suite)]
     c_header, c_rows, sentences = conclusions(cfg, every_group, suite)
@@ -395,6 +421,9 @@ def build_report(cfg: DictConfig) -> tuple[dict[str, Path], list[list[str]], str
            "how far from convergence that budget stops: a last third that still lowers it by several percent "
            "is below convergence.\n\n" + markdown_table(conv_header, conv_rows))
     md += "\n![validation curves](figures/results/convergence.png)\n" if curves else ""
+    longer = budget_sentences(every_group, suite, cfg.convergence_metric)
+    md += ("\nThe same net at another budget (the last validation, then the test metrics):\n\n" + "\n".join(longer) + "\n"
+           if longer else "")
     for title, header, text, _, _ in sections:
         md += f"\n## {title}\n\n" + markdown_table(header, text)
     md += ("\n## Conclusions\n\nEach component is judged by its ablation against the full net, each baseline net "

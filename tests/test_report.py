@@ -158,3 +158,13 @@ def test_welch_threshold_is_the_t_quantile_at_welch_satterthwaite_degrees_of_fre
     assert round(welch_threshold(1.0, 3, 1.0, 3), 3) == 2.776  # equal variances, 3 + 3 runs: df 4
     assert round(welch_threshold(1.0, 30, 1.0, 30), 2) == 2.00
     assert welch_threshold(1.0, 3, 0.001, 3) > welch_threshold(1.0, 3, 1.0, 3)  # one noisy side: df -> 2
+
+
+def test_budget_sentences_set_a_longer_run_against_the_studys_seeds():
+    from src.report import budget_sentences
+
+    groups = group_runs([_run("a", budget="max_epochs 30"), _run("b", budget="max_epochs 30", seed="2"),
+                         _run("c", budget="max_epochs 120", offset=0.01), _run("d", experiment="other")], ["main", "other"])
+    (sentence,) = budget_sentences(groups, "pt", "test_pipeline/model/aae_ref12")
+    assert sentence.startswith("- `main` at `max_epochs 120` (1 run(s)) against `max_epochs 30` (2)")
+    assert "twin accurate cov. (%) 86.0 against 85.0" in sentence and "pt accurate cov. (%) 75.0 against 75.0" in sentence

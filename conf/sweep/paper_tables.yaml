@@ -3,10 +3,11 @@
 # GAN, DcMcNet-style and plain U-Net baselines, 3 seeds each, all under one training budget on
 # the same data, tested on the twin's test split and the path-traced suite:
 #   python -m src.generate renderer=pathtraced suite=validation        # once: the path-traced suite
-#   python -m src.train sweep=paper_tables                             # 24 runs, ~1.5 h on 2 cores
+#   python -m src.train sweep=paper_tables                             # 24 runs, ~80 min on 2 cores
+#   python -m src.train sweep=paper_tables_convergence                 # one 120-epoch run, ~11 min
 #   python -m src.report study=paper_tables publish=docs/results.md    # the tables, from MLflow
 # The classic 3/4/12-step and multi-exposure rows come from the study's one baselines run.
-# Paper scale on a GPU: docs/results.md, "Paper scale".
+# Paper scale on a GPU: sweep=paper_tables_gpu (docs/training.md, "The paper's scale on one GPU").
 study: paper_tables
 trainer:
   max_epochs: 30               # the budget of every net: 30 epochs of the same 26 steps each

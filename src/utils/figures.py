@@ -126,11 +126,12 @@ def bar_plot(values: Mapping[str, Mapping[str, float]], path: str | Path, ylabel
     seen = list(dict.fromkeys(m for g in values.values() for m in g))
     methods = [m for m in order if m in seen] + [m for m in seen if m not in order] if order else seen
     width = 0.8 / max(1, len(methods))
+    colours = plt.get_cmap("tab10" if len(methods) <= 10 else "tab20")  # no two methods share a colour
     fig, ax = plt.subplots(figsize=(max(5, 1.4 * len(groups) + 2) + 2.5, 3.5))
     for k, method in enumerate(methods):
         ys = [values[g].get(method, math.nan) for g in groups]
         err = [(errors or {}).get(g, {}).get(method, math.nan) for g in groups] if errors else None
-        ax.bar(np.arange(len(groups)) + k * width, ys, width, label=method,
+        ax.bar(np.arange(len(groups)) + k * width, ys, width, label=method, color=colours(k % colours.N),
                yerr=None if err is None or all(math.isnan(e) for e in err) else np.nan_to_num(err), capsize=2)
     ax.set_xticks(np.arange(len(groups)) + 0.4 - width / 2, groups)
     ax.set_ylabel(f"{ylabel}, {better} is better" if better else ylabel)
@@ -140,15 +141,17 @@ def bar_plot(values: Mapping[str, Mapping[str, float]], path: str | Path, ylabel
 
 
 def curve_plot(curves: Mapping[str, Sequence[tuple[float, float, float]]], path: str | Path, xlabel: str, ylabel: str,
-               better: str | None = None) -> Path:
+               better: str | None = None, log: bool = False) -> Path:
     """Line per ``curves[label]`` of ``(x, mean, std)`` points, a band of ± std where it is finite, the
-    legend outside the axes and ``better`` ("lower" / "higher") said on the value axis."""
+    legend outside the axes, ``better`` ("lower" / "higher") said on the value axis, ``log``: a log value axis."""
     fig, ax = plt.subplots(figsize=(8.5, 4))
     for label, points in curves.items():
         x, mean, std = (np.array(v, dtype=float) for v in zip(*points)) if points else ([], [], [])
         line, = ax.plot(x, mean, marker="o", markersize=3, label=label)
         if len(x) and np.isfinite(std).any():
             ax.fill_between(x, mean - np.nan_to_num(std), mean + np.nan_to_num(std), color=line.get_color(), alpha=0.15)
+    if log:
+        ax.set_yscale("log")
     ax.set_xlabel(xlabel)
     ax.set_ylabel(f"{ylabel}, {better} is better" if better else ylabel)
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
