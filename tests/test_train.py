@@ -15,6 +15,8 @@ SCALE_DOWN = {
               "data.crop_size=32", "~data.scenes.cache", "data.scenes.size=48", "data.scenes.n=10",
               "model.net.widths=[12,24,32,48,64]", "model.net.depths=[1,1,1,1]"],
 }
+# The paper-scale baselines: the paper's data and trainer, scaled down the same way, their own nets.
+SCALE_DOWN |= {f"baseline_{net}_paper": SCALE_DOWN["paper"][:-2] for net in ("gan", "dcmcnet", "unet")}
 
 
 def test_experiment_list_is_complete():
@@ -30,7 +32,7 @@ def test_experiment_fast_dev_run(experiment, tmp_path):
     overrides = [f"+experiment={experiment}", *TINY, "trainer.fast_dev_run=true", "logger=none",
                  *SCALE_DOWN.get(experiment, [])]
     cfg = compose_train(overrides, tmp_path)
-    assert cfg.experiment_name == experiment
+    assert cfg.experiment_name == experiment.removesuffix("_paper")  # a paper-scale baseline keeps its name
     result = train(cfg)
     assert any(k.endswith("loss") for k in result["metrics"]), result["metrics"]
     if cfg.evaluate.enabled:
