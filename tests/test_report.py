@@ -8,7 +8,7 @@ from omegaconf import OmegaConf
 
 from src.evaluation.study import (Column, RunGroup, baseline_groups, compare, group_runs, method_rows, metric_table,
                                   suite_metric, twin_metric)
-from src.report import ablation_table, conclusions
+from src.evaluation.study_report import ablation_table, conclusions
 
 
 def _run(run_id, experiment="main", budget="max_epochs 45", seed="1", offset=0.0, epochs=45, methods=("model",),
@@ -114,7 +114,7 @@ def test_conclusions_judge_each_component_and_baseline_net_against_the_reference
 
 
 def test_per_scene_values_read_quoted_and_unquoted_labels(tmp_path):
-    from src.report import _scene_values
+    from src.evaluation.study_report import _scene_values
 
     path = tmp_path / "results.csv"
     path.write_text('method,label,scene,aae_ref12\nmodel,"Net, every pixel",3,0.5\n'
@@ -129,7 +129,7 @@ def test_suite_heatmap_rows_average_a_nets_seeds_and_take_classic_rows_from_one_
     import json
 
     from src.evaluation.study import Row
-    from src.report import suite_scene_aae
+    from src.evaluation.study_report import suite_scene_aae
 
     def suites_json(offset):
         rows = [{"scan": f"/x/test_000{k}_gear_shiny", "model/mae_rad": 0.1 * k + offset, "ps3/mae_rad": 0.3} for k in (1, 2)]
@@ -161,10 +161,18 @@ def test_welch_threshold_is_the_t_quantile_at_welch_satterthwaite_degrees_of_fre
 
 
 def test_budget_sentences_set_a_longer_run_against_the_studys_seeds():
-    from src.report import budget_sentences
+    from src.evaluation.study_report import budget_sentences
 
     groups = group_runs([_run("a", budget="max_epochs 30"), _run("b", budget="max_epochs 30", seed="2"),
                          _run("c", budget="max_epochs 120", offset=0.01), _run("d", experiment="other")], ["main", "other"])
     (sentence,) = budget_sentences(groups, "pt", "test_pipeline/model/aae_ref12")
     assert sentence.startswith("- `main` at `max_epochs 120` (1 run(s)) against `max_epochs 30` (2)")
     assert "twin accurate cov. (%) 86.0 against 85.0" in sentence and "pt accurate cov. (%) 75.0 against 75.0" in sentence
+
+
+def test_report_refuses_a_publish_target_that_is_not_markdown_before_reading_any_run(tmp_path):
+    from tests._train_helpers import run_module
+
+    done = run_module("src.report", [f"paths.log_dir={tmp_path}", "study=none", f"publish={tmp_path}/results"])
+    assert done.returncode == 2 and "report: error: publish=" in done.stderr and "Markdown" in done.stderr
+    assert not (tmp_path / "mlflow.db").exists()  # refused before the store was opened
