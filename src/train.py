@@ -296,6 +296,7 @@ def evaluate_on_suites(cfg: DictConfig, ckpt: Path, loggers: list, output_dir: P
     if not folders:
         return
     from src.evaluation.suite_runs import run_suites, suite_options
+    from src.evaluation.suites import suite_metric_key
     from src.utils.baselines import ExistingRunLogger
     from src.utils.callbacks import mlflow_logger_of
 
@@ -305,7 +306,7 @@ def evaluate_on_suites(cfg: DictConfig, ckpt: Path, loggers: list, output_dir: P
     if baselines == [] and logger is not None:  # the test set's baselines run exists: add what it lacks
         found = logger.experiment.get_run(logger.run_id).data.tags.get("baselines_run")
         known = logger.experiment.get_run(found).data.metrics if found else {}
-        missing = [n for n in folders if f"suite/{n}/ps3/accurate" not in known]
+        missing = [n for n in folders if suite_metric_key(n, "ps3", "accurate") not in known]
         classic_loggers = [ExistingRunLogger(logger.experiment, found)] if found and missing else []
     run_suites(folders, ckpt, options, loggers, output_dir, classic_loggers)
 

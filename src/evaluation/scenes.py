@@ -233,13 +233,7 @@ def summarize(records: Sequence[Mapping], by: str | None = None) -> dict:
 
 def records_csv(records: Sequence[Mapping]) -> str:
     """Per-scene records as CSV text (RFC 4180: a label with a comma is quoted)."""
-    import csv
-    import io
+    from src.utils.tables import csv_text
 
     columns = list(dict.fromkeys(k for r in records for k in r))
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(columns)
-    for r in records:
-        writer.writerow([r.get(c, "") for c in columns])
-    return buf.getvalue()
+    return csv_text(columns, [[r.get(c, "") for c in columns] for r in records])

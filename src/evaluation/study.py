@@ -69,6 +69,16 @@ def group_runs(runs: Sequence, experiments: Sequence[str]) -> list[RunGroup]:
     return list(groups.values())
 
 
+def study_groups(groups: Sequence[RunGroup]) -> dict[str, RunGroup]:
+    """``{experiment: group}``: an experiment at several budgets is the study's own one, with the most
+    runs (seeds; the first such group on a tie)."""
+    out: dict[str, RunGroup] = {}
+    for group in groups:
+        if group.experiment not in out or len(group.runs) > len(out[group.experiment].runs):
+            out[group.experiment] = group
+    return out
+
+
 def baseline_groups(groups: Sequence[RunGroup], baselines: Sequence) -> list[RunGroup]:
     """The ``baselines`` runs of the test sets that ``groups``' runs were tested on, one group each."""
     digests = list(dict.fromkeys(r.data.tags.get("test_set") for g in groups for r in g.runs))
@@ -143,8 +153,10 @@ def twin_metric(key: str, family: str | None = None) -> Callable[[Row], str]:
 def suite_metric(suite: str, key: str) -> Callable[[Row], str | None]:
     """The suite metric matching test-split metric ``key`` (``SUITE_KEYS``) of a row; None for the net
     outputs a suite does not measure (``model_raw``, ``model_npr``)."""
+    from src.evaluation.suites import suite_metric_key
+
     name = SUITE_KEYS[key]
-    return lambda row: None if row.method in NETS[1:] else f"suite/{suite}/{row.method}/{name}"
+    return lambda row: None if row.method in NETS[1:] else suite_metric_key(suite, row.method, name)
 
 
 @dataclass(frozen=True)
@@ -241,5 +253,5 @@ def compare(a: RunGroup, b: RunGroup, metric: str, lower_is_better: bool, better
 
 
 __all__ = ["Column", "Comparison", "RunGroup", "Row", "ablation_rows", "baseline_groups", "cell", "compare",
-           "display_name", "families_of", "group_runs", "method_rows", "metric_table", "stats", "suite_metric",
+           "display_name", "families_of", "group_runs", "method_rows", "metric_table", "stats", "study_groups", "suite_metric",
            "switch", "twin_metric", "welch_threshold"]

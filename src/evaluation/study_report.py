@@ -17,25 +17,19 @@ import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+from mlflow.exceptions import MlflowException
 from omegaconf import DictConfig, OmegaConf
 
-from src.evaluation.study import (Column, RunGroup, Row, ablation_rows, baseline_groups, cell, compare, families_of,
-                                  group_runs, method_rows, metric_table, stats, suite_metric, switch, twin_metric)
+from src.evaluation.study import (SUITE_KEYS, Column, RunGroup, Row, ablation_rows, baseline_groups, cell, compare,
+                                  families_of, group_runs, method_rows, metric_table, stats, study_groups, suite_metric,
+                                  switch, twin_metric)
+from src.evaluation.suites import suite_metric_key
 from src.utils.config import ConfigError
 
 log = logging.getLogger(__name__)
 
 
-def _missing_artifact() -> tuple[type[BaseException], ...]:
-    """What MLflow raises for an artifact a run does not have (a local store: OSError)."""
-    try:
-        from mlflow.exceptions import MlflowException
-    except ImportError:  # pragma: no cover - mlflow is a dependency
-        return (OSError,)
-    return (OSError, MlflowException)
-
-
-MISSING_ARTIFACT = _missing_artifact()
+MISSING_ARTIFACT = (OSError, MlflowException)  # what MLflow raises for an artifact a run does not have
 
 LOWER, HIGHER = True, False
 # (title, test-split metric, scale, digits, lower is better): the conclusions' metrics, suite ones marked
@@ -117,10 +111,7 @@ def ablation_table(cfg, groups: Sequence[RunGroup], suite: str | None) -> tuple:
 def conclusions(cfg, groups: Sequence[RunGroup], suite: str | None) -> tuple[list[str], list[list[str]], list[str]]:
     """Each component (its ablation against ``cfg.reference``) and each baseline net against the
     reference, on ``CONCLUSION_METRICS`` (and the suite's): a table and one sentence per comparison."""
-    by_name: dict[str, RunGroup] = {}
-    for group in groups:  # an experiment at several budgets: the study's own one, with the most seeds
-        if len(group.runs) > len(by_name.get(group.experiment, RunGroup("", "")).runs):
-            by_name[group.experiment] = group
+    by_name = study_groups(groups)
     reference = by_name.get(cfg.reference)
     header = ["comparison", "metric", str(cfg.reference), "other", "Δ (other - reference)", "SE of Δ", "t", "verdict"]
     rows, sentences = [], []
@@ -128,7 +119,7 @@ def conclusions(cfg, groups: Sequence[RunGroup], suite: str | None) -> tuple[lis
         return header, rows, [f"No finished run of the reference experiment `{cfg.reference}`: no conclusions."]
     metrics = [(t, f"test_pipeline/model/{k}", s, d, low) for t, k, s, d, low in CONCLUSION_METRICS]
     if suite:
-        metrics += [(f"{suite} {t}", suite_metric(suite, k)(Row("", "model", reference)), s, d, low)
+        metrics += [(f"{suite} {t}", suite_metric_key(suite, "model", SUITE_KEYS[k]), s, d, low)
                     for t, k, s, d, low in SUITE_CONCLUSION_METRICS]
     # (title, experiment, what "the other run is better" means, what "worse" means)
     plans = [(f"without {c}", e, "removing it is better: it hurts", "removing it is worse: it helps")
@@ -205,14 +196,10 @@ def budget_sentences(groups: Sequence[RunGroup], suite: str | None, key: str) ->
     runs (the study's), on the final ``key``, twin accurate coverage and the suite's."""
     metrics = [(key, key, 1.0, 4), ("twin accurate cov. (%)", "test_pipeline/model/coverage_accurate", 100.0, 1)]
     if suite:
-        metrics.append((f"{suite} accurate cov. (%)", f"suite/{suite}/model/accurate", 100.0, 1))
+        metrics.append((f"{suite} accurate cov. (%)", suite_metric_key(suite, "model", "accurate"), 100.0, 1))
     out = []
-    for name in dict.fromkeys(g.experiment for g in groups):
-        same = [g for g in groups if g.experiment == name]
-        if len(same) < 2:
-            continue
-        base = max(same, key=lambda g: len(g.runs))
-        for other in (g for g in same if g is not base):
+    for name, base in study_groups(groups).items():
+        for other in (g for g in groups if g.experiment == name and g is not base):
             parts = []
             for title, metric, scale, digits in metrics:
                 a, _, _ = stats(base.runs, metric)
@@ -322,14 +309,6 @@ def _mean(values: Sequence[float]) -> float:
 # ----------------------------------------------------------------------------- the report
 
 
-def _csv(header, rows) -> str:
-    def quote(text) -> str:
-        text = str(text)
-        return f'"{text}"' if "," in text else text
-
-    return "\n".join(",".join(quote(c) for c in r) for r in [header, *rows]) + "\n"
-
-
 def runs_used(sections: Mapping[str, Sequence[RunGroup]]) -> list[list[str]]:
     """``[table, experiment, budget, seed, run name, run id]`` of every run a table used."""
     return [[table, group.experiment, group.budget, run.data.tags.get("seed", "-"), run.info.run_name or "-", run.info.run_id]
@@ -363,7 +342,7 @@ def build_report(cfg: DictConfig) -> tuple[dict[str, Path], list[list[str]], str
 
     from src.utils.atomic import atomic_write_text
     from src.utils.figures import aae_heatmap, bar_plot, curve_plot
-    from src.utils.tables import markdown_table
+    from src.utils.tables import csv_text, markdown_table
 
     client = MlflowClient(tracking_uri=cfg.tracking_uri)
     experiment = client.get_experiment_by_name(cfg.study)
@@ -441,6 +420,6 @@ def build_report(cfg: DictConfig) -> tuple[dict[str, Path], list[list[str]], str
     for k, (title, header, text, _, _) in enumerate(sections):
         tables[f"table{['1', '1b', '2a', '2b', '3'][k]}"] = (header, text)
     for name, (h, r) in tables.items():
-        files[f"{name}.csv"] = atomic_write_text(out / f"{name}.csv", _csv(h, r))
+        files[f"{name}.csv"] = atomic_write_text(out / f"{name}.csv", csv_text(h, r))
     print(md)
     return files, used, md

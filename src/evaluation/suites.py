@@ -35,8 +35,6 @@ checks (``FLOOR_CHECKS``) to the means; ``suite_table`` / ``write_suite_results`
 """
 from __future__ import annotations
 
-import csv
-import io
 import json
 import math
 import os
@@ -54,10 +52,10 @@ from src.structured_light.decode_options import DecodeOptions
 from src.structured_light.io import read_scan
 from src.structured_light.saturation import saturation_mask
 from src.utils.atomic import atomic_write_text
-from src.utils.tables import markdown_table
+from src.utils.tables import csv_text, markdown_table
 
 __all__ = ["FLOOR_CHECKS", "SuiteError", "SuiteOptions", "SuiteResult", "checkpoint_gray_rule", "evaluate_suite",
-           "evaluate_suites", "floor_checks", "measure_scan", "suite_means", "suite_metrics", "suite_scans",
+           "evaluate_suites", "floor_checks", "measure_scan", "suite_means", "suite_metric_key", "suite_metrics", "suite_scans",
            "suite_table", "write_suite_results"]
 
 MODEL = "model"
@@ -374,13 +372,18 @@ def print_suite_table(results: list[SuiteResult], title: str) -> None:
     Console(width=max(160, 11 * len(header))).print(table)
 
 
+def suite_metric_key(suite: str, method: str, metric: str) -> str:
+    """The logged name of a suite mean: ``suite/<suite>/<method>/<metric>`` (``suite_metrics``)."""
+    return f"suite/{suite}/{method}/{metric}"
+
+
 def suite_metrics(results: list[SuiteResult]) -> dict[str, float]:
     """``{"suite/<name>/<method>/<metric>": mean}`` (fractions, rad, s as in the module docstring) and
     ``suite/<name>/floor/<check>``: 1.0 pass, 0.0 fail (left out where a check does not apply)."""
     metrics = {}
     for res in results:
         for method, values in res.means.items():
-            metrics.update({f"suite/{res.name}/{method}/{k}": v for k, v in values.items()})
+            metrics.update({suite_metric_key(res.name, method, k): v for k, v in values.items()})
         metrics.update({f"suite/{res.name}/floor/{k}": float(ok) for k, ok in res.checks.items() if ok is not None})
         metrics[f"suite/{res.name}/scans"] = float(len(res.rows))
     return metrics
@@ -389,14 +392,9 @@ def suite_metrics(results: list[SuiteResult]) -> dict[str, float]:
 def _csv(results: list[SuiteResult]) -> str:
     """One line per suite: name, folder, sizes, scans, every mean ``<method>/<metric>`` and every check."""
     keys = sorted({f"{m}/{k}" for res in results for m, values in res.means.items() for k in values})
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(["suite", "folder", "size", "scans", *keys, *(f"floor/{k}" for k in FLOOR_CHECKS)])
-    for res in results:
-        means = [_value(res.means, *key.split("/", 1)) for key in keys]
-        writer.writerow([res.name, res.folder, res.sizes, len(res.rows), *means,
-                         *(_verdict(res.checks.get(k)) for k in FLOOR_CHECKS)])
-    return buf.getvalue()
+    rows = [[res.name, res.folder, res.sizes, len(res.rows), *(_value(res.means, *key.split("/", 1)) for key in keys),
+             *(_verdict(res.checks.get(k)) for k in FLOOR_CHECKS)] for res in results]
+    return csv_text(["suite", "folder", "size", "scans", *keys, *(f"floor/{k}" for k in FLOOR_CHECKS)], rows)
 
 
 def _plain(value):
