@@ -53,7 +53,7 @@ evaluate:
                                # (do no harm, src.models.do_no_harm); null: every pixel takes the model's output
   suites: null                 # {name: folder of scan folders}: the best checkpoint is also tested on these
                                # (src.evaluation.suites; e.g. '{pathtraced_256: data/suites/pathtraced_validation/256x256}'),
-                               # logged as suite/<name>/<method>/<metric>
+                               # logged as test_suite/<name>/<method>/<metric>
   suite_options:               # as python -m src.eval's suite_options (the model at python -m src.reconstruct's defaults)
     classic: [ps3, ps4, ps12]
     classic_decode: paper

@@ -243,7 +243,7 @@ def train(cfg: DictConfig) -> dict[str, Any]:
                 lg.finalize("success")
             result["records"] = records
     total = time.perf_counter() - started
-    timing = {"time/data_s": data_seconds, "time/fit_s": fit_seconds, "time/total_s": total}
+    timing = {"time_data_s": data_seconds, "time_fit_s": fit_seconds, "time_total_s": total}
     if trainer.is_global_zero:
         log_metrics(loggers, timing)
         log.info("data %.0f s, fit %.0f s, total %.0f s; run folder %s", data_seconds, fit_seconds, total, output_dir)

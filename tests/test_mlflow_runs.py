@@ -81,6 +81,6 @@ def test_a_later_job_adds_metrics_to_a_finished_baselines_run(tmp_path):
     client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
     run = client.create_run(client.create_experiment("s", artifact_location=f"file://{tmp_path / 'art'}"))
     client.set_terminated(run.info.run_id)
-    log_metrics([ExistingRunLogger(client, run.info.run_id)], {"suite/pt/ps3/accurate": 0.7, "suite/pt/ps3/wrong": float("nan")})
+    log_metrics([ExistingRunLogger(client, run.info.run_id)], {"test_suite/pt/ps3/accurate": 0.7, "test_suite/pt/ps3/wrong": float("nan")})
     done = client.get_run(run.info.run_id)
-    assert done.info.status == "FINISHED" and done.data.metrics == {"suite/pt/ps3/accurate": 0.7}  # NaN left out
+    assert done.info.status == "FINISHED" and done.data.metrics == {"test_suite/pt/ps3/accurate": 0.7}  # NaN left out

@@ -22,8 +22,8 @@ def _run(run_id, experiment="main", budget="max_epochs 45", seed="1", offset=0.0
         m[f"test_pipeline/{method}/depth_mae"] = mae + offset
         m[f"test_pipeline/{method}/depth_ssim"] = 1 - mae
         m[f"test_pipeline/{method}/aae_ref12"] = mae / 10 + offset
-        m[f"suite/pt/{method}/accurate"] = cov - 0.2 + suite_offset
-        m[f"suite/pt/{method}/mae_rad"] = mae / 5
+        m[f"test_suite/pt/{method}/accurate"] = cov - 0.2 + suite_offset
+        m[f"test_suite/pt/{method}/mae_rad"] = mae / 5
         for fam, d in (("blade", -0.01), ("gear", 0.01)):
             m[f"test_pipeline/{method}/{fam}/coverage_raw"] = cov + d + offset
             m[f"test_pipeline/{method}/{fam}/depth_mae"] = mae + d + offset

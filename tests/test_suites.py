@@ -143,8 +143,8 @@ def test_eval_with_suites_writes_one_table_row_per_suite_and_logs_the_means(suit
     assert by_name["all"]["means"]["model"]["accurate"] == pytest.approx(mean)
     assert float(table[0]["model/accurate"]) == pytest.approx(mean)
     logged = next(Path(cfg.paths.output_dir).rglob("metrics.csv")).read_text().splitlines()[0].split(",")
-    for name in ("suite/all/model/accurate", "suite/all/model/retention", "suite/all/ps4/accurate",
-                 "suite/p64/ps3/wrong", "suite/p64/model/mae_rad", "suite/all/floor/c_wrong"):
+    for name in ("test_suite/all/model/accurate", "test_suite/all/model/retention", "test_suite/all/ps4/accurate",
+                 "test_suite/p64/ps3/wrong", "test_suite/p64/model/mae_rad", "test_suite/all/floor/c_wrong"):
         assert name in logged, name
 
 
@@ -227,8 +227,8 @@ def test_eval_with_data_evaluates_the_test_split_and_the_suites(suite_root, ckpt
     out = Path(cfg.paths.output_dir)
     assert records and (out / "test" / "results.md").is_file() and (out / "suites" / "suites.md").is_file()
     logged = next(out.rglob("metrics.csv")).read_text().splitlines()[0].split(",")
-    assert "suite/p64/model/accurate" in logged and any(k.startswith("test_pipeline/model/") for k in logged)
-    assert "suite/p64/model/unsure_precision" not in logged  # unsure=false: not measured
+    assert "test_suite/p64/model/accurate" in logged and any(k.startswith("test_pipeline/model/") for k in logged)
+    assert "test_suite/p64/model/unsure_precision" not in logged  # unsure=false: not measured
 
 
 class _Recorder:
@@ -250,12 +250,12 @@ def test_run_suites_sends_classic_metrics_to_the_baselines_loggers_and_measures_
     assert model.metrics and not any(k.split("/")[2] in options.classic for k in model.metrics)
     assert {k.split("/")[2] for k in classic.metrics} == set(options.classic)
     logged = {**model.metrics, **classic.metrics}
-    for key in ("suite/p64/model/depth_mae", "suite/p64/ps3/depth_mae", "suite/p64/ps12/depth_ssim"):
+    for key in ("test_suite/p64/model/depth_mae", "test_suite/p64/ps3/depth_mae", "test_suite/p64/ps12/depth_ssim"):
         assert math.isfinite(logged[key]) and logged[key] >= 0, key
     for method in ("model", "ps3"):
-        assert logged[f"suite/p64/{method}/coverage"] == pytest.approx(
-            logged[f"suite/p64/{method}/accurate"] + logged[f"suite/p64/{method}/wrong"])
-    assert 0 <= logged["suite/p64/model/depth_ssim"] <= 1
+        assert logged[f"test_suite/p64/{method}/coverage"] == pytest.approx(
+            logged[f"test_suite/p64/{method}/accurate"] + logged[f"test_suite/p64/{method}/wrong"])
+    assert 0 <= logged["test_suite/p64/model/depth_ssim"] <= 1
     assert (tmp_path / "suites" / "suites.json").is_file()
 
 

@@ -12,7 +12,17 @@ SHORT = [*TINY, "trainer.max_epochs=2", "trainer.log_every_n_steps=1"]
 # The sweep keeps the progress bar (TINY drops it) to show the budget on the console.
 SWEEP = [*(o for o in SHORT if not o.startswith("callbacks.rich_progress_bar")), "trainer.max_time=00:00:05:00",
          "study=tiny"]
-MODEL_METRICS = ("train/", "val/", "time/", "test_pipeline/model/", "test_pipeline/model_npr/")
+MODEL_METRICS = ("train/", "val/", "time_", "test_pipeline/model/", "test_pipeline/model_npr/")
+
+
+def ui_chart_sections(keys) -> list[str]:
+    """The chart sections of a run as the MLflow 3.18 UI orders them (``extractChartSectionName`` and
+    ``getBaseChartAndSectionConfigs`` in its bundle): the key's prefix before the last ``/``, named
+    sections in JavaScript's default sort (code units: Python's for ASCII), then the unprefixed keys
+    ("Model metrics"), then ``system/*``."""
+    names = {k.rsplit("/", 1)[0] if "/" in k else "" for k in keys}
+    named = sorted(n for n in names if n not in ("", "system"))
+    return named + [label for n, label in (("", "Model metrics"), ("system", "System metrics")) if n in names]
 
 
 def _runs(log_dir: Path, study: str = "shinyscan", role: str | None = None):
@@ -75,6 +85,11 @@ def test_a_study_reads_at_a_glance_in_mlflow(multirun_store):
         assert tags["test_set"] == baseline.data.tags["test_set"] and tags["baselines_run"] == baseline.info.run_id
         extra = [k for k in run.data.metrics if not k.startswith(MODEL_METRICS) and k not in ("epoch", "lr-Adam")]
         assert not extra, extra  # no classic baseline (ps3, ps12, ...) in a training run
+        sections = ui_chart_sections(run.data.metrics)  # the run opens on the model's test metrics and curves
+        assert sections[0] == "test_pipeline/model" and "train" in sections and "val" in sections, sections
+        unprefixed = sections.index("Model metrics")
+        assert all(s.startswith(("test_pipeline/model", "test_suite/", "train", "val")) for s in sections[:unprefixed])
+        assert all(k in ("epoch", "lr-Adam") or k.startswith("time_") for k in run.data.metrics if "/" not in k)
         params = run.data.params
         assert not [k for k in params if "/" in k or k.split(".")[0] in ("hydra", "paths", "logger", "callbacks")]
     methods = {k.split("/")[1] for k in baseline.data.metrics}

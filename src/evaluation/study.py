@@ -8,7 +8,7 @@ the same test set (``src.utils.baselines``).
 
 Cells are the mean ± sample std over a row's runs. Metrics are read from the names the training
 runs log: the twin's test split ``test_pipeline/<method>/[<family>/]<metric>`` and a suite's
-``suite/<suite>/<method>/<metric>`` (``src.evaluation.suites``). ``compare`` says whether two rows
+``test_suite/<suite>/<method>/<metric>`` (``src.evaluation.suites``). ``compare`` says whether two rows
 differ by more than the seed noise: Welch's t test of the difference against its standard error.
 """
 from __future__ import annotations

@@ -168,7 +168,7 @@ def convergence(client, groups: Sequence[RunGroup], key: str, names: Mapping[str
             for step, value in _history(client, run, key):
                 per_step.setdefault(step, []).append(value)
         steps = sorted(s for s, v in per_step.items() if len(v) == len(group.runs))
-        fit, fit_std, _ = stats(group.runs, "time/fit_s")
+        fit, fit_std, _ = stats(group.runs, "time_fit_s")
         label = names.get(group.experiment, group.experiment)
         if sum(g.experiment == group.experiment for g in groups) > 1:  # one curve per budget
             label = f"{label} ({group.budget})"

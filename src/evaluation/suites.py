@@ -373,19 +373,19 @@ def print_suite_table(results: list[SuiteResult], title: str) -> None:
 
 
 def suite_metric_key(suite: str, method: str, metric: str) -> str:
-    """The logged name of a suite mean: ``suite/<suite>/<method>/<metric>`` (``suite_metrics``)."""
-    return f"suite/{suite}/{method}/{metric}"
+    """The logged name of a suite mean: ``test_suite/<suite>/<method>/<metric>`` (``suite_metrics``)."""
+    return f"test_suite/{suite}/{method}/{metric}"
 
 
 def suite_metrics(results: list[SuiteResult]) -> dict[str, float]:
-    """``{"suite/<name>/<method>/<metric>": mean}`` (fractions, rad, s as in the module docstring) and
-    ``suite/<name>/floor/<check>``: 1.0 pass, 0.0 fail (left out where a check does not apply)."""
+    """``{"test_suite/<name>/<method>/<metric>": mean}`` (fractions, rad, s as in the module docstring) and
+    ``test_suite/<name>/floor/<check>``: 1.0 pass, 0.0 fail (left out where a check does not apply)."""
     metrics = {}
     for res in results:
         for method, values in res.means.items():
             metrics.update({suite_metric_key(res.name, method, k): v for k, v in values.items()})
-        metrics.update({f"suite/{res.name}/floor/{k}": float(ok) for k, ok in res.checks.items() if ok is not None})
-        metrics[f"suite/{res.name}/scans"] = float(len(res.rows))
+        metrics.update({f"test_suite/{res.name}/floor/{k}": float(ok) for k, ok in res.checks.items() if ok is not None})
+        metrics[f"test_suite/{res.name}/scans"] = float(len(res.rows))
     return metrics
 
 
