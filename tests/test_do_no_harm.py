@@ -100,3 +100,20 @@ def test_consistent_phase_turns_a_restored_phase_into_what_the_clipped_frames_al
     unclipped = _fringes(truth)
     far = _fringes(torch.full((1, 1), 2.0))
     assert torch.equal(consistent_phase_frames(unclipped, far), far)  # nothing clipped: no bound
+
+
+def test_keep_classic_ceiling_counts_classic_right_and_every_restorable_pixel():
+    import numpy as np
+
+    from src.models.harm import keep_classic_ceiling
+
+    truth = np.zeros((2, 4))
+    truth[1, 3] = np.nan  # not covered by the reference: counts nowhere
+    mask = np.ones((2, 4), bool)
+    mask[0, 0] = False  # off the object
+    classic = np.array([[0.0, 0.0, 0.5, np.nan], [0.05, 0.2, np.nan, 0.0]])
+    restorable = np.zeros((2, 4), bool)
+    restorable[1, 1] = True  # classic is wrong there, a restorer may fix it
+    # reference pixels: 6; classic right: (0,1), (1,0); restorable: (1,1)
+    assert keep_classic_ceiling(classic, truth, mask, restorable) == pytest.approx(3 / 6)
+    assert keep_classic_ceiling(classic, truth, mask, np.zeros((2, 4), bool)) == pytest.approx(2 / 6)

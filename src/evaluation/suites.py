@@ -22,7 +22,10 @@ given: ``accurate`` and ``wrong`` (shares of the object pixels decoded within / 
 own object points, rad), with ``SuiteOptions.depth`` also ``depth_mae`` (mm) and ``depth_ssim``
 (``depth_quality``); for the model also
 ``retention`` (share of classic 3-step's right pixels it keeps right), ``retention_unclipped``
-(the same over the pixels with no clipped 3-step frame), ``seconds`` (wall time of the
+(the same over the pixels with no clipped 3-step frame), ``ceiling`` (``harm.keep_classic_ceiling``:
+the accurate coverage of a restorer that keeps classic 3-step on every unclipped pixel with
+``B >= min_modulation`` and gets every clipped or dark one right, the most the default
+``keep_reliable`` restorer can reach), ``seconds`` (wall time of the
 reconstruction, s), ``period_px`` (the camera period the restorer measured, camera pixels) and
 ``zoom`` (the resampling it chose), and ``unsure_precision`` / ``unsure_recall``
 (``harm.confidence_separation``: the points the confidence rule leaves out, as a detector of
@@ -46,8 +49,9 @@ from typing import Any, Callable, Mapping
 import numpy as np
 from omegaconf import OmegaConf
 
-from src.models.harm import confidence_separation, point_quality, retention
+from src.models.harm import confidence_separation, keep_classic_ceiling, point_quality, retention
 from src.models.reconstruction import load_config, reconstruct
+from src.structured_light.decode import modulation
 from src.structured_light.decode_options import DecodeOptions
 from src.structured_light.io import read_scan
 from src.structured_light.saturation import saturation_mask
@@ -216,10 +220,14 @@ def measure_scan(scan: str | Path, ckpt: str | Path, options: SuiteOptions = Sui
     for seq in options.classic:
         if seq not in data.phase_shift:
             continue
-        phase, _, depth = _phase(scan, options.depth, sequence=seq, fuse_exposures=False,
-                                 decode=options.classic_decode, decode_fields=gray_rule)
+        phase, summary, depth = _phase(scan, options.depth, sequence=seq, fuse_exposures=False,
+                                       decode=options.classic_decode, decode_fields=gray_rule)
         row.update({f"{seq}/{k}": v for k, v in _quality(phase, depth, data, mask).items()})
-        classic3 = phase if seq == "ps3" else classic3
+        if seq == "ps3":
+            classic3 = phase
+            frames = data.phase_shift["ps3"].float()
+            dark = modulation(frames[None])[0].numpy() * summary["options"]["full_scale"] < summary["options"]["min_modulation"]
+            row[f"{MODEL}/ceiling"] = keep_classic_ceiling(phase, truth, mask, ~unclipped | dark)
     started = time.perf_counter()
     phase, summary, depth = _phase(scan, options.depth, ckpt=str(ckpt), sequence=options.sequence,
                                    device=options.device, **dict(options.model))
@@ -322,6 +330,7 @@ COLUMNS = (
     (MODEL, "wrong", "model wrong %", 100, "{:.2f}"),
     (MODEL, "retention", "model retention %", 100, "{:.2f}"),
     (MODEL, "retention_unclipped", "model retention unclipped %", 100, "{:.2f}"),
+    (MODEL, "ceiling", "keep-classic ceiling %", 100, "{:.1f}"),
     (MODEL, "mae_rad", "model AAE rad", 1, "{:.3f}"),
     (MODEL, "seconds", "model s/scan", 1, "{:.1f}"),
     ("ps3", "accurate", "ps3 accurate %", 100, "{:.1f}"),

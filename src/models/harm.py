@@ -6,6 +6,8 @@ true phase, ``mask`` the object pixels the reference covers. A point is *accurat
 
 - ``accurate`` / ``wrong``: shares of the reference pixels;
 - ``retention``: of the pixels the classic decode gets right, the share the model keeps right;
+- ``keep_classic_ceiling``: the most a restorer can reach that keeps classic's phase on every pixel
+  outside a ``restorable`` set (clipped or dark) and gets every restorable pixel right;
 - ``mae_rad``: mean absolute phase error over the method's own points on the reference;
 - ``unsure_precision`` / ``unsure_recall`` (``confidence_separation``): how well the points a
   confidence rule leaves out are the wrong ones among the points made without the rule.
@@ -41,6 +43,17 @@ def retention(phase: np.ndarray, classic: np.ndarray, reference: np.ndarray, mas
     made_m, err_m = _errors(phase, reference, mask)
     right = made_c & (err_c < tol) & (region if region is not None else True)
     return float((right & made_m & (err_m < tol)).sum() / right.sum()) if right.any() else float("nan")
+
+
+def keep_classic_ceiling(classic: np.ndarray, reference: np.ndarray, mask: np.ndarray, restorable: np.ndarray,
+                         tol: float = TOL) -> float:
+    """Accurate coverage (share of the reference pixels) of a restorer that leaves ``classic``'s phase
+    as it is outside ``restorable (H, W)`` and decodes every restorable pixel within ``tol``: the
+    ceiling of a restorer that does no harm by construction (keeps every unclipped pixel's frames),
+    against which a floor on accurate coverage can be read."""
+    ref = mask & np.isfinite(reference)
+    made, err = _errors(classic, reference, mask)
+    return float(((made & (err < tol)) | restorable)[ref].sum() / max(int(ref.sum()), 1))
 
 
 def confidence_separation(ungated: np.ndarray, gated: np.ndarray, reference: np.ndarray, mask: np.ndarray,
