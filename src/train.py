@@ -243,6 +243,7 @@ def train(cfg: DictConfig) -> dict[str, Any]:
                 lg.finalize("success")
             result["records"] = records
     total = time.perf_counter() - started
+    # unprefixed: mlflow ui shows unprefixed names after the test, train and val chart sections
     timing = {"time_data_s": data_seconds, "time_fit_s": fit_seconds, "time_total_s": total}
     if trainer.is_global_zero:
         log_metrics(loggers, timing)

@@ -383,6 +383,7 @@ def print_suite_table(results: list[SuiteResult], title: str) -> None:
 
 def suite_metric_key(suite: str, method: str, metric: str) -> str:
     """The logged name of a suite mean: ``test_suite/<suite>/<method>/<metric>`` (``suite_metrics``)."""
+    # "test_": mlflow ui sorts chart sections by name, so the suites sit beside test_pipeline, before train
     return f"test_suite/{suite}/{method}/{metric}"
 
 
