@@ -96,7 +96,12 @@ def stats(runs: Sequence, key: str | None) -> tuple[float, float, int]:
               if key is not None and key in r.data.metrics and math.isfinite(r.data.metrics[key])]
     if not values:
         return math.nan, math.nan, 0
-    return statistics.fmean(values), statistics.stdev(values) if len(values) > 1 else math.nan, len(values)
+    return statistics.fmean(values), sample_std(values), len(values)
+
+
+def sample_std(values: Sequence[float]) -> float:
+    """Sample standard deviation; NaN below two values (one run has no spread)."""
+    return statistics.stdev(values) if len(values) > 1 else math.nan
 
 
 def cell(mean: float, std: float = math.nan, scale: float = 1.0, digits: int = 4) -> str:
@@ -253,5 +258,5 @@ def compare(a: RunGroup, b: RunGroup, metric: str, lower_is_better: bool, better
 
 
 __all__ = ["Column", "Comparison", "RunGroup", "Row", "ablation_rows", "baseline_groups", "cell", "compare",
-           "display_name", "families_of", "group_runs", "method_rows", "metric_table", "stats", "study_groups", "suite_metric",
+           "display_name", "families_of", "group_runs", "method_rows", "metric_table", "sample_std", "stats", "study_groups", "suite_metric",
            "switch", "twin_metric", "welch_threshold"]

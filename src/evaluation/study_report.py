@@ -20,9 +20,9 @@ from pathlib import Path
 from mlflow.exceptions import MlflowException
 from omegaconf import DictConfig, OmegaConf
 
-from src.evaluation.study import (SUITE_KEYS, Column, RunGroup, Row, ablation_rows, baseline_groups, cell, compare,
-                                  families_of, group_runs, method_rows, metric_table, stats, study_groups, suite_metric,
-                                  switch, twin_metric)
+from src.evaluation.study import (NETS, SUITE_KEYS, Column, RunGroup, Row, ablation_rows, baseline_groups, cell, compare,
+                                  families_of, group_runs, method_rows, metric_table, sample_std, stats, study_groups,
+                                  suite_metric, switch, twin_metric)
 from src.evaluation.suites import suite_metric_key
 from src.utils.config import ConfigError
 
@@ -176,19 +176,13 @@ def convergence(client, groups: Sequence[RunGroup], key: str, names: Mapping[str
             rows.append([label, group.budget, group.epochs, str(len(group.runs)), cell(fit, fit_std, 1, 0), "-", "-", "-", "-"])
             continue
         mean = {s: sum(per_step[s]) / len(per_step[s]) for s in steps}
-        std = {s: _std(per_step[s]) for s in steps}
+        std = {s: sample_std(per_step[s]) for s in steps}
         curves[label] = [(s, mean[s], std[s]) for s in steps]
         two_thirds = min(steps, key=lambda s: abs(s - steps[-1] * 2 / 3))
         change = 100 * (mean[steps[-1]] - mean[two_thirds]) / abs(mean[two_thirds]) if mean[two_thirds] else math.nan
         rows.append([label, group.budget, group.epochs, str(len(group.runs)), cell(fit, fit_std, 1, 0),
                      cell(mean[steps[0]]), cell(mean[two_thirds]), cell(mean[steps[-1]], std[steps[-1]]), cell(change, math.nan, 1, 1)])
     return header, rows, curves
-
-
-def _std(values: Sequence[float]) -> float:
-    import statistics
-
-    return statistics.stdev(values) if len(values) > 1 else math.nan  # one run: no spread
 
 
 def budget_sentences(groups: Sequence[RunGroup], suite: str | None, key: str) -> list[str]:
@@ -265,7 +259,7 @@ def suite_scene_aae(client, rows: Sequence[Row], suite: str, donors: Sequence) -
 
     out: dict[str, dict[str, list[float]]] = {}
     for row in rows:
-        if row.method in ("model_raw", "model_npr"):
+        if row.method in NETS[1:]:  # net outputs a suite does not measure
             continue
         runs = row.group.runs if row.method == "model" else list(donors)[:1]
         for run in runs:

@@ -49,9 +49,9 @@ from typing import Any, Callable, Mapping
 import numpy as np
 from omegaconf import OmegaConf
 
+from src.models.do_no_harm import reliable_pixels
 from src.models.harm import confidence_separation, keep_classic_ceiling, point_quality, retention
 from src.models.reconstruction import load_config, reconstruct
-from src.structured_light.decode import modulation
 from src.structured_light.decode_options import DecodeOptions
 from src.structured_light.io import read_scan
 from src.structured_light.saturation import saturation_mask
@@ -225,9 +225,10 @@ def measure_scan(scan: str | Path, ckpt: str | Path, options: SuiteOptions = Sui
         row.update({f"{seq}/{k}": v for k, v in _quality(phase, depth, data, mask).items()})
         if seq == "ps3":
             classic3 = phase
-            frames = data.phase_shift["ps3"].float()
-            dark = modulation(frames[None])[0].numpy() * summary["options"]["full_scale"] < summary["options"]["min_modulation"]
-            row[f"{MODEL}/ceiling"] = keep_classic_ceiling(phase, truth, mask, ~unclipped | dark)
+            # what the default restorer keeps as captured (do_no_harm.keep_reliable): all but clipped or dark
+            kept = reliable_pixels(data.phase_shift["ps3"].float(), summary["options"]["min_modulation"], level,
+                                   summary["options"]["full_scale"]).numpy()
+            row[f"{MODEL}/ceiling"] = keep_classic_ceiling(phase, truth, mask, ~kept)
     started = time.perf_counter()
     phase, summary, depth = _phase(scan, options.depth, ckpt=str(ckpt), sequence=options.sequence,
                                    device=options.device, **dict(options.model))
@@ -381,10 +382,11 @@ def print_suite_table(results: list[SuiteResult], title: str) -> None:
     Console(width=max(160, 11 * len(header))).print(table)
 
 
-def suite_metric_key(suite: str, method: str, metric: str) -> str:
-    """The logged name of a suite mean: ``test_suite/<suite>/<method>/<metric>`` (``suite_metrics``)."""
+def suite_metric_key(suite: str, *parts: str) -> str:
+    """The logged name of a suite value: ``test_suite/<suite>/<method>/<metric>`` for a mean,
+    ``test_suite/<suite>/floor/<check>``, ``test_suite/<suite>/scans`` (``suite_metrics``)."""
     # "test_": mlflow ui sorts chart sections by name, so the suites sit beside test_pipeline, before train
-    return f"test_suite/{suite}/{method}/{metric}"
+    return "/".join(("test_suite", suite, *parts))
 
 
 def suite_metrics(results: list[SuiteResult]) -> dict[str, float]:
@@ -394,8 +396,8 @@ def suite_metrics(results: list[SuiteResult]) -> dict[str, float]:
     for res in results:
         for method, values in res.means.items():
             metrics.update({suite_metric_key(res.name, method, k): v for k, v in values.items()})
-        metrics.update({f"test_suite/{res.name}/floor/{k}": float(ok) for k, ok in res.checks.items() if ok is not None})
-        metrics[f"test_suite/{res.name}/scans"] = float(len(res.rows))
+        metrics.update({suite_metric_key(res.name, "floor", k): float(ok) for k, ok in res.checks.items() if ok is not None})
+        metrics[suite_metric_key(res.name, "scans")] = float(len(res.rows))
     return metrics
 
 
