@@ -36,7 +36,8 @@ suite_options:                 # how each suite scan is measured (src/evaluation
   sequence: null               # the model's input sequence; null: the one it was trained on (main job: ps3).
                                # The model runs at python -m src.reconstruct's defaults
   classic: [ps3, ps4, ps12]    # classic baselines: the capture alone (no exposure fusion), the checkpoint's Gray rule
-  classic_decode: paper        # conf/decode/ option of the classic decodes (B >= 1.5, clipped pixels kept)
+  classic_decode: paper        # conf/decode/ option of the classic decodes (B >= 1.5, clipped pixels kept, no phase refinement)
+  refined_classic: true        # also classic 3-step with reconstruct's default phase refinement (ps3_fit: no network)
   unsure: true                 # measure the confidence rule (a second, ungated restoration per scan)
   depth: false                 # true: depth MAE and SSIM too (scans with a calibration and truth depth)
   model: null                  # reconstruct options over its defaults, e.g. {self_ensemble: false, order_ensemble: false}

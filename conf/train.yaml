@@ -57,6 +57,7 @@ evaluate:
   suite_options:               # as python -m src.eval's suite_options (the model at python -m src.reconstruct's defaults)
     classic: [ps3, ps4, ps12]
     classic_decode: paper
+    refined_classic: true      # also classic 3-step with the default phase refinement (ps3_fit)
     unsure: false              # true: a second, ungated restoration per scan to measure the confidence rule
     depth: true                # depth MAE and SSIM too (scans with a calibration and truth depth)
     model: null

@@ -29,6 +29,7 @@ from src.models.reconstruction import (
     option,
     progress_enabled,
     reconstruct,
+    refine_options,
     write_reconstruction,
 )
 from src.structured_light.decode import DecodeOptions
@@ -45,6 +46,7 @@ def _check_options(cfg: DictConfig) -> None:
         DecodeOptions.from_config(cfg.decode, "decode")
     except (TypeError, ValueError) as err:
         raise ReconstructError(str(err)) from None
+    refine_options(cfg)  # names refine.<key>
     if cfg.get("depth", "auto") not in ("auto", True, False):
         raise ReconstructError(f"depth: expected auto, true or false, got {cfg.depth!r}")
     for key in ("ckpt_gray_rule", "overwrite"):

@@ -12,9 +12,11 @@ Per scan (``measure_scan``), against the truth phase on the object mask:
   (conf/reconstruct.yaml: ensembles, ``keep_reliable``, the saturation-aware decode, the
   checkpoint's Gray rule, its confidence rule) on the sequence it was trained on (ps3 for the main
   job; ``SuiteOptions.sequence`` to choose);
-- ``ps3`` / ``ps4`` / ``ps12``: classic decoding of the capture alone (no exposure fusion) under
-  ``SuiteOptions.classic_decode`` (conf/decode/paper.yaml: B >= 1.5 grey levels, clipped pixels
-  kept) with the checkpoint's Gray rule (``min_gray_contrast``, ``order_repair``).
+- ``ps3`` / ``ps4`` / ``ps12``: classic decoding of the capture alone (no exposure fusion, no phase
+  refinement) under ``SuiteOptions.classic_decode`` (conf/decode/paper.yaml: B >= 1.5 grey levels,
+  clipped pixels kept) with the checkpoint's Gray rule (``min_gray_contrast``, ``order_repair``);
+- ``ps3_fit``: classic 3-step as above with ``reconstruct``'s default phase refinement
+  (conf/refine/local_fit.yaml), so that the table shows what the refinement gives without a network.
 
 Metrics (``src.models.harm``, tolerance 0.1 rad), all fractions in [0, 1] except where a unit is
 given: ``accurate`` and ``wrong`` (shares of the object pixels decoded within / beyond 0.1 rad),
@@ -63,6 +65,7 @@ __all__ = ["FLOOR_CHECKS", "SuiteError", "SuiteOptions", "SuiteResult", "checkpo
            "suite_table", "write_suite_results"]
 
 MODEL = "model"
+REFINED_CLASSIC = "ps3_fit"  # classic 3-step with reconstruct's default phase refinement (conf/refine/)
 RETENTION_FLOOR = 0.995   # (d): the model keeps >= 99.5 % of classic 3-step's right pixels
 LOST_OBJECT = 0.85        # (b) applies where classic 3-step decodes < 85 % of the object accurately
 GAIN_WHERE_LOST = 0.10    # ... and then asks for >= 10 points more than classic 3-step
@@ -81,6 +84,8 @@ class SuiteOptions:
             (the main job: ``ps3``), as ``reconstruct`` chooses.
         classic: the classic baselines, phase-shift sequences decoded from the capture alone.
         classic_decode: the conf/decode/ option of the classic decodes (``paper``: B >= 1.5, clipped kept).
+        refined_classic: also classic 3-step with ``reconstruct``'s default phase refinement
+            (``ps3_fit``: the refinement's share of the model's gain, without a network).
         unsure: also reconstruct without the confidence rule (``confidence_floor=0``) to measure how
             well the points it leaves out are the wrong ones (a second restoration per scan).
         device: torch device of the model (``None``: the restorer's choice).
@@ -95,6 +100,7 @@ class SuiteOptions:
     classic: tuple[str, ...] = ("ps3", "ps4", "ps12")
     classic_decode: str = "paper"
     unsure: bool = True
+    refined_classic: bool = True
     device: str | None = None
     depth: bool = False
     model: Mapping[str, Any] = field(default_factory=dict)
@@ -221,7 +227,7 @@ def measure_scan(scan: str | Path, ckpt: str | Path, options: SuiteOptions = Sui
         if seq not in data.phase_shift:
             continue
         phase, summary, depth = _phase(scan, options.depth, sequence=seq, fuse_exposures=False,
-                                       decode=options.classic_decode, decode_fields=gray_rule)
+                                       decode=options.classic_decode, decode_fields=gray_rule, refine="none")
         row.update({f"{seq}/{k}": v for k, v in _quality(phase, depth, data, mask).items()})
         if seq == "ps3":
             classic3 = phase
@@ -229,6 +235,11 @@ def measure_scan(scan: str | Path, ckpt: str | Path, options: SuiteOptions = Sui
             kept = reliable_pixels(data.phase_shift["ps3"].float(), summary["options"]["min_modulation"], level,
                                    summary["options"]["full_scale"]).numpy()
             row[f"{MODEL}/ceiling"] = keep_classic_ceiling(phase, truth, mask, ~kept)
+    if options.refined_classic and classic3 is not None:  # what the refinement alone gives (no network)
+        phase, _, depth = _phase(scan, options.depth, sequence="ps3", fuse_exposures=False,
+                                 decode=options.classic_decode, decode_fields=gray_rule)
+        row.update({f"{REFINED_CLASSIC}/{k}": v for k, v in _quality(phase, depth, data, mask).items()})
+        row[f"{REFINED_CLASSIC}/retention_unclipped"] = retention(phase, classic3, truth, mask, region=unclipped)
     started = time.perf_counter()
     phase, summary, depth = _phase(scan, options.depth, ckpt=str(ckpt), sequence=options.sequence,
                                    device=options.device, **dict(options.model))
@@ -337,6 +348,9 @@ COLUMNS = (
     ("ps3", "accurate", "ps3 accurate %", 100, "{:.1f}"),
     ("ps3", "wrong", "ps3 wrong %", 100, "{:.2f}"),
     ("ps3", "mae_rad", "ps3 AAE rad", 1, "{:.3f}"),
+    (REFINED_CLASSIC, "accurate", "ps3 + fit accurate %", 100, "{:.1f}"),
+    (REFINED_CLASSIC, "wrong", "ps3 + fit wrong %", 100, "{:.2f}"),
+    (REFINED_CLASSIC, "retention_unclipped", "ps3 + fit retention unclipped %", 100, "{:.2f}"),
     ("ps4", "accurate", "ps4 accurate %", 100, "{:.1f}"),
     ("ps4", "wrong", "ps4 wrong %", 100, "{:.2f}"),
     ("ps4", "mae_rad", "ps4 AAE rad", 1, "{:.3f}"),

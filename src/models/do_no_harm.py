@@ -37,6 +37,7 @@ import torch
 from torch import Tensor
 
 from src.structured_light.decode import modulation, saturation_aware_fit, saturation_mask
+from src.structured_light.phase_refine import CameraNoise, phase_noise_std
 
 from .components.fringe_space import from_harmonic, harmonic
 
@@ -91,12 +92,9 @@ def reliable_pixels(frames: Tensor, min_modulation: float, saturation_level: flo
 
 def phase_noise(frames: Tensor, bound: NoiseBound) -> Tensor:
     """``(N, H, W)`` captured frames -> ``(H, W)`` standard deviation (rad) of their N-step phase
-    under the camera noise of ``bound`` (module docstring); inf where the modulation is 0."""
-    background = frames.mean(0) * bound.full_scale
-    b_cos, b_sin = harmonic(frames[None])
-    amplitude = torch.sqrt(b_cos * b_cos + b_sin * b_sin)[0, 0] * bound.full_scale
-    sigma = torch.sqrt(bound.read_noise ** 2 + bound.shot_noise * background.clamp_min(0.0))
-    return sigma * math.sqrt(2.0 / frames.shape[0]) / amplitude.clamp_min(1e-12)
+    under the camera noise of ``bound`` (module docstring; ``phase_refine.phase_noise_std``); inf
+    where the modulation is 0."""
+    return phase_noise_std(frames, CameraNoise(bound.read_noise, bound.shot_noise, bound.full_scale))
 
 
 def _harmonic(frames: Tensor) -> Tensor:

@@ -34,6 +34,7 @@ from src.structured_light.decode import (
     saturation_mask,
 )
 from src.structured_light.exposure import fuse_exposures
+from src.structured_light.phase_refine import PhaseRefineOptions, phase_noise_std, refine_phase
 from src.structured_light.io import (
     Capture,
     Scan,
@@ -44,7 +45,7 @@ from src.structured_light.io import (
 from src.utils.config import ConfigError, load_group_config
 from src.utils.output_dirs import marker_fields
 
-from .do_no_harm import NoiseBound
+from .do_no_harm import NoiseBound, reliable_pixels
 from .restorer import CheckpointError, FringeRestorer
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "conf"
@@ -73,24 +74,37 @@ class Reconstruction:
     exposure_time: np.ndarray | None = None  # (H, W) time of the exposure each pixel used
 
 
+GROUPS = ("decode", "refine")  # conf/ groups reconstruct composes
+
+
 def load_config(**overrides: Any) -> DictConfig:
     """conf/reconstruct.yaml (without the hydra block) merged with ``overrides``: the options
     ``reconstruct`` takes, at ``python -m src.reconstruct``'s defaults unless overridden.
 
-    ``decode`` composes like Hydra's group: a name (``decode="strict"``) picks a ``conf/decode/``
-    option, a mapping overrides fields of the default one.
+    ``decode`` and ``refine`` compose like Hydra's groups: a name (``decode="strict"``,
+    ``refine="none"``) picks a ``conf/<group>/`` option, a mapping overrides fields of the default one.
     """
     cfg = OmegaConf.load(CONFIG_DIR / "reconstruct.yaml")
     cfg.pop("hydra", None)
     groups = {k: v for entry in cfg.pop("defaults", []) if not isinstance(entry, str) for k, v in entry.items()}
-    decode = overrides.pop("decode", None)
-    try:
-        cfg.decode = load_group_config(CONFIG_DIR, "decode", decode if isinstance(decode, str) else groups["decode"])
-    except ConfigError as err:
-        raise ReconstructError(str(err)) from None
-    if decode is not None and not isinstance(decode, str):
-        overrides["decode"] = decode
+    for group in GROUPS:
+        chosen = overrides.pop(group, None)
+        try:
+            cfg[group] = load_group_config(CONFIG_DIR, group, chosen if isinstance(chosen, str) else groups[group])
+        except ConfigError as err:
+            raise ReconstructError(str(err)) from None
+        if chosen is not None and not isinstance(chosen, str):
+            overrides[group] = chosen
     return OmegaConf.merge(cfg, OmegaConf.create(overrides))
+
+
+def refine_options(cfg: DictConfig) -> PhaseRefineOptions | None:
+    """``cfg.refine`` as ``PhaseRefineOptions`` (None: off); ``ReconstructError`` naming the key."""
+    value = cfg.get("refine")
+    try:
+        return PhaseRefineOptions.from_config(OmegaConf.to_container(value) if OmegaConf.is_config(value) else value)
+    except (TypeError, ValueError) as err:
+        raise ReconstructError(str(err)) from None
 
 
 def option(cfg: DictConfig, key: str) -> Any:
@@ -193,6 +207,23 @@ def decode_capture(capture: Capture, scan: Scan, sequence: str, frames: torch.Te
         background_frames=None if sequence == first else batch(capture.phase_shift[first]),
         options=options,
     )
+
+
+def _refine(cfg: DictConfig, restorer, captured: torch.Tensor, phase: torch.Tensor,
+            options: DecodeOptions) -> tuple[torch.Tensor, tuple[PhaseRefineOptions, dict] | None]:
+    """``phase (H, W)`` after ``cfg.refine`` (``phase_refine.refine_phase``) on the pixels whose phase is
+    the capture's own: unclipped, modulation >= the decode's ``min_modulation`` (and, with a model, >= its
+    ``keep_reliable``, which keeps their captured frames). With a model whose output reaches those
+    pixels (``keep_reliable=null`` or ``harm_bound``) nothing is refined: their phase is not the capture's."""
+    refine = refine_options(cfg)
+    if refine is None:
+        return phase, None
+    if restorer is not None and (restorer.keep_reliable is None or restorer.harm_bound is not None):
+        return phase, (refine, {"refined": 0, "noise_scale": None, "skipped": "the model's output reaches every pixel"})
+    floor = options.min_modulation if restorer is None else max(options.min_modulation, restorer.keep_reliable)
+    eligible = reliable_pixels(captured.float(), floor, options.saturation_level, options.full_scale)
+    out = refine_phase(phase, phase_noise_std(captured.float(), refine.camera), eligible & torch.isfinite(phase), refine)
+    return out.phase, (refine, {"refined": int(out.refined.sum()), "noise_scale": out.noise_scale})
 
 
 def _decode_options(cfg: DictConfig, restorer, level: float) -> DecodeOptions:
@@ -336,7 +367,7 @@ def reconstruct(cfg: DictConfig, stages: Stages | None = None) -> Reconstruction
             restored, confidence = _restore(restorer, scan, sequence, frames, lambda: classic.phase[0])
             frames = restored
         result = decode_capture(capture, scan, sequence, frames, options)
-        phase = result.phase[0]
+        phase, refinement = _refine(cfg, restorer, capture.phase_shift[sequence], result.phase[0], options)
 
     depth = points = intensity = None
     made = torch.isfinite(phase)
@@ -354,6 +385,9 @@ def reconstruct(cfg: DictConfig, stages: Stages | None = None) -> Reconstruction
     made_np = made.numpy()
     phase_np = phase.float().masked_fill(~made, float("nan")).numpy()
     summary = _summary(scan, cfg, sequence, options, capture, result, made_np, exposure_info)
+    summary["options"]["refine"] = None if refinement is None else refinement[0].to_dict()
+    if refinement is not None:
+        summary["refine"] = refinement[1]
     if restorer is not None:
         summary["options"]["confidence_floor"] = restorer.confidence_floor
         summary["options"]["self_ensemble"] = restorer.self_ensemble

@@ -1,0 +1,22 @@
+# Local-fit phase refinement (src.structured_light.phase_refine): the dim, unclipped pixels whose
+# phase is the capture's own measurement take the value of a robust weighted quadratic fit over
+# their (2 radius + 1)^2 neighbours, where the fit is sure of it; every other pixel keeps its
+# phase bit for bit. refine=none: off. Reasons and measurements: docs/structured_light.md.
+_target_: src.structured_light.phase_refine.PhaseRefineOptions
+enabled: true
+radius: 4              # window half-size, pixels (9x9)
+min_noise: 0.03        # rad: pixels with less modelled phase noise keep their phase
+max_std: 0.0356        # rad: the fit's own std must be below this (0.1 rad / 2.81: within 0.1 rad with 99.5 % probability) ...
+max_std_ratio: 0.5     # ... and below this share of the pixel's noise
+max_step: 3.0          # the largest change, in the pixel's noise sigmas
+residual_cut: 3.0      # neighbours off by more sigmas than this are left out of the fit
+iterations: 2          # reweighting passes after the first fit
+min_inliers: 0.9       # share of the usable neighbours the fit must keep
+max_chi2_ratio: 1.5    # window reduced chi-square at most this times the scan's median
+min_fill: 0.6          # share of the window that is usable (eligible neighbours)
+max_centroid: 0.25     # weighted centroid of the usable neighbours within this share of the radius
+camera:                # noise model sigma_I^2 = read_noise^2 + shot_noise * A, grey levels (its scale is calibrated per scan)
+  read_noise: 1.0
+  shot_noise: 0.03
+  full_scale: 255.0
+chunk: 65536           # centre pixels fitted at once (about 3 KB each)

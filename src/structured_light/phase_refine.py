@@ -1,0 +1,302 @@
+"""Local-fit phase refinement: a selective denoiser of dim, unclipped pixels' absolute phase.
+
+Where a pixel's fringe is dim, N-step phase noise ``sigma = sigma_I sqrt(2/N) / B`` (``phase_noise_std``)
+reaches a tenth of a radian and more, so classic decoding misses the 0.1 rad accuracy tolerance on
+most dim pixels although their neighbours measure the same smooth surface. ``refine_phase`` fits,
+around each such pixel, a quadratic surface to the absolute phase of its ``(2r+1)^2`` neighbours:
+
+    phi(x, y) ~ c0 + c1 x + c2 y + c3 x^2 + c4 x y + c5 y^2       (x, y: offsets, weights 1 / sigma^2)
+
+by weighted least squares, with the neighbours off by more than ``residual_cut`` sigma left out
+(``iterations`` reweighting passes: fringe-order errors, other surfaces, edges). The fitted value at
+the centre, ``c0``, replaces the pixel's phase only where the fit is sure of it:
+
+- the pixel is noisy (``sigma > min_noise``) and the fit is much surer (std ``< max_std`` rad and
+  ``< max_std_ratio * sigma``);
+- the fit agrees with the pixel (``|c0 - phi| < max_step * sigma``) and with its window (a reduced
+  chi-square ``< max_chi2_ratio`` times the scan's median, at least ``min_inliers`` of the
+  neighbours kept): a discontinuity or a curved flank that a quadratic does not follow fails it;
+- the window is full enough and balanced around the pixel (``min_fill`` of it usable, weighted
+  centroid within ``max_centroid`` of the radius): near an edge the fit would extrapolate.
+
+The noise model's scale is calibrated on the scan itself: the median reduced chi-square of the
+fits is the ratio of the true to the modelled noise variance (``noise_scale`` its square root),
+so the thresholds hold for a camera noisier or quieter than ``CameraNoise`` says. A quadratic
+follows a plane of phase of any slope, so the fit needs no fringe period. Every other pixel keeps
+its phase bit for bit.
+
+Shapes: ``phase``, ``noise`` and ``eligible`` are ``(H, W)``; frames ``(N, H, W)`` in [0, 1].
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from .phase_shift import background, modulation
+
+__all__ = ["CameraNoise", "PhaseRefineOptions", "PhaseRefinement", "phase_noise_std", "refine_phase"]
+
+TERMS = 6  # quadratic surface: 1, x, y, x^2, x y, y^2
+CALIBRATION_FITS = 20000  # fits the noise scale is calibrated on: its median's error is well under 1 %
+
+
+@dataclass(frozen=True)
+class CameraNoise:
+    """Temporal camera noise: ``sigma_I^2 = read_noise^2 + shot_noise * A`` (grey levels of ``full_scale``)."""
+
+    read_noise: float = 1.0
+    shot_noise: float = 0.03
+    full_scale: float = 255.0
+
+    def __post_init__(self) -> None:
+        for key in ("read_noise", "shot_noise"):
+            value = getattr(self, key)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"CameraNoise.{key}: expected a finite number >= 0, got {value!r}")
+        if not (isinstance(self.full_scale, (int, float)) and self.full_scale > 0):
+            raise ValueError(f"CameraNoise.full_scale: expected > 0, got {self.full_scale!r}")
+
+
+def phase_noise_std(frames: Tensor, noise: CameraNoise = CameraNoise()) -> Tensor:
+    """``(N, H, W)`` frames in [0, 1] -> ``(H, W)`` standard deviation (rad) of their N-step phase,
+    ``sigma_I sqrt(2 / N) / B``; inf where the modulation is 0."""
+    if frames.dim() != 3 or frames.shape[0] < 3:
+        raise ValueError(f"phase_noise_std: frames must be (N, H, W) with N >= 3, got {tuple(frames.shape)}")
+    batch = frames[None].float()
+    level = background(batch)[0] * noise.full_scale
+    amplitude = modulation(batch)[0] * noise.full_scale
+    sigma = torch.sqrt(noise.read_noise ** 2 + noise.shot_noise * level.clamp_min(0.0))
+    return sigma * math.sqrt(2.0 / frames.shape[0]) / amplitude.clamp_min(1e-12)
+
+
+@dataclass(frozen=True)
+class PhaseRefineOptions:
+    """What ``refine_phase`` fits and when it trusts the fit (module docstring); ``conf/refine/``.
+
+    enabled: false: ``from_config`` gives None (no refinement; ``refine=none``).
+    radius: window half-size r, pixels (window (2r+1)^2).
+    min_noise: pixels with a modelled phase noise at most this (rad) keep their phase.
+    max_std / max_std_ratio: the fit's own std must be below this (rad) and below this share of the pixel's noise.
+    max_step: the largest change, in the pixel's noise sigmas.
+    residual_cut: neighbours whose residual exceeds this many of their sigmas are left out of the fit.
+    iterations: reweighting passes after the first fit.
+    min_inliers: share of the usable neighbours the fit must keep.
+    max_chi2_ratio: the window's reduced chi-square at most this times the scan's median.
+    min_fill / max_centroid: share of the window that is usable; weighted centroid offset, in radii.
+    camera: the noise model of ``phase_noise_std`` (its scale is calibrated on the scan).
+    chunk: centre pixels fitted at once (memory: about 3 KB each).
+    """
+
+    enabled: bool = True
+    radius: int = 4
+    min_noise: float = 0.03
+    max_std: float = 0.0356  # 0.1 rad / 2.81: a refined pixel is within 0.1 rad with 99.5 % probability
+    max_std_ratio: float = 0.5
+    max_step: float = 3.0
+    residual_cut: float = 3.0
+    iterations: int = 2
+    min_inliers: float = 0.9
+    max_chi2_ratio: float = 1.5
+    min_fill: float = 0.6
+    max_centroid: float = 0.25
+    camera: CameraNoise = CameraNoise()
+    chunk: int = 65536
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.camera, CameraNoise):
+            raise ValueError(f"PhaseRefineOptions.camera: expected a CameraNoise, got {self.camera!r}")
+        if not isinstance(self.enabled, bool):
+            raise ValueError(f"PhaseRefineOptions.enabled: expected true or false, got {self.enabled!r}")
+        if not (isinstance(self.radius, int) and 1 <= self.radius <= 16):
+            raise ValueError(f"PhaseRefineOptions.radius: expected an int in [1, 16], got {self.radius!r}")
+        if not (isinstance(self.iterations, int) and self.iterations >= 0):
+            raise ValueError(f"PhaseRefineOptions.iterations: expected an int >= 0, got {self.iterations!r}")
+        if not (isinstance(self.chunk, int) and self.chunk >= 1):
+            raise ValueError(f"PhaseRefineOptions.chunk: expected an int >= 1, got {self.chunk!r}")
+        for key in ("min_noise", "max_std", "max_std_ratio", "max_step", "residual_cut", "max_chi2_ratio",
+                    "max_centroid"):
+            value = getattr(self, key)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"PhaseRefineOptions.{key}: expected a finite number > 0, got {value!r}")
+        for key in ("min_inliers", "min_fill"):
+            value = getattr(self, key)
+            if not (isinstance(value, (int, float)) and 0 <= value <= 1):
+                raise ValueError(f"PhaseRefineOptions.{key}: expected a share in [0, 1], got {value!r}")
+
+
+    @classmethod
+    def from_config(cls, config: "PhaseRefineOptions | Mapping[str, Any] | None",
+                    name: str = "refine") -> "PhaseRefineOptions | None":
+        """Options from a ``conf/refine/`` mapping; None for ``None`` or ``enabled: false``. ``_target_``, when
+        given, must name this class; an unknown key raises ``ValueError`` naming ``name.key``."""
+        if config is None or isinstance(config, cls):
+            return config if config is None or config.enabled else None
+        if not isinstance(config, Mapping):
+            raise TypeError(f"{name}: expected a mapping of PhaseRefineOptions fields, got {type(config).__name__}")
+        target = config.get("_target_")
+        if target is not None and str(target).rsplit(".", 1)[-1] != cls.__name__:
+            raise ValueError(f"{name}._target_: expected {cls.__module__}.{cls.__name__}, got {target!r}")
+        values = {str(k): v for k, v in config.items() if k != "_target_"}
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"{name}.{unknown[0]}: unknown refine option; expected one of {sorted(known)}")
+        camera = values.get("camera")
+        if camera is not None and not isinstance(camera, CameraNoise):
+            if not isinstance(camera, Mapping):
+                raise ValueError(f"{name}.camera: expected a mapping of {sorted(CameraNoise.__dataclass_fields__)}")
+            extra = sorted(set(camera) - set(CameraNoise.__dataclass_fields__))
+            if extra:
+                raise ValueError(f"{name}.camera.{extra[0]}: unknown key; expected one of "
+                                 f"{sorted(CameraNoise.__dataclass_fields__)}")
+        try:
+            if camera is not None and not isinstance(camera, CameraNoise):
+                values["camera"] = CameraNoise(**{str(k): v for k, v in camera.items()})
+            options = cls(**values)
+        except ValueError as err:
+            raise ValueError(str(err).replace("PhaseRefineOptions.", f"{name}.").replace("CameraNoise.", f"{name}.camera.")) from None
+        return options if options.enabled else None
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain field values (what ``summary.json`` records)."""
+        return dataclasses.asdict(self)
+
+
+@dataclass
+class PhaseRefinement:
+    """What ``refine_phase`` did: the ``phase (H, W)``, the ``refined (H, W)`` pixels, the fit's
+    ``fit_std (H, W)`` (rad, NaN where no fit ran) and the calibrated ``noise_scale`` (true / modelled)."""
+
+    phase: Tensor
+    refined: Tensor
+    fit_std: Tensor
+    noise_scale: float
+
+
+def _window(radius: int) -> tuple[Tensor, Tensor, Tensor]:
+    """``(dy, dx)`` integer offsets ``(M,)`` and the quadratic terms ``(TERMS, M)`` in radius units."""
+    d = torch.arange(-radius, radius + 1)
+    dy, dx = (t.reshape(-1) for t in torch.meshgrid(d, d, indexing="ij"))
+    x, y = dx.double() / radius, dy.double() / radius
+    return dy, dx, torch.stack([torch.ones_like(x), x, y, x * x, x * y, y * y])
+
+
+def _fit_chunk(values: Tensor, sigmas: Tensor, weights0: Tensor, terms: Tensor, cut: float, iterations: int) -> dict:
+    """Weighted quadratic fits of ``values (P, M)`` (phase minus the centre's), refitted ``iterations`` times
+    without the neighbours whose residual exceeds ``cut`` modelled sigmas -> per-centre stats."""
+    products = (terms[:, None] * terms[None]).reshape(TERMS * TERMS, -1).T  # (M, 36): the normal matrix's terms
+    unit = torch.zeros(values.shape[0], TERMS, 1, dtype=values.dtype)
+    unit[:, 0] = 1.0  # solving for e0 too gives (N^-1)_00, the centre value's variance
+    weights = weights0
+    for step in range(iterations + 1):
+        normal = (weights @ products).view(-1, TERMS, TERMS)
+        normal.diagonal(dim1=1, dim2=2).add_(1e-9)
+        rhs = ((weights * values) @ terms.T)[..., None]
+        solution = torch.linalg.solve(normal, torch.cat([rhs, unit], 2))
+        coef = solution[..., 0]
+        residual = (values - coef @ terms) / sigmas
+        inlier = (weights0 > 0) & (residual.abs() < cut)
+        if step < iterations:
+            weights = weights0 * inlier
+    used = inlier & (weights > 0)
+    n_used, n_usable = used.sum(1), (weights0 > 0).sum(1)
+    total = weights0.sum(1).clamp_min(1e-300)
+    x, y = terms[1], terms[2]
+    return {
+        "value": coef[:, 0],
+        "std": solution[:, 0, 1].clamp_min(0).sqrt(),
+        "chi2": (residual.square() * used).sum(1) / (n_used - TERMS).clamp_min(1),
+        "inliers": n_used / n_usable.clamp_min(1),
+        "fill": n_usable.double() / values.shape[1],
+        "centroid": torch.hypot(weights0 @ x / total, weights0 @ y / total),
+        "enough": n_used > TERMS,
+    }
+
+
+def _fit_all(phase: Tensor, noise: Tensor, eligible: Tensor, centres: Tensor, opts: PhaseRefineOptions,
+             cut: float, iterations: int) -> dict:
+    """``_fit_chunk`` over the flat ``centres`` in chunks; neighbours gathered from the padded maps."""
+    r = opts.radius
+    height, width = phase.shape
+    dy, dx, terms = _window(r)
+    padded_w = width + 2 * r
+    pad = lambda t, fill: torch.nn.functional.pad(t[None, None], (r, r, r, r), value=fill)[0, 0].reshape(-1)  # noqa: E731
+    ok = eligible & torch.isfinite(phase) & torch.isfinite(noise) & (noise > 0)
+    values = pad(torch.where(ok, phase, 0.0).double(), 0.0)
+    sigmas = pad(torch.where(ok, noise, 1.0).double(), 1.0)
+    weights = pad(torch.where(ok, noise.double().clamp_min(1e-6) ** -2, 0.0), 0.0)
+    offsets = dy * padded_w + dx
+    rows, cols = centres // width, centres % width
+    flat = (rows + r) * padded_w + (cols + r)
+    parts: dict[str, list[Tensor]] = {}
+    for start in range(0, flat.numel(), opts.chunk):
+        index = flat[start:start + opts.chunk, None] + offsets[None]
+        centre = values[flat[start:start + opts.chunk]]
+        stats = _fit_chunk(values[index] - centre[:, None], sigmas[index], weights[index], terms, cut, iterations)
+        stats["value"] = stats["value"] + centre
+        for key, value in stats.items():
+            parts.setdefault(key, []).append(value)
+    return {key: torch.cat(value) for key, value in parts.items()}
+
+
+def _noise_scale(phase: Tensor, noise: Tensor, eligible: Tensor, centres: Tensor, opts: PhaseRefineOptions) -> float:
+    """True over modelled phase noise: the root of the median reduced chi-square of plain fits (no
+    neighbour left out, so the cut cannot bias it) at up to ``CALIBRATION_FITS`` evenly spread centres."""
+    step = max(1, centres.numel() // CALIBRATION_FITS)
+    fit = _fit_all(phase, noise, eligible, centres[::step], opts, math.inf, 0)
+    chi2 = fit["chi2"][fit["enough"] & (fit["fill"] >= opts.min_fill)]
+    ratio = float(chi2.median()) if chi2.numel() else math.nan
+    return math.sqrt(ratio) if math.isfinite(ratio) and ratio > 0 else 1.0
+
+
+def refine_phase(phase: Tensor, noise: Tensor, eligible: Tensor,
+                 options: PhaseRefineOptions = PhaseRefineOptions()) -> PhaseRefinement:
+    """Refine the absolute ``phase (H, W)`` (rad, NaN where none) of the noisy ``eligible (H, W)`` pixels
+    by local quadratic fits over eligible neighbours (module docstring).
+
+    ``noise (H, W)``: each pixel's modelled phase std, rad (``phase_noise_std`` of the captured frames);
+    ``eligible``: the pixels whose phase is the capture's own measurement (e.g. unclipped with enough
+    modulation); only they are fitted and only they are changed.
+    """
+    for name, tensor in (("phase", phase), ("noise", noise), ("eligible", eligible)):
+        if tensor.dim() != 2:
+            raise ValueError(f"refine_phase: {name} must be (H, W), got {tuple(tensor.shape)}")
+    if noise.shape != phase.shape or eligible.shape != phase.shape:
+        raise ValueError(f"refine_phase: phase {tuple(phase.shape)}, noise {tuple(noise.shape)} and eligible "
+                         f"{tuple(eligible.shape)} must have one shape")
+    if eligible.dtype != torch.bool:
+        raise ValueError(f"refine_phase: eligible must be a bool mask, got {eligible.dtype}")
+    eligible = eligible & torch.isfinite(phase) & torch.isfinite(noise)
+    candidates = eligible & (noise > options.min_noise)
+    centres = torch.nonzero(candidates.reshape(-1)).squeeze(1)
+    fit_std = torch.full(phase.shape, float("nan"), dtype=phase.dtype)
+    if centres.numel() == 0:
+        return PhaseRefinement(phase.clone(), torch.zeros_like(eligible), fit_std, float("nan"))
+    scale = _noise_scale(phase, noise, eligible, centres, options)
+    variance_ratio = scale * scale
+    fit = _fit_all(phase, noise, eligible, centres, options, options.residual_cut * scale, options.iterations)
+    sigma = noise.reshape(-1)[centres].double()
+    centre = phase.reshape(-1)[centres].double()
+    sure = (
+        fit["enough"]
+        & (sigma * scale > options.min_noise)
+        & (fit["std"] * scale < options.max_std)
+        & (fit["std"] < options.max_std_ratio * sigma)
+        & ((fit["value"] - centre).abs() < options.max_step * sigma * scale)
+        & (fit["inliers"] >= options.min_inliers)
+        & (fit["chi2"] < options.max_chi2_ratio * variance_ratio)
+        & (fit["fill"] >= options.min_fill)
+        & (fit["centroid"] < options.max_centroid)
+    )
+    out = phase.clone().reshape(-1)
+    out[centres[sure]] = fit["value"][sure].to(phase.dtype)
+    refined = torch.zeros(phase.numel(), dtype=torch.bool)
+    refined[centres[sure]] = True
+    fit_std.reshape(-1)[centres] = (fit["std"] * scale).to(phase.dtype)
+    return PhaseRefinement(out.view(phase.shape), refined.view(phase.shape), fit_std, scale)

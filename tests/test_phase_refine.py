@@ -1,0 +1,172 @@
+"""Local-fit phase refinement: it denoises dim pixels, leaves the rest bit for bit, keeps what classic gets right."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from src.structured_light.phase_refine import (
+    CameraNoise,
+    PhaseRefineOptions,
+    phase_noise_std,
+    refine_phase,
+)
+from src.structured_light.phase_shift import wrapped_phase
+
+TOL = 0.1
+SIZE = 96
+
+
+def _surface(period: float, curvature: float) -> torch.Tensor:
+    """A smooth absolute phase (H, W): a fringe ramp along x with a bowl on top, float64."""
+    y, x = torch.meshgrid(torch.arange(SIZE, dtype=torch.float64), torch.arange(SIZE, dtype=torch.float64),
+                          indexing="ij")
+    return 2 * math.pi * x / period + curvature * ((x - SIZE / 2) ** 2 + 0.5 * (y - SIZE / 3) ** 2)
+
+
+def _capture(truth: torch.Tensor, amplitude: torch.Tensor, noise_gain: float = 1.0, seed: int = 0,
+             camera: CameraNoise = CameraNoise()) -> tuple[torch.Tensor, torch.Tensor]:
+    """3-step frames ``(3, H, W)`` in [0, 1] of ``truth`` with modulation ``amplitude`` (grey levels) and the
+    camera's noise times ``noise_gain``; their absolute phase (the true fringe order)."""
+    gen = torch.Generator().manual_seed(seed)
+    level = amplitude + 6.0  # no frame at black: a clipped dark frame would bias the phase
+    shifts = torch.arange(3, dtype=torch.float64).view(3, 1, 1) * 2 * math.pi / 3
+    clean = level + amplitude * torch.cos(truth + shifts)
+    sigma = torch.sqrt(camera.read_noise ** 2 + camera.shot_noise * clean.clamp_min(0))
+    frames = ((clean + noise_gain * sigma * torch.randn(clean.shape, generator=gen, dtype=torch.float64)) / 255.0).clamp(0, 1)
+    wrapped = wrapped_phase(frames[None])[0].double()
+    phase = wrapped + 2 * math.pi * torch.round((truth - wrapped) / (2 * math.pi))
+    return frames.float(), phase.float()
+
+
+def _accurate(phase: torch.Tensor, truth: torch.Tensor, region: torch.Tensor) -> float:
+    return float(((phase.double() - truth).abs() < TOL)[region].double().mean())
+
+
+@pytest.mark.parametrize("period", [9.0, 20.0, 60.0])
+def test_dim_pixels_gain_and_the_right_ones_stay_right(period: float) -> None:
+    truth = _surface(period, 2e-4)
+    amplitude = torch.full(truth.shape, 60.0, dtype=torch.float64)  # bright: noise under min_noise
+    amplitude[:, : SIZE // 2] = 6.0  # a dim half: classic 3-step noise about 0.14 rad there
+    frames, classic = _capture(truth, amplitude)
+    eligible = torch.ones(truth.shape, dtype=torch.bool)
+    out = refine_phase(classic, phase_noise_std(frames), eligible)
+    inner = torch.zeros_like(eligible)
+    inner[4:-4, 4:-4] = True
+    dim = inner.clone()
+    dim[:, SIZE // 2 - 4:] = False
+    before, after = _accurate(classic, truth, dim), _accurate(out.phase, truth, dim)
+    assert before < 0.6 and after > before + 0.25, (before, after)
+    right = ((classic.double() - truth).abs() < TOL) & inner
+    kept = ((out.phase.double() - truth).abs() < TOL)[right].double().mean()
+    assert kept >= 0.995, float(kept)
+    # bright pixels (noise below min_noise) and the unrefined ones keep their phase bit for bit
+    assert torch.equal(out.phase[~out.refined], classic[~out.refined])
+    assert not out.refined[:, SIZE // 2 + 4:].any()
+    assert 0.8 < out.noise_scale < 1.2  # the camera model is the one that made the noise
+
+
+def test_noise_scale_is_calibrated_on_the_scan() -> None:
+    truth = _surface(20.0, 0.0)
+    amplitude = torch.full(truth.shape, 8.0, dtype=torch.float64)
+    frames, classic = _capture(truth, amplitude, noise_gain=2.0, seed=1)
+    out = refine_phase(classic, phase_noise_std(frames), torch.ones(truth.shape, dtype=torch.bool))
+    assert 1.7 < out.noise_scale < 2.3, out.noise_scale
+    right = ((classic.double() - truth).abs() < TOL)
+    right[:4], right[-4:], right[:, :4], right[:, -4:] = False, False, False, False
+    assert ((out.phase.double() - truth).abs() < TOL)[right].double().mean() >= 0.995
+
+
+def test_a_step_between_surfaces_is_not_smoothed_over() -> None:
+    truth = _surface(20.0, 0.0)
+    truth[:, SIZE // 2:] += 1.3  # another surface: a phase step inside every window that crosses it
+    amplitude = torch.full(truth.shape, 7.0, dtype=torch.float64)
+    frames, classic = _capture(truth, amplitude, seed=2)
+    out = refine_phase(classic, phase_noise_std(frames), torch.ones(truth.shape, dtype=torch.bool))
+    band = torch.zeros(truth.shape, dtype=torch.bool)
+    band[4:-4, SIZE // 2 - 3: SIZE // 2 + 3] = True
+    right = ((classic.double() - truth).abs() < TOL) & band
+    assert ((out.phase.double() - truth).abs() < TOL)[right].double().mean() >= 0.99
+    far = torch.zeros_like(band)
+    far[4:-4, 6: SIZE // 2 - 10] = True
+    assert out.refined[far].double().mean() > 0.5  # away from the step the fit is taken
+    assert out.refined[band].double().mean() < out.refined[far].double().mean() / 2
+
+
+def test_only_eligible_pixels_change_and_ineligible_ones_are_not_neighbours() -> None:
+    truth = _surface(20.0, 0.0)
+    frames, classic = _capture(truth, torch.full(truth.shape, 7.0, dtype=torch.float64), seed=3)
+    eligible = torch.ones(truth.shape, dtype=torch.bool)
+    eligible[20:40, 20:40] = False
+    poisoned = classic.clone()
+    poisoned[20:40, 20:40] = 1e3  # e.g. clipped pixels: a value that must not reach any fit
+    a = refine_phase(classic, phase_noise_std(frames), eligible)
+    b = refine_phase(poisoned, phase_noise_std(frames), eligible)
+    assert torch.equal(b.phase[20:40, 20:40], poisoned[20:40, 20:40])
+    assert torch.equal(a.phase[eligible], b.phase[eligible])
+    nan = classic.clone()
+    nan[50, 50] = float("nan")  # no phase: never refined, not a neighbour
+    c = refine_phase(nan, phase_noise_std(frames), torch.ones(truth.shape, dtype=torch.bool))
+    assert math.isnan(float(c.phase[50, 50])) and not c.refined[50, 50]
+    assert torch.isfinite(c.phase[49:52, 49:52]).sum() == 8
+
+
+def test_chunking_gives_the_same_result() -> None:
+    truth = _surface(15.0, 1e-4)
+    frames, classic = _capture(truth, torch.full(truth.shape, 7.0, dtype=torch.float64), seed=4)
+    noise, eligible = phase_noise_std(frames), torch.ones(truth.shape, dtype=torch.bool)
+    whole = refine_phase(classic, noise, eligible)
+    parts = refine_phase(classic, noise, eligible, PhaseRefineOptions(chunk=777))
+    assert torch.equal(whole.refined, parts.refined)
+    torch.testing.assert_close(whole.phase, parts.phase)
+
+
+def test_phase_noise_std_follows_the_camera_model() -> None:
+    values = np.array([0.2, 0.1, 0.3])
+    shifts = 2 * np.pi * np.arange(3) / 3
+    amplitude = 255 * 2 / 3 * abs(np.sum(values * np.exp(-1j * shifts)))  # B, grey levels
+    expected = math.sqrt(1.0 ** 2 + 0.03 * 255 * values.mean()) * math.sqrt(2 / 3) / amplitude
+    frames = torch.tensor(values, dtype=torch.float32).view(3, 1, 1)
+    assert float(phase_noise_std(frames)) == pytest.approx(expected, rel=1e-4)
+    assert float(phase_noise_std(frames, CameraNoise(read_noise=2.0, shot_noise=0.0))) == pytest.approx(
+        2.0 * math.sqrt(2 / 3) / amplitude, rel=1e-4)
+    with pytest.raises(ValueError, match=r"\(N, H, W\) with N >= 3"):
+        phase_noise_std(torch.zeros(2, 4, 4))
+
+
+def test_bad_input_is_refused() -> None:
+    phase = torch.zeros(8, 8)
+    with pytest.raises(ValueError, match="eligible must be a bool mask"):
+        refine_phase(phase, phase, torch.ones(8, 8))
+    with pytest.raises(ValueError, match="must have one shape"):
+        refine_phase(phase, torch.zeros(8, 9), torch.ones(8, 8, dtype=torch.bool))
+    with pytest.raises(ValueError, match=r"phase must be \(H, W\)"):
+        refine_phase(phase[None], phase[None], torch.ones(1, 8, 8, dtype=torch.bool))
+
+
+@pytest.mark.parametrize("config, message", [
+    ({"radius": 0}, r"refine\.radius: expected an int in \[1, 16\]"),
+    ({"min_inliers": 1.5}, r"refine\.min_inliers: expected a share"),
+    ({"max_std": -1}, r"refine\.max_std: expected a finite number > 0"),
+    ({"bogus": 1}, r"refine\.bogus: unknown refine option"),
+    ({"camera": {"read_noise": -1}}, r"refine\.camera\.read_noise"),
+    ({"camera": {"gain": 2}}, r"refine\.camera\.gain: unknown key"),
+    ({"_target_": "x.DecodeOptions"}, r"refine\._target_"),
+])
+def test_options_name_the_bad_key(config: dict, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        PhaseRefineOptions.from_config(config)
+
+
+def test_options_from_the_config_group() -> None:
+    from omegaconf import OmegaConf
+
+    from src.models.reconstruction import CONFIG_DIR
+
+    default = OmegaConf.to_container(OmegaConf.load(CONFIG_DIR / "refine" / "local_fit.yaml"))
+    assert PhaseRefineOptions.from_config(default) == PhaseRefineOptions()
+    assert PhaseRefineOptions.from_config(OmegaConf.to_container(OmegaConf.load(CONFIG_DIR / "refine" / "none.yaml"))) is None
+    assert PhaseRefineOptions.from_config(None) is None
+    assert np.isclose(PhaseRefineOptions.from_config({"max_std": 0.05}).max_std, 0.05)
