@@ -11,6 +11,8 @@ below), the min over ``repeat`` runs:
 - classic 3-step decode (no checkpoint);
 - restored in one pass; with the mirror self-ensemble (4 passes); with the order ensemble
   (2N = 6 passes); with both (24 passes: ``reconstruct``'s defaults when both are on);
+- both ensembles and classic decoding again with ``refine=none``: what the default phase
+  refinement (conf/refine/) costs;
 - ONNX Runtime in one pass (the net exported by ``src.export``, run by the restorer's tiling);
 - ``full_res``: one pass with the period resampling off (the net at the captured size), what a
   rig whose camera period already lies in the trained range costs.
@@ -106,12 +108,15 @@ def main(argv: list[str]) -> None:
     rows = [("classic 3-step decode", {"fuse_exposures": False}), ("restore, one pass", {"ckpt": ckpt, **one}),
             ("restore, mirror self-ensemble (4 passes)", {"ckpt": ckpt, "self_ensemble": True, "order_ensemble": False}),
             ("restore, order ensemble (6 passes)", {"ckpt": ckpt, "self_ensemble": False, "order_ensemble": True}),
-            ("restore, both ensembles (24 passes)", {"ckpt": ckpt, "self_ensemble": True, "order_ensemble": True})]
+            ("restore, both ensembles (24 passes)", {"ckpt": ckpt, "self_ensemble": True, "order_ensemble": True}),
+            ("restore, both ensembles, no phase refinement", {"ckpt": ckpt, "self_ensemble": True, "order_ensemble": True,
+                                                              "refine": "none"}),
+            ("classic 3-step decode, no phase refinement", {"fuse_exposures": False, "refine": "none"})]
     defaults = load_config(**base)
     results = []
     for label, options in rows:
         seconds, rec = _timed(repeat, lambda: reconstruct(load_config(**base, **options)))
-        is_default = "ckpt" in options and all(defaults[k] == v for k, v in options.items() if k != "ckpt")
+        is_default = "ckpt" in options and all(k in defaults and defaults[k] == v for k, v in options.items() if k != "ckpt")
         results.append((label + (" = defaults" if is_default else ""), seconds, rec.summary))
         print(f"{label}: {seconds}", file=sys.stderr, flush=True)
     with tempfile.TemporaryDirectory() as tmp:

@@ -19,7 +19,7 @@ seed: 42
 ckpt_path: ???                 # a .ckpt, a training run folder, or "last" (newest training run)
 
 evaluate:
-  methods: [model, model_raw, model_npr, ps3, ps4, ps12, ps12_sat, me]
+  methods: [model_fit, model, model_raw, model_npr, ps3, ps3_fit, ps4, ps12, ps12_sat, me]
   max_scenes: null
   figure_scenes: 2
   device: null

@@ -39,7 +39,7 @@ model:
 # Whole-pipeline test on full test images after training (src/eval.py).
 evaluate:
   enabled: true
-  methods: [model, model_raw, model_npr, ps3, ps4, ps12, ps12_sat, me]
+  methods: [model_fit, model, model_raw, model_npr, ps3, ps3_fit, ps4, ps12, ps12_sat, me]
   max_scenes: null             # null = the whole test split
   figure_scenes: 2             # scenes whose maps go into the figures
   device: null                 # null = cuda when available

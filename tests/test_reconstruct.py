@@ -262,3 +262,21 @@ def test_missing_scan_folder(tmp_path: Path) -> None:
     with pytest.raises(ScanFormatError, match="scan folder not found"):
         reconstruct(tmp_path / "missing", tmp_path / "out")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_phase_refinement_changes_only_dim_unclipped_pixels_and_is_recorded(tmp_path: Path) -> None:
+    refined = reconstruct(EXAMPLE, tmp_path / "a", decode="paper", sequence="ps3", fuse_exposures=False)
+    plain = reconstruct(EXAMPLE, tmp_path / "b", decode="paper", sequence="ps3", fuse_exposures=False, refine="none")
+    a, b = np.load(tmp_path / "a" / "phase.npy"), np.load(tmp_path / "b" / "phase.npy")
+    assert plain["options"]["refine"] is None and "refine" not in plain
+    assert refined["options"]["refine"]["radius"] == load_config().refine.radius
+    changed = np.isfinite(a) & (a != b)
+    assert refined["refine"]["refined"] == changed.sum() > 0
+    assert (np.isfinite(a) == np.isfinite(b)).all()  # the same points, some of them surer
+    frames = np.stack([np.asarray(Image.open(EXAMPLE / f"ps3_{i:02d}.png")) for i in range(3)])
+    assert (frames.max(0)[changed] < 254).all()  # no clipped pixel is refined
+    assert refined["evaluation"]["accurate_coverage"] >= plain["evaluation"]["accurate_coverage"]
+    assert refined["evaluation"]["phase_mae_rad"] < plain["evaluation"]["phase_mae_rad"]
+    with pytest.raises(ReconstructError, match=r"refine\.max_std: expected a finite number > 0"):
+        reconstruct(EXAMPLE, tmp_path / "c", refine={"max_std": 0})
+    assert not (tmp_path / "c").exists()

@@ -94,16 +94,19 @@ def test_model_runs_at_reconstruct_defaults_and_classic_under_the_paper_rule(sui
     monkeypatch.setattr(suites_mod, "reconstruct", lambda cfg: seen.append(cfg) or real(cfg))
     scan = suite_scans(suite_root / "64x64")[0]
     row = measure_scan(scan, ckpt)
-    classic, model = seen[:3], seen[3:]
+    classic, refined, model = seen[:3], seen[3], seen[4:]
     assert [c.sequence for c in classic] == ["ps3", "ps4", "ps12"] and len(model) == 2
-    for cfg in classic:
+    for cfg in [*classic, refined]:
         assert cfg.ckpt is None and cfg.fuse_exposures is False
         assert cfg.decode.min_modulation == 1.5 and cfg.decode.saturated == "keep"
         assert cfg.decode.min_gray_contrast == 0.0 and cfg.decode.order_repair is False  # the tiny ckpt's Gray rule
+    assert all(cfg.refine.enabled is False for cfg in classic)  # the paper's rule: no refinement
+    assert refined.sequence == "ps3" and refined.refine == load_config().refine  # ps3_fit: reconstruct's default
     defaults = load_config(scan=str(scan), out="unused", depth=False, ckpt=str(ckpt))  # nothing else set
     assert model[0] == defaults
     assert model[1] == OmegaConf.merge(defaults, {"confidence_floor": 0.0})
     for key in ("model/accurate", "model/wrong", "model/retention", "model/retention_unclipped", "ps3/accurate",
+                "ps3_fit/accurate", "ps3_fit/retention_unclipped", "model/ceiling",
                 "ps12/mae_rad", "model/period_px", "model/zoom", "model/seconds"):
         assert math.isfinite(row[key]), key
     assert 0 <= row["model/accurate"] + row["model/wrong"] <= 1 + 1e-9
@@ -143,7 +146,7 @@ def test_eval_with_suites_writes_one_table_row_per_suite_and_logs_the_means(suit
     assert by_name["all"]["means"]["model"]["accurate"] == pytest.approx(mean)
     assert float(table[0]["model/accurate"]) == pytest.approx(mean)
     for row in scans:  # the default restorer keeps every unclipped pixel's frames: it cannot pass the ceiling
-        assert row["ps3/accurate"] - 1e-9 <= row["model/ceiling"] <= 1.0
+        assert row["ps3_fit/accurate"] - 1e-9 <= row["model/ceiling"] <= 1.0
         assert row["model/accurate"] <= row["model/ceiling"] + 0.01
     logged = next(Path(cfg.paths.output_dir).rglob("metrics.csv")).read_text().splitlines()[0].split(",")
     for name in ("test_suite/all/model/accurate", "test_suite/all/model/retention", "test_suite/all/ps4/accurate",

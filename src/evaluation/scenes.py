@@ -10,7 +10,10 @@ least squares on the unsaturated frames of the 12-step capture) and ``me``
 bracket), and ``model_npr``: the network's frames only on the capture's
 non-phase regions (saturated, low-modulation, underexposed pixels, found
 from the intensities as in MGAF step 1 over the whole image), the captured
-frames elsewhere, so no valid measurement is replaced by a prediction. Metrics per scene from ``src.models.evaluation.RestorationEvaluator``:
+frames elsewhere, so no valid measurement is replaced by a prediction;
+``model_fit`` / ``ps3_fit``: ``model`` / ``ps3`` with ``reconstruct``'s default phase
+refinement of the capture's own dim pixels (``src.structured_light.phase_refine``):
+``model_fit`` is what ``reconstruct`` gives by default. Metrics per scene from ``src.models.evaluation.RestorationEvaluator``:
 ``aae_ref12`` (paper eq. 16 against the matte 12-step reference, rad),
 ``aae_truth``, ``coverage_raw`` / ``coverage_accurate`` (eq. 17; accurate =
 within 0.1 rad), ``depth_mae`` (mm), ``depth_ssim``, fringe PSNR/SSIM.
@@ -27,8 +30,10 @@ from torchmetrics import Metric
 
 from src.data.mgaf import nonphase_regions
 from src.models.do_no_harm import keep_reliable as keep_reliable_frames
+from src.models.do_no_harm import refine_kept_phase
 from src.models.evaluation import RestorationEvaluator
 from src.structured_light.decode_options import DecodeOptions
+from src.structured_light.phase_refine import PhaseRefineOptions
 
 
 @dataclass(frozen=True)
@@ -43,13 +48,16 @@ class Method:
     multi_exposure: bool = False
     npr_only: bool = False  # keep the capture where it is valid, restored frames on the NPRs only
     every_pixel: bool = False  # the net's output on every pixel (no do-no-harm merge)
+    refine: bool = False  # reconstruct's default phase refinement of the capture's own dim pixels (conf/refine/)
 
 
 METHODS: dict[str, Method] = {
+    "model_fit": Method("model_fit", "MA-FusionNet (3-step) + phase refinement", "ps3", restore=True, refine=True),
     "model": Method("model", "MA-FusionNet (3-step)", "ps3", restore=True),
     "model_raw": Method("model_raw", "MA-FusionNet, every pixel", "ps3", restore=True, every_pixel=True),
     "model_npr": Method("model_npr", "MA-FusionNet on NPRs", "ps3", restore=True, npr_only=True),
     "ps3": Method("ps3", "3-step", "ps3"),
+    "ps3_fit": Method("ps3_fit", "3-step + phase refinement", "ps3", refine=True),
     "ps4": Method("ps4", "4-step", "ps4"),
     "ps12": Method("ps12", "12-step", "ps12"),
     "ps12_sat": Method("ps12_sat", "12-step sat.-aware", "ps12", saturation_aware=True),
@@ -125,7 +133,8 @@ def evaluate_scenes(scenes: Sequence[Mapping[str, Tensor]], methods: Sequence[Me
                     rig=None, restore: Callable[[Tensor], Tensor] | None = None,
                     decode: DecodeOptions | Mapping | None = None, keep: int = 2,
                     families: Sequence[str] | None = None,
-                    keep_reliable: float | None = None) -> tuple[list[dict], list[SceneOutput]]:
+                    keep_reliable: float | None = None,
+                    refine: PhaseRefineOptions | None = PhaseRefineOptions()) -> tuple[list[dict], list[SceneOutput]]:
     """Per-scene, per-method metrics on full-size scenes.
 
     Args:
@@ -141,6 +150,8 @@ def evaluate_scenes(scenes: Sequence[Mapping[str, Tensor]], methods: Sequence[Me
             clipped frame). The saturation-aware method always fits the unclipped frames.
             None: ``saturated: keep`` with the other defaults.
         keep: how many scenes keep their maps for figures.
+        refine: the phase refinement of the ``*_fit`` methods (``reconstruct``'s default,
+            conf/refine/local_fit.yaml); ``None``: those methods decode like their plain twins.
 
     Returns:
         records: one dict per (scene, method): ``method``, ``label``,
@@ -190,7 +201,15 @@ def evaluate_scenes(scenes: Sequence[Mapping[str, Tensor]], methods: Sequence[Me
                 # Fringe PSNR/SSIM of an unrestored capture is not in the tables and
                 # costs more than the decoding: leave the target out.
                 batch_m.pop(f"diffuse/{m.sequence}", None)
-            phase = evaluator.update(frames[None], batch_m, refs)
+            hook = None
+            if m.refine and refine is not None:
+                captured = source[f"shiny/{m.sequence}"].float()
+                floor = max(options.min_modulation, keep_reliable) if m.restore and keep_reliable is not None \
+                    else options.min_modulation
+                level = options.level_for(1.0)
+                hook = lambda phase, c=captured, f=floor, lv=level: torch.stack(  # noqa: E731
+                    [refine_kept_phase(p, c, f, refine, lv, options.full_scale).phase for p in phase])
+            phase = evaluator.update(frames[None], batch_m, refs, refine=hook)
             values = {k: float(v) for k, v in evaluator.compute().items()}
             records.append({"method": m.key, "label": m.label, "scene": int(sample.get("index", torch.tensor(position))),
                             "family": families[family_id] if families and family_id >= 0 else str(family_id), **values})

@@ -37,12 +37,12 @@ import torch
 from torch import Tensor
 
 from src.structured_light.decode import modulation, saturation_aware_fit, saturation_mask
-from src.structured_light.phase_refine import CameraNoise, phase_noise_std
+from src.structured_light.phase_refine import CameraNoise, PhaseRefinement, PhaseRefineOptions, phase_noise_std, refine_phase
 
 from .components.fringe_space import from_harmonic, harmonic
 
 __all__ = ["NoiseBound", "bounded_phase_frames", "consistent_phase_frames", "keep_reliable", "phase_noise",
-           "reliable_pixels"]
+           "refine_kept_phase", "reliable_pixels"]
 
 SATURATION_LEVEL = 254.0 / 255.0
 CEILING_MARGIN = 0.25 / 255.0  # a quarter grey level under the saturation level: float32-safe, never read as clipped
@@ -166,3 +166,13 @@ def keep_reliable(captured: Tensor, restored: Tensor, min_modulation: float | No
     out = torch.where((keep & ~clipped)[None], bounded, restored)
     return torch.where((keep & clipped)[None], captured, out)
 
+
+
+def refine_kept_phase(phase: Tensor, captured: Tensor, min_modulation: float, options: PhaseRefineOptions,
+                      saturation_level: float = SATURATION_LEVEL, full_scale: float = 255.0) -> PhaseRefinement:
+    """``phase_refine.refine_phase`` of the absolute ``phase (H, W)`` on the pixels whose phase is the capture's
+    own: ``reliable_pixels`` of the ``captured (N, H, W)`` frames at ``min_modulation`` (what ``keep_reliable``
+    keeps as captured), the noise the captured frames' own (``phase_noise_std``)."""
+    captured = captured.float()
+    eligible = reliable_pixels(captured, min_modulation, saturation_level, full_scale) & torch.isfinite(phase)
+    return refine_phase(phase, phase_noise_std(captured, options.camera), eligible, options)

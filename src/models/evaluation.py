@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 
 import torch
 from torch import nn
@@ -86,8 +86,13 @@ class RestorationEvaluator(nn.Module):
                 refs["ref12"] = ref
         return refs
 
-    def update(self, frames: torch.Tensor, batch: Mapping[str, torch.Tensor], references: Mapping[str, torch.Tensor] | None = None) -> torch.Tensor:
-        """Update from restored ``frames (B, N, H, W)``; returns their decoded phase ``(B, H, W)``."""
+    def update(self, frames: torch.Tensor, batch: Mapping[str, torch.Tensor], references: Mapping[str, torch.Tensor] | None = None,
+               refine: Callable[[torch.Tensor], torch.Tensor] | None = None) -> torch.Tensor:
+        """Update from restored ``frames (B, N, H, W)``; returns their decoded phase ``(B, H, W)``.
+
+        ``refine``: ``(B, H, W) -> (B, H, W)`` applied to the decoded absolute phase before any metric (e.g.
+        ``do_no_harm.refine_kept_phase`` per image, as ``reconstruct``'s default phase refinement)."""
+        refine = refine or (lambda phase: phase)
         refs = self.references(batch) if references is None else references
         frames = frames.detach().float()
         target = batch.get(f"{self.target_source}/{self.sequence}")
@@ -97,11 +102,11 @@ class RestorationEvaluator(nn.Module):
             self.fringe_ssim.update(frames, target)
             if "npr" in batch and batch["npr"].any():
                 self.fringe_psnr_npr.update(frames, target, batch["npr"].bool())
-        phase = decode_restored(frames, batch, period=self.period, source=self.gray_source, options=self.decode).phase
+        phase = refine(decode_restored(frames, batch, period=self.period, source=self.gray_source, options=self.decode).phase)
         mask = refs.get("mask")
         self._update_phase(phase, refs, mask, self.aae_truth, self.aae_ref12, self.coverage)
         if self.matte_gray_source is not None and f"{self.matte_gray_source}/gray" in batch:
-            matte = decode_restored(frames, batch, period=self.period, source=self.matte_gray_source, options=self.decode).phase
+            matte = refine(decode_restored(frames, batch, period=self.period, source=self.matte_gray_source, options=self.decode).phase)
             self._update_phase(matte, refs, mask, self.aae_truth_matte_gray, self.aae_ref12_matte_gray, self.coverage_matte_gray)
         if self.rig is not None and "depth" in refs:
             origin = batch.get("crop/origin")

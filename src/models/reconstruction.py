@@ -34,7 +34,7 @@ from src.structured_light.decode import (
     saturation_mask,
 )
 from src.structured_light.exposure import fuse_exposures
-from src.structured_light.phase_refine import PhaseRefineOptions, phase_noise_std, refine_phase
+from src.structured_light.phase_refine import PhaseRefineOptions
 from src.structured_light.io import (
     Capture,
     Scan,
@@ -45,7 +45,7 @@ from src.structured_light.io import (
 from src.utils.config import ConfigError, load_group_config
 from src.utils.output_dirs import marker_fields
 
-from .do_no_harm import NoiseBound, reliable_pixels
+from .do_no_harm import NoiseBound, refine_kept_phase
 from .restorer import CheckpointError, FringeRestorer
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "conf"
@@ -211,18 +211,17 @@ def decode_capture(capture: Capture, scan: Scan, sequence: str, frames: torch.Te
 
 def _refine(cfg: DictConfig, restorer, captured: torch.Tensor, phase: torch.Tensor,
             options: DecodeOptions) -> tuple[torch.Tensor, tuple[PhaseRefineOptions, dict] | None]:
-    """``phase (H, W)`` after ``cfg.refine`` (``phase_refine.refine_phase``) on the pixels whose phase is
-    the capture's own: unclipped, modulation >= the decode's ``min_modulation`` (and, with a model, >= its
-    ``keep_reliable``, which keeps their captured frames). With a model whose output reaches those
-    pixels (``keep_reliable=null`` or ``harm_bound``) nothing is refined: their phase is not the capture's."""
+    """``phase (H, W)`` after ``cfg.refine`` on the pixels whose phase is the capture's own
+    (``do_no_harm.refine_kept_phase``): unclipped, modulation >= the decode's ``min_modulation`` and, with a
+    model, >= its ``keep_reliable`` (which keeps their captured frames). With a model whose output reaches
+    those pixels (``keep_reliable=null`` or ``harm_bound``) nothing is refined: their phase is not the capture's."""
     refine = refine_options(cfg)
     if refine is None:
         return phase, None
     if restorer is not None and (restorer.keep_reliable is None or restorer.harm_bound is not None):
         return phase, (refine, {"refined": 0, "noise_scale": None, "skipped": "the model's output reaches every pixel"})
     floor = options.min_modulation if restorer is None else max(options.min_modulation, restorer.keep_reliable)
-    eligible = reliable_pixels(captured.float(), floor, options.saturation_level, options.full_scale)
-    out = refine_phase(phase, phase_noise_std(captured.float(), refine.camera), eligible & torch.isfinite(phase), refine)
+    out = refine_kept_phase(phase, captured, floor, refine, options.saturation_level, options.full_scale)
     return out.phase, (refine, {"refined": int(out.refined.sum()), "noise_scale": out.noise_scale})
 
 

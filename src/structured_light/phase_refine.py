@@ -44,6 +44,7 @@ __all__ = ["CameraNoise", "PhaseRefineOptions", "PhaseRefinement", "phase_noise_
 
 TERMS = 6  # quadratic surface: 1, x, y, x^2, x y, y^2
 CALIBRATION_FITS = 20000  # fits the noise scale is calibrated on: its median's error is well under 1 %
+FIT_DTYPE = torch.float32  # float64 gives the same refined pixels at twice the time (docs/structured_light.md)
 
 
 @dataclass(frozen=True)
@@ -183,7 +184,7 @@ def _window(radius: int) -> tuple[Tensor, Tensor, Tensor]:
     """``(dy, dx)`` integer offsets ``(M,)`` and the quadratic terms ``(TERMS, M)`` in radius units."""
     d = torch.arange(-radius, radius + 1)
     dy, dx = (t.reshape(-1) for t in torch.meshgrid(d, d, indexing="ij"))
-    x, y = dx.double() / radius, dy.double() / radius
+    x, y = dx.to(FIT_DTYPE) / radius, dy.to(FIT_DTYPE) / radius
     return dy, dx, torch.stack([torch.ones_like(x), x, y, x * x, x * y, y * y])
 
 
@@ -196,9 +197,12 @@ def _fit_chunk(values: Tensor, sigmas: Tensor, weights0: Tensor, terms: Tensor, 
     weights = weights0
     for step in range(iterations + 1):
         normal = (weights @ products).view(-1, TERMS, TERMS)
-        normal.diagonal(dim1=1, dim2=2).add_(1e-9)
+        diagonal = normal.diagonal(dim1=1, dim2=2)
+        diagonal.add_(1e-6 * diagonal.mean(1, keepdim=True) + 1e-30)  # a whisker of ridge: float32-safe
         rhs = ((weights * values) @ terms.T)[..., None]
-        solution = torch.linalg.solve(normal, torch.cat([rhs, unit], 2))
+        solution, info = torch.linalg.solve_ex(normal, torch.cat([rhs, unit], 2))
+        solved = (info == 0) & torch.isfinite(solution).all(2).all(1)  # a window too thin to fit is left alone
+        solution = torch.where(solved[:, None, None], solution, torch.zeros_like(solution))
         coef = solution[..., 0]
         residual = (values - coef @ terms) / sigmas
         inlier = (weights0 > 0) & (residual.abs() < cut)
@@ -206,16 +210,16 @@ def _fit_chunk(values: Tensor, sigmas: Tensor, weights0: Tensor, terms: Tensor, 
             weights = weights0 * inlier
     used = inlier & (weights > 0)
     n_used, n_usable = used.sum(1), (weights0 > 0).sum(1)
-    total = weights0.sum(1).clamp_min(1e-300)
+    total = weights0.sum(1).clamp_min(torch.finfo(values.dtype).tiny)
     x, y = terms[1], terms[2]
     return {
         "value": coef[:, 0],
         "std": solution[:, 0, 1].clamp_min(0).sqrt(),
         "chi2": (residual.square() * used).sum(1) / (n_used - TERMS).clamp_min(1),
         "inliers": n_used / n_usable.clamp_min(1),
-        "fill": n_usable.double() / values.shape[1],
+        "fill": n_usable.to(values.dtype) / values.shape[1],
         "centroid": torch.hypot(weights0 @ x / total, weights0 @ y / total),
-        "enough": n_used > TERMS,
+        "enough": (n_used > TERMS) & solved,
     }
 
 
@@ -228,9 +232,9 @@ def _fit_all(phase: Tensor, noise: Tensor, eligible: Tensor, centres: Tensor, op
     padded_w = width + 2 * r
     pad = lambda t, fill: torch.nn.functional.pad(t[None, None], (r, r, r, r), value=fill)[0, 0].reshape(-1)  # noqa: E731
     ok = eligible & torch.isfinite(phase) & torch.isfinite(noise) & (noise > 0)
-    values = pad(torch.where(ok, phase, 0.0).double(), 0.0)
-    sigmas = pad(torch.where(ok, noise, 1.0).double(), 1.0)
-    weights = pad(torch.where(ok, noise.double().clamp_min(1e-6) ** -2, 0.0), 0.0)
+    values = pad(torch.where(ok, phase, 0.0).to(FIT_DTYPE), 0.0)
+    sigmas = pad(torch.where(ok, noise, 1.0).to(FIT_DTYPE), 1.0)
+    weights = pad(torch.where(ok, noise.to(FIT_DTYPE).clamp_min(1e-6) ** -2, 0.0), 0.0)
     offsets = dy * padded_w + dx
     rows, cols = centres // width, centres % width
     flat = (rows + r) * padded_w + (cols + r)
@@ -281,8 +285,8 @@ def refine_phase(phase: Tensor, noise: Tensor, eligible: Tensor,
     scale = _noise_scale(phase, noise, eligible, centres, options)
     variance_ratio = scale * scale
     fit = _fit_all(phase, noise, eligible, centres, options, options.residual_cut * scale, options.iterations)
-    sigma = noise.reshape(-1)[centres].double()
-    centre = phase.reshape(-1)[centres].double()
+    sigma = noise.reshape(-1)[centres].to(FIT_DTYPE)
+    centre = phase.reshape(-1)[centres].to(FIT_DTYPE)
     sure = (
         fit["enough"]
         & (sigma * scale > options.min_noise)
