@@ -113,6 +113,21 @@ def test_only_eligible_pixels_change_and_ineligible_ones_are_not_neighbours() ->
     assert torch.isfinite(c.phase[49:52, 49:52]).sum() == 8
 
 
+def test_the_binned_level_reaches_noisier_pixels_and_keeps_them_right() -> None:
+    truth = _surface(20.0, 1e-4)
+    frames, classic = _capture(truth, torch.full(truth.shape, 3.5, dtype=torch.float64), seed=5)  # ~0.25 rad noise
+    noise, eligible = phase_noise_std(frames), torch.ones(truth.shape, dtype=torch.bool)
+    fine = refine_phase(classic, noise, eligible, PhaseRefineOptions(levels=1))
+    both = refine_phase(classic, noise, eligible, PhaseRefineOptions(levels=2))
+    assert (fine.refined & ~both.refined).sum() == 0  # the binned level only adds pixels
+    assert both.refined.sum() > fine.refined.sum() + 500
+    inner = torch.zeros_like(eligible)
+    inner[8:-8, 8:-8] = True
+    assert _accurate(both.phase, truth, inner) > _accurate(fine.phase, truth, inner) + 0.1
+    right = ((classic.double() - truth).abs() < TOL) & inner
+    assert ((both.phase.double() - truth).abs() < TOL)[right].double().mean() >= 0.995
+
+
 def test_chunking_gives_the_same_result() -> None:
     truth = _surface(15.0, 1e-4)
     frames, classic = _capture(truth, torch.full(truth.shape, 7.0, dtype=torch.float64), seed=4)
@@ -148,6 +163,7 @@ def test_bad_input_is_refused() -> None:
 
 @pytest.mark.parametrize("config, message", [
     ({"radius": 0}, r"refine\.radius: expected an int in \[1, 16\]"),
+    ({"levels": 0}, r"refine\.levels: expected an int in \[1, 6\]"),
     ({"min_inliers": 1.5}, r"refine\.min_inliers: expected a share"),
     ({"max_std": -1}, r"refine\.max_std: expected a finite number > 0"),
     ({"bogus": 1}, r"refine\.bogus: unknown refine option"),

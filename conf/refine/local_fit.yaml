@@ -14,7 +14,8 @@ iterations: 2          # reweighting passes after the first fit
 min_inliers: 0.9       # share of the usable neighbours the fit must keep
 max_chi2_ratio: 1.5    # window reduced chi-square at most this times the scan's median
 min_fill: 0.6          # share of the window that is usable (eligible neighbours)
-max_centroid: 0.25     # weighted centroid of the usable neighbours within this share of the radius
+max_centroid: 0.35     # weighted centroid of the usable neighbours within this share of the radius
+levels: 2              # where the full-resolution fit is not sure: also fit the phase binned 2x2 (a window twice as wide)
 camera:                # noise model sigma_I^2 = read_noise^2 + shot_noise * A, grey levels (its scale is calibrated per scan)
   read_noise: 1.0
   shot_noise: 0.03

@@ -90,6 +90,9 @@ class PhaseRefineOptions:
     min_inliers: share of the usable neighbours the fit must keep.
     max_chi2_ratio: the window's reduced chi-square at most this times the scan's median.
     min_fill / max_centroid: share of the window that is usable; weighted centroid offset, in radii.
+    levels: 1: the full-resolution fit only; L: where no finer fit is sure, also fit the phase binned
+        2x2, 4x4, ... 2^(L-1) (block means over a window as many times wider, at 1 / block side the noise
+        per sample), under the same tests.
     camera: the noise model of ``phase_noise_std`` (its scale is calibrated on the scan).
     chunk: centre pixels fitted at once (memory: about 3 KB each).
     """
@@ -105,17 +108,21 @@ class PhaseRefineOptions:
     min_inliers: float = 0.9
     max_chi2_ratio: float = 1.5
     min_fill: float = 0.6
-    max_centroid: float = 0.25
+    max_centroid: float = 0.35
+    levels: int = 2
     camera: CameraNoise = CameraNoise()
     chunk: int = 65536
 
     def __post_init__(self) -> None:
         if not isinstance(self.camera, CameraNoise):
             raise ValueError(f"PhaseRefineOptions.camera: expected a CameraNoise, got {self.camera!r}")
-        if not isinstance(self.enabled, bool):
-            raise ValueError(f"PhaseRefineOptions.enabled: expected true or false, got {self.enabled!r}")
+        for key in ("enabled",):
+            if not isinstance(getattr(self, key), bool):
+                raise ValueError(f"PhaseRefineOptions.{key}: expected true or false, got {getattr(self, key)!r}")
         if not (isinstance(self.radius, int) and 1 <= self.radius <= 16):
             raise ValueError(f"PhaseRefineOptions.radius: expected an int in [1, 16], got {self.radius!r}")
+        if not (isinstance(self.levels, int) and 1 <= self.levels <= 6):
+            raise ValueError(f"PhaseRefineOptions.levels: expected an int in [1, 6], got {self.levels!r}")
         if not (isinstance(self.iterations, int) and self.iterations >= 0):
             raise ValueError(f"PhaseRefineOptions.iterations: expected an int >= 0, got {self.iterations!r}")
         if not (isinstance(self.chunk, int) and self.chunk >= 1):
@@ -190,17 +197,17 @@ def _window(radius: int) -> tuple[Tensor, Tensor, Tensor]:
 
 def _fit_chunk(values: Tensor, sigmas: Tensor, weights0: Tensor, terms: Tensor, cut: float, iterations: int) -> dict:
     """Weighted quadratic fits of ``values (P, M)`` (phase minus the centre's), refitted ``iterations`` times
-    without the neighbours whose residual exceeds ``cut`` modelled sigmas -> per-centre stats."""
+    without the neighbours whose residual exceeds ``cut`` modelled sigmas -> per-centre stats, with the
+    coefficients ``coef (P, TERMS)`` and the inverse normal matrix ``inverse (P, TERMS, TERMS)`` (their covariance)."""
     products = (terms[:, None] * terms[None]).reshape(TERMS * TERMS, -1).T  # (M, 36): the normal matrix's terms
-    unit = torch.zeros(values.shape[0], TERMS, 1, dtype=values.dtype)
-    unit[:, 0] = 1.0  # solving for e0 too gives (N^-1)_00, the centre value's variance
+    identity = torch.eye(TERMS, dtype=values.dtype).expand(values.shape[0], TERMS, TERMS)
     weights = weights0
     for step in range(iterations + 1):
         normal = (weights @ products).view(-1, TERMS, TERMS)
         diagonal = normal.diagonal(dim1=1, dim2=2)
         diagonal.add_(1e-6 * diagonal.mean(1, keepdim=True) + 1e-30)  # a whisker of ridge: float32-safe
         rhs = ((weights * values) @ terms.T)[..., None]
-        solution, info = torch.linalg.solve_ex(normal, torch.cat([rhs, unit], 2))
+        solution, info = torch.linalg.solve_ex(normal, torch.cat([rhs, identity], 2))
         solved = (info == 0) & torch.isfinite(solution).all(2).all(1)  # a window too thin to fit is left alone
         solution = torch.where(solved[:, None, None], solution, torch.zeros_like(solution))
         coef = solution[..., 0]
@@ -213,14 +220,21 @@ def _fit_chunk(values: Tensor, sigmas: Tensor, weights0: Tensor, terms: Tensor, 
     total = weights0.sum(1).clamp_min(torch.finfo(values.dtype).tiny)
     x, y = terms[1], terms[2]
     return {
-        "value": coef[:, 0],
-        "std": solution[:, 0, 1].clamp_min(0).sqrt(),
+        "coef": coef,
+        "inverse": solution[..., 1:],
         "chi2": (residual.square() * used).sum(1) / (n_used - TERMS).clamp_min(1),
         "inliers": n_used / n_usable.clamp_min(1),
         "fill": n_usable.to(values.dtype) / values.shape[1],
         "centroid": torch.hypot(weights0 @ x / total, weights0 @ y / total),
         "enough": (n_used > TERMS) & solved,
     }
+
+
+def _at(coef: Tensor, inverse: Tensor, at: Tensor) -> tuple[Tensor, Tensor]:
+    """The fitted surface at ``at (P, TERMS)`` (its terms) -> ``(value, std)`` under the fit's covariance."""
+    value = (coef * at).sum(1)
+    variance = (at * (inverse @ at[..., None])[..., 0]).sum(1)
+    return value, variance.clamp_min(0).sqrt()
 
 
 def _fit_all(phase: Tensor, noise: Tensor, eligible: Tensor, centres: Tensor, opts: PhaseRefineOptions,
@@ -243,7 +257,7 @@ def _fit_all(phase: Tensor, noise: Tensor, eligible: Tensor, centres: Tensor, op
         index = flat[start:start + opts.chunk, None] + offsets[None]
         centre = values[flat[start:start + opts.chunk]]
         stats = _fit_chunk(values[index] - centre[:, None], sigmas[index], weights[index], terms, cut, iterations)
-        stats["value"] = stats["value"] + centre
+        stats["coef"][:, 0] += centre
         for key, value in stats.items():
             parts.setdefault(key, []).append(value)
     return {key: torch.cat(value) for key, value in parts.items()}
@@ -257,6 +271,65 @@ def _noise_scale(phase: Tensor, noise: Tensor, eligible: Tensor, centres: Tensor
     chi2 = fit["chi2"][fit["enough"] & (fit["fill"] >= opts.min_fill)]
     ratio = float(chi2.median()) if chi2.numel() else math.nan
     return math.sqrt(ratio) if math.isfinite(ratio) and ratio > 0 else 1.0
+
+
+def _sure(fit: dict, at: Tensor, scale: float, sigma: Tensor, centre: Tensor, pixel_scale: float,
+          opts: PhaseRefineOptions) -> tuple[Tensor, Tensor, Tensor]:
+    """``(value, std, sure)`` of fits evaluated at ``at (P, TERMS)``, against the pixels' own ``sigma`` and
+    ``centre`` phase (``pixel_scale``: their calibrated noise scale; ``scale``: the fit level's)."""
+    value, std = _at(fit["coef"], fit["inverse"], at)
+    std = std * scale
+    sigma = sigma * pixel_scale
+    sure = (fit["enough"] & (sigma > opts.min_noise) & (std < opts.max_std) & (std < opts.max_std_ratio * sigma)
+            & ((value - centre).abs() < opts.max_step * sigma) & (fit["inliers"] >= opts.min_inliers)
+            & (fit["chi2"] < opts.max_chi2_ratio * scale * scale) & (fit["fill"] >= opts.min_fill)
+            & (fit["centroid"] < opts.max_centroid))
+    return value, std, sure
+
+
+def _terms_at(ox: Tensor, oy: Tensor) -> Tensor:
+    """Quadratic terms ``(P, TERMS)`` at offsets ``ox, oy (P,)`` (radius units)."""
+    return torch.stack([torch.ones_like(ox), ox, oy, ox * ox, ox * oy, oy * oy], 1)
+
+
+def _binned(phase: Tensor, noise: Tensor, eligible: Tensor, factor: int) -> tuple[Tensor, Tensor, Tensor]:
+    """``factor x factor`` blocks whose pixels are all eligible -> their mean phase, its noise and eligibility
+    ``(H // factor, W // factor)``. A plain mean: its sample sits at the block's centre whatever the pixels'
+    noise (a weighted one would not)."""
+    h, w, n = phase.shape[0] // factor, phase.shape[1] // factor, factor * factor
+    block = lambda t: t[: factor * h, : factor * w].reshape(h, factor, w, factor)  # noqa: E731
+    ok = block(eligible).all(3).all(1)
+    mean = block(torch.where(eligible, phase, 0.0)).sum((1, 3)) / n
+    spread = block(torch.where(eligible, noise, 0.0).square()).sum((1, 3)).sqrt() / n
+    return torch.where(ok, mean, float("nan")), torch.where(ok, spread, float("inf")), ok
+
+
+def _coarse(phase: Tensor, noise: Tensor, eligible: Tensor, pixels: Tensor, factor: int, pixel_scale: float,
+            opts: PhaseRefineOptions) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """The fits of the ``factor``-binned map (a window ``factor`` times as wide, 1 / factor the noise per
+    sample) for the flat ``pixels`` -> ``(pixels, value, std, sure)`` of those it covers."""
+    width = phase.shape[1]
+    phase_b, noise_b, eligible_b = _binned(phase, noise, eligible, factor)
+    rows, cols = pixels // width, pixels % width
+    inside = (rows < factor * phase_b.shape[0]) & (cols < factor * phase_b.shape[1])
+    pixels, rows, cols = pixels[inside], rows[inside], cols[inside]
+    cells = (rows // factor) * phase_b.shape[1] + cols // factor
+    covered = eligible_b.reshape(-1)[cells]
+    pixels, rows, cols, cells = pixels[covered], rows[covered], cols[covered], cells[covered]
+    empty = torch.zeros(0, dtype=FIT_DTYPE)
+    if pixels.numel() == 0:
+        return pixels, empty, empty, torch.zeros(0, dtype=torch.bool)
+    scale = _noise_scale(phase_b, noise_b, eligible_b, torch.nonzero(eligible_b.reshape(-1)).squeeze(1), opts)
+    unique, which = torch.unique(cells, return_inverse=True)
+    fit = _fit_all(phase_b, noise_b, eligible_b, unique, opts, opts.residual_cut * scale, opts.iterations)
+    fit = {key: value[which] for key, value in fit.items()}
+    # a pixel's centre lies off its block's centre by a fraction of a block, in block-radius units
+    centre_of_block = (factor - 1) / 2
+    ox = ((cols % factor).to(FIT_DTYPE) - centre_of_block) / (factor * opts.radius)
+    oy = ((rows % factor).to(FIT_DTYPE) - centre_of_block) / (factor * opts.radius)
+    sigma, centre = noise.reshape(-1)[pixels].to(FIT_DTYPE), phase.reshape(-1)[pixels].to(FIT_DTYPE)
+    value, std, sure = _sure(fit, _terms_at(ox, oy), scale, sigma, centre, pixel_scale, opts)
+    return pixels, value, std, sure
 
 
 def refine_phase(phase: Tensor, noise: Tensor, eligible: Tensor,
@@ -276,31 +349,28 @@ def refine_phase(phase: Tensor, noise: Tensor, eligible: Tensor,
                          f"{tuple(eligible.shape)} must have one shape")
     if eligible.dtype != torch.bool:
         raise ValueError(f"refine_phase: eligible must be a bool mask, got {eligible.dtype}")
-    eligible = eligible & torch.isfinite(phase) & torch.isfinite(noise)
+    eligible = eligible & torch.isfinite(phase) & torch.isfinite(noise) & (noise > 0)
     candidates = eligible & (noise > options.min_noise)
     centres = torch.nonzero(candidates.reshape(-1)).squeeze(1)
     fit_std = torch.full(phase.shape, float("nan"), dtype=phase.dtype)
+    out, refined = phase.clone().reshape(-1), torch.zeros(phase.numel(), dtype=torch.bool)
     if centres.numel() == 0:
-        return PhaseRefinement(phase.clone(), torch.zeros_like(eligible), fit_std, float("nan"))
+        return PhaseRefinement(out.view(phase.shape), refined.view(phase.shape), fit_std, float("nan"))
     scale = _noise_scale(phase, noise, eligible, centres, options)
-    variance_ratio = scale * scale
     fit = _fit_all(phase, noise, eligible, centres, options, options.residual_cut * scale, options.iterations)
-    sigma = noise.reshape(-1)[centres].to(FIT_DTYPE)
-    centre = phase.reshape(-1)[centres].to(FIT_DTYPE)
-    sure = (
-        fit["enough"]
-        & (sigma * scale > options.min_noise)
-        & (fit["std"] * scale < options.max_std)
-        & (fit["std"] < options.max_std_ratio * sigma)
-        & ((fit["value"] - centre).abs() < options.max_step * sigma * scale)
-        & (fit["inliers"] >= options.min_inliers)
-        & (fit["chi2"] < options.max_chi2_ratio * variance_ratio)
-        & (fit["fill"] >= options.min_fill)
-        & (fit["centroid"] < options.max_centroid)
-    )
-    out = phase.clone().reshape(-1)
-    out[centres[sure]] = fit["value"][sure].to(phase.dtype)
-    refined = torch.zeros(phase.numel(), dtype=torch.bool)
+    sigma, centre = noise.reshape(-1)[centres].to(FIT_DTYPE), phase.reshape(-1)[centres].to(FIT_DTYPE)
+    zero = torch.zeros(centres.numel(), dtype=FIT_DTYPE)
+    value, std, sure = _sure(fit, _terms_at(zero, zero), scale, sigma, centre, scale, options)
+    out[centres[sure]] = value[sure].to(phase.dtype)
     refined[centres[sure]] = True
-    fit_std.reshape(-1)[centres] = (fit["std"] * scale).to(phase.dtype)
+    fit_std.reshape(-1)[centres] = std.to(phase.dtype)
+    flat_std, left = fit_std.reshape(-1), centres[~sure]
+    for level in range(1, options.levels):  # where no finer fit was sure: 2x2-, 4x4-, ... binned fits
+        if left.numel() == 0:
+            break
+        pixels, value, std, sure = _coarse(phase, noise, eligible, left, 2 ** level, scale, options)
+        out[pixels[sure]] = value[sure].to(phase.dtype)
+        refined[pixels[sure]] = True
+        flat_std[pixels] = torch.minimum(flat_std[pixels].nan_to_num(float("inf")), std.to(phase.dtype))
+        left = left[~refined[left]]
     return PhaseRefinement(out.view(phase.shape), refined.view(phase.shape), fit_std, scale)
