@@ -19,6 +19,10 @@ the centre, ``c0``, replaces the pixel's phase only where the fit is sure of it:
 - the window is full enough and balanced around the pixel (``min_fill`` of it usable, weighted
   centroid within ``max_centroid`` of the radius): near an edge the fit would extrapolate.
 
+Where the full-resolution fit is not sure, the same fit runs on the phase binned 2x2 (``levels``:
+block means of four eligible pixels, half the noise per sample, a window twice as wide), evaluated
+at the pixel's offset from its block's centre, under the same tests.
+
 The noise model's scale is calibrated on the scan itself: the median reduced chi-square of the
 fits is the ratio of the true to the modelled noise variance (``noise_scale`` its square root),
 so the thresholds hold for a camera noisier or quieter than ``CameraNoise`` says. A quadratic
