@@ -122,3 +122,31 @@ def test_decode_group_is_the_one_place_for_the_decode_rules():
     assert DecodeOptions.from_config(load_config(decode="paper").decode) == paper
     for cfg in (train.evaluate, evaluate.evaluate, train.model):
         assert "validity" not in cfg and "min_modulation" not in cfg
+
+
+def test_fit_rows_refine_the_captured_phase_and_equal_their_plain_twins_without_it(toy_scenes):
+    """``ps3_fit`` / ``model_fit``: the phase refinement on the capture's own pixels; with an identity restorer
+    and ``keep_reliable`` the two decode the same phase, and ``refine=None`` gives back ``ps3`` and ``model``."""
+    from src.evaluation.scenes import evaluate_scenes
+
+    gen = torch.Generator().manual_seed(0)
+    scenes = []
+    for sample in toy_scenes:  # dim, noisy 3-step frames: modulation ~6 grey levels, 1 grey level of noise
+        frames = sample["shiny/ps3"].float()
+        dim = 0.1 + (frames - frames.mean(0)) * 0.1 + torch.randn(frames.shape, generator=gen) / 255
+        scenes.append({**sample, "shiny/ps3": dim.clamp(0, 1)})
+    methods = resolve_methods(["model_fit", "model", "ps3", "ps3_fit"], restore=lambda f: f)
+    records, _ = evaluate_scenes(scenes, methods, period=16.0, restore=lambda f: f, keep=0, keep_reliable=1.5)
+    plain, _ = evaluate_scenes(scenes, methods, period=16.0, restore=lambda f: f, keep=0, keep_reliable=1.5,
+                               refine=None)
+    by = {(r["scene"], r["method"]): r for r in records}
+    off = {(r["scene"], r["method"]): r for r in plain}
+    changed = 0
+    for scene in (0, 1, 2):
+        fit, classic = by[(scene, "ps3_fit")], by[(scene, "ps3")]
+        assert by[(scene, "model_fit")]["aae_ref12"] == pytest.approx(fit["aae_ref12"])
+        assert off[(scene, "ps3_fit")]["aae_ref12"] == pytest.approx(classic["aae_ref12"])
+        assert fit["coverage_raw"] == pytest.approx(classic["coverage_raw"])  # no point added or removed
+        changed += fit["aae_ref12"] != pytest.approx(classic["aae_ref12"], abs=1e-7)
+    assert changed >= 1  # the toy scenes have dim, noisy pixels the fit is sure of
+    assert summarize(records)["ps3_fit"]["aae_ref12"] < summarize(records)["ps3"]["aae_ref12"]

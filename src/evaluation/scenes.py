@@ -202,10 +202,10 @@ def evaluate_scenes(scenes: Sequence[Mapping[str, Tensor]], methods: Sequence[Me
                 # costs more than the decoding: leave the target out.
                 batch_m.pop(f"diffuse/{m.sequence}", None)
             hook = None
-            if m.refine and refine is not None:
+            # only a phase that is the capture's own is refined: with keep_reliable off, the net's output is everywhere
+            if m.refine and refine is not None and not (m.restore and keep_reliable is None):
                 captured = source[f"shiny/{m.sequence}"].float()
-                floor = max(options.min_modulation, keep_reliable) if m.restore and keep_reliable is not None \
-                    else options.min_modulation
+                floor = max(options.min_modulation, keep_reliable) if m.restore else options.min_modulation
                 level = options.level_for(1.0)
                 hook = lambda phase, c=captured, f=floor, lv=level: torch.stack(  # noqa: E731
                     [refine_kept_phase(p, c, f, refine, lv, options.full_scale).phase for p in phase])

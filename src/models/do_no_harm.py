@@ -167,7 +167,6 @@ def keep_reliable(captured: Tensor, restored: Tensor, min_modulation: float | No
     return torch.where((keep & clipped)[None], captured, out)
 
 
-
 def refine_kept_phase(phase: Tensor, captured: Tensor, min_modulation: float, options: PhaseRefineOptions,
                       saturation_level: float = SATURATION_LEVEL, full_scale: float = 255.0) -> PhaseRefinement:
     """``phase_refine.refine_phase`` of the absolute ``phase (H, W)`` on the pixels whose phase is the capture's
