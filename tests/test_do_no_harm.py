@@ -117,3 +117,13 @@ def test_keep_classic_ceiling_counts_classic_right_and_every_restorable_pixel():
     # reference pixels: 6; classic right: (0,1), (1,0); restorable: (1,1)
     assert keep_classic_ceiling(classic, truth, mask, restorable) == pytest.approx(3 / 6)
     assert keep_classic_ceiling(classic, truth, mask, np.zeros((2, 4), bool)) == pytest.approx(2 / 6)
+
+
+def test_kept_modulation_is_where_the_phase_stays_the_captures_own():
+    from src.models.do_no_harm import kept_modulation
+
+    assert kept_modulation(1.5, restored=False) == 1.5  # classic decoding: every decoded pixel
+    assert kept_modulation(1.5, restored=True, keep_reliable=8.0) == 8.0
+    assert kept_modulation(3.0, restored=True, keep_reliable=1.5) == 3.0
+    assert kept_modulation(1.5, restored=True, keep_reliable=None) is None  # the net's output everywhere
+    assert kept_modulation(1.5, restored=True, keep_reliable=1.5, bounded=True) is None  # harm_bound moves them

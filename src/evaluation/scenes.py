@@ -30,7 +30,7 @@ from torchmetrics import Metric
 
 from src.data.mgaf import nonphase_regions
 from src.models.do_no_harm import keep_reliable as keep_reliable_frames
-from src.models.do_no_harm import refine_kept_phase
+from src.models.do_no_harm import kept_modulation, refine_kept_phase
 from src.models.evaluation import RestorationEvaluator
 from src.structured_light.decode_options import DecodeOptions
 from src.structured_light.phase_refine import PhaseRefineOptions
@@ -202,10 +202,9 @@ def evaluate_scenes(scenes: Sequence[Mapping[str, Tensor]], methods: Sequence[Me
                 # costs more than the decoding: leave the target out.
                 batch_m.pop(f"diffuse/{m.sequence}", None)
             hook = None
-            # only a phase that is the capture's own is refined: with keep_reliable off, the net's output is everywhere
-            if m.refine and refine is not None and not (m.restore and keep_reliable is None):
+            floor = kept_modulation(options.min_modulation, m.restore, keep_reliable) if m.refine else None
+            if floor is not None and refine is not None:  # only a phase that is the capture's own is refined
                 captured = source[f"shiny/{m.sequence}"].float()
-                floor = max(options.min_modulation, keep_reliable) if m.restore else options.min_modulation
                 level = options.level_for(1.0)
                 hook = lambda phase, c=captured, f=floor, lv=level: torch.stack(  # noqa: E731
                     [refine_kept_phase(p, c, f, refine, lv, options.full_scale).phase for p in phase])

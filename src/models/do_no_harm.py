@@ -41,8 +41,8 @@ from src.structured_light.phase_refine import CameraNoise, PhaseRefinement, Phas
 
 from .components.fringe_space import from_harmonic, harmonic
 
-__all__ = ["NoiseBound", "bounded_phase_frames", "consistent_phase_frames", "keep_reliable", "phase_noise",
-           "refine_kept_phase", "reliable_pixels"]
+__all__ = ["NoiseBound", "bounded_phase_frames", "consistent_phase_frames", "keep_reliable", "kept_modulation",
+           "phase_noise", "refine_kept_phase", "reliable_pixels"]
 
 SATURATION_LEVEL = 254.0 / 255.0
 CEILING_MARGIN = 0.25 / 255.0  # a quarter grey level under the saturation level: float32-safe, never read as clipped
@@ -165,6 +165,19 @@ def keep_reliable(captured: Tensor, restored: Tensor, min_modulation: float | No
     bounded = bounded_phase_frames(captured, restored, bound, saturation_level)
     out = torch.where((keep & ~clipped)[None], bounded, restored)
     return torch.where((keep & clipped)[None], captured, out)
+
+
+def kept_modulation(min_modulation: float, restored: bool, keep_reliable: float | None = None,
+                    bounded: bool = False) -> float | None:
+    """The modulation (grey levels) from which an unclipped pixel's decoded phase is the capture's own:
+    the decode's ``min_modulation``, or with a restoration (``restored``) the higher of it and
+    ``keep_reliable``; None where the net's output reaches every pixel (``keep_reliable`` None, or a
+    ``bounded`` correction: ``harm_bound``)."""
+    if not restored:
+        return min_modulation
+    if keep_reliable is None or bounded:
+        return None
+    return max(min_modulation, keep_reliable)
 
 
 def refine_kept_phase(phase: Tensor, captured: Tensor, min_modulation: float, options: PhaseRefineOptions,

@@ -45,7 +45,7 @@ from src.structured_light.io import (
 from src.utils.config import ConfigError, load_group_config
 from src.utils.output_dirs import marker_fields
 
-from .do_no_harm import NoiseBound, refine_kept_phase
+from .do_no_harm import NoiseBound, kept_modulation, refine_kept_phase
 from .restorer import CheckpointError, FringeRestorer
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "conf"
@@ -218,9 +218,10 @@ def _refine(cfg: DictConfig, restorer, captured: torch.Tensor, phase: torch.Tens
     refine = refine_options(cfg)
     if refine is None:
         return phase, None
-    if restorer is not None and (restorer.keep_reliable is None or restorer.harm_bound is not None):
+    floor = kept_modulation(options.min_modulation, restorer is not None, getattr(restorer, "keep_reliable", None),
+                            getattr(restorer, "harm_bound", None) is not None)
+    if floor is None:
         return phase, (refine, {"refined": 0, "noise_scale": None, "skipped": "the model's output reaches every pixel"})
-    floor = options.min_modulation if restorer is None else max(options.min_modulation, restorer.keep_reliable)
     out = refine_kept_phase(phase, captured, floor, refine, options.saturation_level, options.full_scale)
     return out.phase, (refine, {"refined": int(out.refined.sum()), "noise_scale": out.noise_scale})
 

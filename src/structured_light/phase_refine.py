@@ -120,9 +120,8 @@ class PhaseRefineOptions:
     def __post_init__(self) -> None:
         if not isinstance(self.camera, CameraNoise):
             raise ValueError(f"PhaseRefineOptions.camera: expected a CameraNoise, got {self.camera!r}")
-        for key in ("enabled",):
-            if not isinstance(getattr(self, key), bool):
-                raise ValueError(f"PhaseRefineOptions.{key}: expected true or false, got {getattr(self, key)!r}")
+        if not isinstance(self.enabled, bool):
+            raise ValueError(f"PhaseRefineOptions.enabled: expected true or false, got {self.enabled!r}")
         if not (isinstance(self.radius, int) and 1 <= self.radius <= 16):
             raise ValueError(f"PhaseRefineOptions.radius: expected an int in [1, 16], got {self.radius!r}")
         if not (isinstance(self.levels, int) and 1 <= self.levels <= 6):
@@ -140,7 +139,6 @@ class PhaseRefineOptions:
             value = getattr(self, key)
             if not (isinstance(value, (int, float)) and 0 <= value <= 1):
                 raise ValueError(f"PhaseRefineOptions.{key}: expected a share in [0, 1], got {value!r}")
-
 
     @classmethod
     def from_config(cls, config: "PhaseRefineOptions | Mapping[str, Any] | None",
@@ -182,12 +180,11 @@ class PhaseRefineOptions:
 
 @dataclass
 class PhaseRefinement:
-    """What ``refine_phase`` did: the ``phase (H, W)``, the ``refined (H, W)`` pixels, the fit's
-    ``fit_std (H, W)`` (rad, NaN where no fit ran) and the calibrated ``noise_scale`` (true / modelled)."""
+    """What ``refine_phase`` did: the ``phase (H, W)``, the ``refined (H, W)`` pixels and the calibrated
+    ``noise_scale`` (true / modelled phase noise)."""
 
     phase: Tensor
     refined: Tensor
-    fit_std: Tensor
     noise_scale: float
 
 
@@ -243,16 +240,16 @@ def _at(coef: Tensor, inverse: Tensor, at: Tensor) -> tuple[Tensor, Tensor]:
 
 def _fit_all(phase: Tensor, noise: Tensor, eligible: Tensor, centres: Tensor, opts: PhaseRefineOptions,
              cut: float, iterations: int) -> dict:
-    """``_fit_chunk`` over the flat ``centres`` in chunks; neighbours gathered from the padded maps."""
+    """``_fit_chunk`` over the flat ``centres`` in chunks; neighbours gathered from the padded maps.
+    ``eligible``: the usable pixels, their phase finite and their noise finite and > 0."""
     r = opts.radius
     height, width = phase.shape
     dy, dx, terms = _window(r)
     padded_w = width + 2 * r
     pad = lambda t, fill: torch.nn.functional.pad(t[None, None], (r, r, r, r), value=fill)[0, 0].reshape(-1)  # noqa: E731
-    ok = eligible & torch.isfinite(phase) & torch.isfinite(noise) & (noise > 0)
-    values = pad(torch.where(ok, phase, 0.0).to(FIT_DTYPE), 0.0)
-    sigmas = pad(torch.where(ok, noise, 1.0).to(FIT_DTYPE), 1.0)
-    weights = pad(torch.where(ok, noise.to(FIT_DTYPE).clamp_min(1e-6) ** -2, 0.0), 0.0)
+    values = pad(torch.where(eligible, phase, 0.0).to(FIT_DTYPE), 0.0)
+    sigmas = pad(torch.where(eligible, noise, 1.0).to(FIT_DTYPE), 1.0)
+    weights = pad(torch.where(eligible, noise.to(FIT_DTYPE).clamp_min(1e-6) ** -2, 0.0), 0.0)
     offsets = dy * padded_w + dx
     rows, cols = centres // width, centres % width
     flat = (rows + r) * padded_w + (cols + r)
@@ -278,8 +275,8 @@ def _noise_scale(phase: Tensor, noise: Tensor, eligible: Tensor, centres: Tensor
 
 
 def _sure(fit: dict, at: Tensor, scale: float, sigma: Tensor, centre: Tensor, pixel_scale: float,
-          opts: PhaseRefineOptions) -> tuple[Tensor, Tensor, Tensor]:
-    """``(value, std, sure)`` of fits evaluated at ``at (P, TERMS)``, against the pixels' own ``sigma`` and
+          opts: PhaseRefineOptions) -> tuple[Tensor, Tensor]:
+    """``(value, sure)`` of fits evaluated at ``at (P, TERMS)``, against the pixels' own ``sigma`` and
     ``centre`` phase (``pixel_scale``: their calibrated noise scale; ``scale``: the fit level's)."""
     value, std = _at(fit["coef"], fit["inverse"], at)
     std = std * scale
@@ -288,7 +285,7 @@ def _sure(fit: dict, at: Tensor, scale: float, sigma: Tensor, centre: Tensor, pi
             & ((value - centre).abs() < opts.max_step * sigma) & (fit["inliers"] >= opts.min_inliers)
             & (fit["chi2"] < opts.max_chi2_ratio * scale * scale) & (fit["fill"] >= opts.min_fill)
             & (fit["centroid"] < opts.max_centroid))
-    return value, std, sure
+    return value, sure
 
 
 def _terms_at(ox: Tensor, oy: Tensor) -> Tensor:
@@ -309,9 +306,9 @@ def _binned(phase: Tensor, noise: Tensor, eligible: Tensor, factor: int) -> tupl
 
 
 def _coarse(phase: Tensor, noise: Tensor, eligible: Tensor, pixels: Tensor, factor: int, pixel_scale: float,
-            opts: PhaseRefineOptions) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+            opts: PhaseRefineOptions) -> tuple[Tensor, Tensor, Tensor]:
     """The fits of the ``factor``-binned map (a window ``factor`` times as wide, 1 / factor the noise per
-    sample) for the flat ``pixels`` -> ``(pixels, value, std, sure)`` of those it covers."""
+    sample) for the flat ``pixels`` -> ``(pixels, value, sure)`` of those it covers."""
     width = phase.shape[1]
     phase_b, noise_b, eligible_b = _binned(phase, noise, eligible, factor)
     rows, cols = pixels // width, pixels % width
@@ -322,7 +319,7 @@ def _coarse(phase: Tensor, noise: Tensor, eligible: Tensor, pixels: Tensor, fact
     pixels, rows, cols, cells = pixels[covered], rows[covered], cols[covered], cells[covered]
     empty = torch.zeros(0, dtype=FIT_DTYPE)
     if pixels.numel() == 0:
-        return pixels, empty, empty, torch.zeros(0, dtype=torch.bool)
+        return pixels, empty, torch.zeros(0, dtype=torch.bool)
     scale = _noise_scale(phase_b, noise_b, eligible_b, torch.nonzero(eligible_b.reshape(-1)).squeeze(1), opts)
     unique, which = torch.unique(cells, return_inverse=True)
     fit = _fit_all(phase_b, noise_b, eligible_b, unique, opts, opts.residual_cut * scale, opts.iterations)
@@ -332,8 +329,8 @@ def _coarse(phase: Tensor, noise: Tensor, eligible: Tensor, pixels: Tensor, fact
     ox = ((cols % factor).to(FIT_DTYPE) - centre_of_block) / (factor * opts.radius)
     oy = ((rows % factor).to(FIT_DTYPE) - centre_of_block) / (factor * opts.radius)
     sigma, centre = noise.reshape(-1)[pixels].to(FIT_DTYPE), phase.reshape(-1)[pixels].to(FIT_DTYPE)
-    value, std, sure = _sure(fit, _terms_at(ox, oy), scale, sigma, centre, pixel_scale, opts)
-    return pixels, value, std, sure
+    value, sure = _sure(fit, _terms_at(ox, oy), scale, sigma, centre, pixel_scale, opts)
+    return pixels, value, sure
 
 
 def refine_phase(phase: Tensor, noise: Tensor, eligible: Tensor,
@@ -356,25 +353,22 @@ def refine_phase(phase: Tensor, noise: Tensor, eligible: Tensor,
     eligible = eligible & torch.isfinite(phase) & torch.isfinite(noise) & (noise > 0)
     candidates = eligible & (noise > options.min_noise)
     centres = torch.nonzero(candidates.reshape(-1)).squeeze(1)
-    fit_std = torch.full(phase.shape, float("nan"), dtype=phase.dtype)
     out, refined = phase.clone().reshape(-1), torch.zeros(phase.numel(), dtype=torch.bool)
     if centres.numel() == 0:
-        return PhaseRefinement(out.view(phase.shape), refined.view(phase.shape), fit_std, float("nan"))
+        return PhaseRefinement(out.view(phase.shape), refined.view(phase.shape), float("nan"))
     scale = _noise_scale(phase, noise, eligible, centres, options)
     fit = _fit_all(phase, noise, eligible, centres, options, options.residual_cut * scale, options.iterations)
     sigma, centre = noise.reshape(-1)[centres].to(FIT_DTYPE), phase.reshape(-1)[centres].to(FIT_DTYPE)
     zero = torch.zeros(centres.numel(), dtype=FIT_DTYPE)
-    value, std, sure = _sure(fit, _terms_at(zero, zero), scale, sigma, centre, scale, options)
+    value, sure = _sure(fit, _terms_at(zero, zero), scale, sigma, centre, scale, options)
     out[centres[sure]] = value[sure].to(phase.dtype)
     refined[centres[sure]] = True
-    fit_std.reshape(-1)[centres] = std.to(phase.dtype)
-    flat_std, left = fit_std.reshape(-1), centres[~sure]
+    left = centres[~sure]
     for level in range(1, options.levels):  # where no finer fit was sure: 2x2-, 4x4-, ... binned fits
         if left.numel() == 0:
             break
-        pixels, value, std, sure = _coarse(phase, noise, eligible, left, 2 ** level, scale, options)
+        pixels, value, sure = _coarse(phase, noise, eligible, left, 2 ** level, scale, options)
         out[pixels[sure]] = value[sure].to(phase.dtype)
         refined[pixels[sure]] = True
-        flat_std[pixels] = torch.minimum(flat_std[pixels].nan_to_num(float("inf")), std.to(phase.dtype))
         left = left[~refined[left]]
-    return PhaseRefinement(out.view(phase.shape), refined.view(phase.shape), fit_std, scale)
+    return PhaseRefinement(out.view(phase.shape), refined.view(phase.shape), scale)
