@@ -126,8 +126,10 @@ def test_decode_group_is_the_one_place_for_the_decode_rules():
 
 def test_fit_rows_refine_the_captured_phase_and_equal_their_plain_twins_without_it(toy_scenes):
     """``ps3_fit`` / ``model_fit``: the phase refinement on the capture's own pixels; with an identity restorer
-    and ``keep_reliable`` the two decode the same phase, and ``refine=None`` gives back ``ps3`` and ``model``."""
+    and ``keep_reliable`` (and no agreement rule: the restorer's phase is the capture's) the two decode the
+    same phase, and ``refine=None`` gives back ``ps3`` and ``model``."""
     from src.evaluation.scenes import evaluate_scenes
+    from src.structured_light.phase_refine import PhaseRefineOptions
 
     gen = torch.Generator().manual_seed(0)
     scenes = []
@@ -136,7 +138,8 @@ def test_fit_rows_refine_the_captured_phase_and_equal_their_plain_twins_without_
         dim = 0.1 + (frames - frames.mean(0)) * 0.1 + torch.randn(frames.shape, generator=gen) / 255
         scenes.append({**sample, "shiny/ps3": dim.clamp(0, 1)})
     methods = resolve_methods(["model_fit", "model", "ps3", "ps3_fit"], restore=lambda f: f)
-    records, _ = evaluate_scenes(scenes, methods, period=16.0, restore=lambda f: f, keep=0, keep_reliable=1.5)
+    records, _ = evaluate_scenes(scenes, methods, period=16.0, restore=lambda f: f, keep=0, keep_reliable=1.5,
+                                 refine=PhaseRefineOptions(agree_gap=None))
     plain, _ = evaluate_scenes(scenes, methods, period=16.0, restore=lambda f: f, keep=0, keep_reliable=1.5,
                                refine=None)
     by = {(r["scene"], r["method"]): r for r in records}
@@ -150,3 +153,26 @@ def test_fit_rows_refine_the_captured_phase_and_equal_their_plain_twins_without_
         changed += fit["aae_ref12"] != pytest.approx(classic["aae_ref12"], abs=1e-7)
     assert changed >= 1  # the toy scenes have dim, noisy pixels the fit is sure of
     assert summarize(records)["ps3_fit"]["aae_ref12"] < summarize(records)["ps3"]["aae_ref12"]
+
+
+def test_model_fit_row_confirms_fits_with_the_nets_own_phase(toy_scenes):
+    """``model_fit`` at the default refinement hands the net's own (pre-``keep_reliable``) phase to the
+    agreement rule: a restorer that returns the noise-free frames lowers the phase error where the fit
+    alone is not sure, and adds or removes no point."""
+    from src.evaluation.scenes import evaluate_scenes
+
+    gen = torch.Generator().manual_seed(0)
+    scenes, clean = [], []
+    for sample in toy_scenes:  # dim, noisy 3-step frames, and the noise-free ones a perfect net would give
+        frames = sample["shiny/ps3"].float()
+        clean.append((0.1 + (frames - frames.mean(0)) * 0.1).clamp(0, 1))
+        scenes.append({**sample, "shiny/ps3": (clean[-1] + torch.randn(frames.shape, generator=gen) / 255).clamp(0, 1)})
+    perfect = iter(clean)  # evaluate_scenes restores each scene once, in order
+    methods = resolve_methods(["model_fit", "ps3_fit"], restore=lambda f: f)
+    records, _ = evaluate_scenes(scenes, methods, period=16.0, restore=lambda f: next(perfect), keep=0,
+                                 keep_reliable=1.5)
+    by = {(r["scene"], r["method"]): r for r in records}
+    for scene in (0, 1, 2):
+        assert by[(scene, "model_fit")]["coverage_raw"] == pytest.approx(by[(scene, "ps3_fit")]["coverage_raw"])
+    summary = summarize(records)
+    assert summary["model_fit"]["aae_ref12"] < summary["ps3_fit"]["aae_ref12"] - 1e-4

@@ -128,6 +128,55 @@ def test_the_binned_level_reaches_noisier_pixels_and_keeps_them_right() -> None:
     assert ((both.phase.double() - truth).abs() < TOL)[right].double().mean() >= 0.995
 
 
+def _beside_an_edge(seed: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Dim pixels (noise ~0.14 rad) right of an ineligible band (e.g. clipped), where every window is
+    one-sided: ``(truth, frames, classic phase, eligible)``."""
+    truth = _surface(20.0, 1e-4)
+    frames, classic = _capture(truth, torch.full(truth.shape, 6.0, dtype=torch.float64), seed=seed)
+    eligible = torch.ones(truth.shape, dtype=torch.bool)
+    eligible[:, :40] = False
+    return truth, frames, classic, eligible
+
+
+def test_an_agreeing_second_estimate_confirms_fits_beside_an_edge() -> None:
+    truth, frames, classic, eligible = _beside_an_edge(seed=6)
+    noise = phase_noise_std(frames)
+    gen = torch.Generator().manual_seed(7)
+    other = (truth + 0.02 * torch.randn(truth.shape, generator=gen, dtype=torch.float64)).float()  # a good net
+    alone = refine_phase(classic, noise, eligible)
+    both = refine_phase(classic, noise, eligible, other=other)
+    edge = torch.zeros_like(eligible)
+    edge[8:-8, 41:43] = True  # windows 2/3 full, their centroids beyond max_centroid: the fit alone is rarely sure
+    assert not alone.refined[:, 41].any() and not alone.agreed.any()
+    assert both.agreed[edge].double().mean() > 0.4
+    assert _accurate(both.phase, truth, edge) > _accurate(alone.phase, truth, edge) + 0.15
+    assert torch.equal(both.phase[alone.refined], alone.phase[alone.refined])  # sure fits come first
+    assert (both.agreed & alone.refined).sum() == 0 and (both.agreed & ~eligible).sum() == 0
+    assert torch.equal(both.phase[~both.refined], classic[~both.refined])
+    # an agreed pixel is the mean of two values less than agree_gap apart
+    assert float((both.phase - other)[both.agreed].abs().max()) < PhaseRefineOptions().agree_gap / 2 + 1e-6
+    # the right pixels stay right
+    right = ((classic.double() - truth).abs() < TOL) & eligible
+    right[:8], right[-8:] = False, False
+    assert ((both.phase.double() - truth).abs() < TOL)[right].double().mean() >= 0.995
+
+
+def test_a_biased_or_missing_second_estimate_changes_nothing_it_should_not() -> None:
+    truth, frames, classic, eligible = _beside_an_edge(seed=8)
+    noise = phase_noise_std(frames)
+    alone = refine_phase(classic, noise, eligible)
+    biased = refine_phase(classic, noise, eligible, other=(truth + 0.3).float())  # a net off by 0.3 rad
+    assert biased.agreed.double().mean() < 0.002
+    right = ((classic.double() - truth).abs() < TOL) & eligible
+    assert ((biased.phase.double() - truth).abs() < TOL)[right].double().mean() >= 0.995
+    missing = refine_phase(classic, noise, eligible, other=torch.full(truth.shape, float("nan")))
+    off = refine_phase(classic, noise, eligible, PhaseRefineOptions(agree_gap=None), other=truth.float())
+    for out in (missing, off):
+        assert not out.agreed.any() and torch.equal(out.phase, alone.phase)
+    with pytest.raises(ValueError, match=r"phase \(96, 96\) and other \(96, 95\) must have one shape"):
+        refine_phase(classic, noise, eligible, other=truth[:, :-1].float())
+
+
 def test_chunking_gives_the_same_result() -> None:
     truth = _surface(15.0, 1e-4)
     frames, classic = _capture(truth, torch.full(truth.shape, 7.0, dtype=torch.float64), seed=4)
@@ -166,6 +215,8 @@ def test_bad_input_is_refused() -> None:
     ({"levels": 0}, r"refine\.levels: expected an int in \[1, 6\]"),
     ({"min_inliers": 1.5}, r"refine\.min_inliers: expected a share"),
     ({"max_std": -1}, r"refine\.max_std: expected a finite number > 0"),
+    ({"agree_gap": 0}, r"refine\.agree_gap: expected null or a finite number > 0"),
+    ({"agree_max_std": float("inf")}, r"refine\.agree_max_std: expected a finite number > 0"),
     ({"bogus": 1}, r"refine\.bogus: unknown refine option"),
     ({"camera": {"read_noise": -1}}, r"refine\.camera\.read_noise"),
     ({"camera": {"gain": 2}}, r"refine\.camera\.gain: unknown key"),
@@ -186,3 +237,4 @@ def test_options_from_the_config_group() -> None:
     assert PhaseRefineOptions.from_config(OmegaConf.to_container(OmegaConf.load(CONFIG_DIR / "refine" / "none.yaml"))) is None
     assert PhaseRefineOptions.from_config(None) is None
     assert np.isclose(PhaseRefineOptions.from_config({"max_std": 0.05}).max_std, 0.05)
+    assert PhaseRefineOptions.from_config({"agree_gap": None}).agree_gap is None

@@ -203,8 +203,11 @@ def test_confidence_floor_overrides_the_checkpoints_gate(scans, tmp_path):
 
 def test_scan_of_another_period_is_resampled_not_refused(trained_ckpt, tmp_path):
     """The example scan (projector period 40, camera period ~2.5x the toy training's 16) is brought to the
-    trained camera period, restored and brought back; its reliable pixels decode exactly as classic."""
-    summary = run(load_config(scan=str(EXAMPLE), out=str(tmp_path / "ex"), ckpt=str(trained_ckpt)))
+    trained camera period, restored and brought back; its reliable pixels decode exactly as classic
+    (without the agreement rule, which alone may move them: refine.agree_gap)."""
+    summary = run(load_config(scan=str(EXAMPLE), out=str(tmp_path / "ex"), ckpt=str(trained_ckpt),
+                              refine={"agree_gap": None}))
+    assert summary["refine"]["agreed"] == 0
     period = summary["camera_period"]
     trained = period["trained_px"]
     assert not trained["low"] <= period["measured_px"] <= trained["high"]
@@ -220,8 +223,11 @@ def test_scan_of_another_period_is_resampled_not_refused(trained_ckpt, tmp_path)
     from src.models.harm import retention
 
     truth = read_scan(EXAMPLE).truth
-    kept = retention(model_phase, classic_phase, truth["phase"], truth["mask"].astype(bool))
-    assert kept >= 0.995, kept
+    default = run(load_config(scan=str(EXAMPLE), out=str(tmp_path / "default"), ckpt=str(trained_ckpt)))
+    assert default["options"]["refine"]["agree_gap"] == 0.05 and default["refine"]["agreed"] >= 0
+    for phase in (model_phase, np.load(tmp_path / "default" / "phase.npy")):
+        kept = retention(phase, classic_phase, truth["phase"], truth["mask"].astype(bool))
+        assert kept >= 0.995, kept
 
 
 def test_harm_bound_moves_reliable_pixels_within_the_phase_noise(trained_ckpt, tmp_path):

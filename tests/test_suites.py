@@ -145,9 +145,8 @@ def test_eval_with_suites_writes_one_table_row_per_suite_and_logs_the_means(suit
     mean = sum(r["model/accurate"] for r in scans) / 2
     assert by_name["all"]["means"]["model"]["accurate"] == pytest.approx(mean)
     assert float(table[0]["model/accurate"]) == pytest.approx(mean)
-    for row in scans:  # the default restorer keeps every unclipped pixel's frames: it cannot pass the ceiling
-        assert row["ps3_fit/accurate"] - 1e-9 <= row["model/ceiling"] <= 1.0
-        assert row["model/accurate"] <= row["model/ceiling"] + 0.01
+    for row in scans:  # the ceiling keeps the model's phase where it keeps the frames, and adds the rest
+        assert row["model/accurate"] - 1e-9 <= row["model/ceiling"] <= 1.0
     logged = next(Path(cfg.paths.output_dir).rglob("metrics.csv")).read_text().splitlines()[0].split(",")
     for name in ("test_suite/all/model/accurate", "test_suite/all/model/retention", "test_suite/all/ps4/accurate",
                  "test_suite/p64/ps3/wrong", "test_suite/p64/model/mae_rad", "test_suite/all/floor/c_wrong"):

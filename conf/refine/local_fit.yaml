@@ -16,6 +16,9 @@ max_chi2_ratio: 1.5    # window reduced chi-square at most this times the scan's
 min_fill: 0.6          # share of the window that is usable (eligible neighbours)
 max_centroid: 0.35     # weighted centroid of the usable neighbours within this share of the radius
 levels: 2              # where the full-resolution fit is not sure: also fit the phase binned 2x2 (a window twice as wide)
+agree_gap: 0.05        # rad, with a model: where no fit is sure, the mean of the fit and the model's phase where they differ
+                       # by less than this (half the 0.1 rad tolerance) ...; null: never
+agree_max_std: 0.05    # ... the fit's std is below this (rad) and it passes every test but max_std(_ratio) and max_centroid
 camera:                # noise model sigma_I^2 = read_noise^2 + shot_noise * A, grey levels (its scale is calibrated per scan)
   read_noise: 1.0
   shot_noise: 0.03

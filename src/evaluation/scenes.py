@@ -205,9 +205,11 @@ def evaluate_scenes(scenes: Sequence[Mapping[str, Tensor]], methods: Sequence[Me
             floor = kept_modulation(options.min_modulation, m.restore, keep_reliable) if m.refine else None
             if floor is not None and refine is not None:  # only a phase that is the capture's own is refined
                 captured = source[f"shiny/{m.sequence}"].float()
-                level = options.level_for(1.0)
-                hook = lambda phase, c=captured, f=floor, lv=level: torch.stack(  # noqa: E731
-                    [refine_kept_phase(p, c, f, refine, lv, options.full_scale).phase for p in phase])
+                # the agreement rule's second estimate: the phase of the net's own output
+                model_phase = (evaluator.decode_phase(restored_cache[m.sequence][None], batch_m)[0]
+                               if m.restore and refine.agree_gap is not None else None)
+                hook = lambda phase, c=captured, f=floor, lv=options.level_for(1.0), q=model_phase: torch.stack(  # noqa: E731
+                    [refine_kept_phase(p, c, f, refine, lv, options.full_scale, q).phase for p in phase])
             phase = evaluator.update(frames[None], batch_m, refs, refine=hook)
             values = {k: float(v) for k, v in evaluator.compute().items()}
             records.append({"method": m.key, "label": m.label, "scene": int(sample.get("index", torch.tensor(position))),

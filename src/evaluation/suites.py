@@ -25,9 +25,9 @@ own object points, rad), with ``SuiteOptions.depth`` also ``depth_mae`` (mm) and
 (``depth_quality``); for the model also
 ``retention`` (share of classic 3-step's right pixels it keeps right), ``retention_unclipped``
 (the same over the pixels with no clipped 3-step frame), ``ceiling`` (``harm.keep_classic_ceiling``:
-the accurate coverage of a restorer that keeps classic 3-step (``ps3_fit``: refined as
-``reconstruct`` refines it) on every unclipped pixel with ``B >= min_modulation`` and gets every
-clipped or dark one right, the most the default ``keep_reliable`` restorer can reach), ``seconds`` (wall time of the
+the model's accurate coverage had it got every clipped or dark pixel right, its phase on the other
+pixels, which ``keep_reliable`` keeps as captured, as the run left it (refined; agreed with the
+net, ``refine.agree_gap``): what restoring the clipped and dark pixels better could still add), ``seconds`` (wall time of the
 reconstruction, s), ``period_px`` (the camera period the restorer measured, camera pixels) and
 ``zoom`` (the resampling it chose), and ``unsure_precision`` / ``unsure_recall``
 (``harm.confidence_separation``: the points the confidence rule leaves out, as a detector of
@@ -234,20 +234,18 @@ def measure_scan(scan: str | Path, ckpt: str | Path, options: SuiteOptions = Sui
             # what the default restorer keeps as captured (do_no_harm.keep_reliable): all but clipped or dark
             kept = reliable_pixels(data.phase_shift["ps3"].float(), summary["options"]["min_modulation"], level,
                                    summary["options"]["full_scale"]).numpy()
-    kept_phase = classic3
     if options.refined_classic and classic3 is not None:  # what the refinement alone gives (no network)
-        kept_phase, _, depth = _phase(scan, options.depth, sequence="ps3", fuse_exposures=False,
-                                      decode=options.classic_decode, decode_fields=gray_rule)
-        row.update({f"{REFINED_CLASSIC}/{k}": v for k, v in _quality(kept_phase, depth, data, mask).items()})
-        row[f"{REFINED_CLASSIC}/retention_unclipped"] = retention(kept_phase, classic3, truth, mask, region=unclipped)
-    if classic3 is not None:  # the kept pixels' phase is classic 3-step's, refined as reconstruct refines it
-        row[f"{MODEL}/ceiling"] = keep_classic_ceiling(kept_phase, truth, mask, ~kept)
+        refined, _, depth = _phase(scan, options.depth, sequence="ps3", fuse_exposures=False,
+                                   decode=options.classic_decode, decode_fields=gray_rule)
+        row.update({f"{REFINED_CLASSIC}/{k}": v for k, v in _quality(refined, depth, data, mask).items()})
+        row[f"{REFINED_CLASSIC}/retention_unclipped"] = retention(refined, classic3, truth, mask, region=unclipped)
     started = time.perf_counter()
     phase, summary, depth = _phase(scan, options.depth, ckpt=str(ckpt), sequence=options.sequence,
                                    device=options.device, **dict(options.model))
     row[f"{MODEL}/seconds"] = time.perf_counter() - started
     row.update({f"{MODEL}/{k}": v for k, v in _quality(phase, depth, data, mask).items()})
-    if classic3 is not None:
+    if classic3 is not None:  # the kept pixels' phase as the model's run left it (refined, agreed)
+        row[f"{MODEL}/ceiling"] = keep_classic_ceiling(phase, truth, mask, ~kept)
         row[f"{MODEL}/retention"] = retention(phase, classic3, truth, mask)
         row[f"{MODEL}/retention_unclipped"] = retention(phase, classic3, truth, mask, region=unclipped)
     period = summary.get("camera_period") or {}

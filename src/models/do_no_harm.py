@@ -181,10 +181,12 @@ def kept_modulation(min_modulation: float, restored: bool, keep_reliable: float 
 
 
 def refine_kept_phase(phase: Tensor, captured: Tensor, min_modulation: float, options: PhaseRefineOptions,
-                      saturation_level: float = SATURATION_LEVEL, full_scale: float = 255.0) -> PhaseRefinement:
+                      saturation_level: float = SATURATION_LEVEL, full_scale: float = 255.0,
+                      model_phase: Tensor | None = None) -> PhaseRefinement:
     """``phase_refine.refine_phase`` of the absolute ``phase (H, W)`` on the pixels whose phase is the capture's
     own: ``reliable_pixels`` of the ``captured (N, H, W)`` frames at ``min_modulation`` (what ``keep_reliable``
-    keeps as captured), the noise the captured frames' own (``phase_noise_std``)."""
+    keeps as captured), the noise the captured frames' own (``phase_noise_std``). ``model_phase (H, W)``: the
+    phase the net's own output decodes to, the second estimate of the agreement rule (``agree_gap``)."""
     captured = captured.float()
     eligible = reliable_pixels(captured, min_modulation, saturation_level, full_scale) & torch.isfinite(phase)
-    return refine_phase(phase, phase_noise_std(captured, options.camera), eligible, options)
+    return refine_phase(phase, phase_noise_std(captured, options.camera), eligible, options, other=model_phase)

@@ -86,6 +86,12 @@ class RestorationEvaluator(nn.Module):
                 refs["ref12"] = ref
         return refs
 
+    def decode_phase(self, frames: torch.Tensor, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        """``frames (B, N, H, W)`` -> their absolute phase ``(B, H, W)``, decoded as ``update`` decodes them
+        (this evaluator's Gray code source and decode rule), without refinement or metrics."""
+        return decode_restored(frames.detach().float(), batch, period=self.period, source=self.gray_source,
+                               options=self.decode).phase
+
     def update(self, frames: torch.Tensor, batch: Mapping[str, torch.Tensor], references: Mapping[str, torch.Tensor] | None = None,
                refine: Callable[[torch.Tensor], torch.Tensor] | None = None) -> torch.Tensor:
         """Update from restored ``frames (B, N, H, W)``; returns their decoded phase ``(B, H, W)``.

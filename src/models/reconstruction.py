@@ -209,12 +209,14 @@ def decode_capture(capture: Capture, scan: Scan, sequence: str, frames: torch.Te
     )
 
 
-def _refine(cfg: DictConfig, restorer, captured: torch.Tensor, phase: torch.Tensor,
-            options: DecodeOptions) -> tuple[torch.Tensor, tuple[PhaseRefineOptions, dict] | None]:
+def _refine(cfg: DictConfig, restorer, captured: torch.Tensor, phase: torch.Tensor, options: DecodeOptions,
+            model_phase=None) -> tuple[torch.Tensor, tuple[PhaseRefineOptions, dict] | None]:
     """``phase (H, W)`` after ``cfg.refine`` on the pixels whose phase is the capture's own
     (``do_no_harm.refine_kept_phase``): unclipped, modulation >= the decode's ``min_modulation`` and, with a
     model, >= its ``keep_reliable`` (which keeps their captured frames). With a model whose output reaches
-    those pixels (``keep_reliable=null`` or ``harm_bound``) nothing is refined: their phase is not the capture's."""
+    those pixels (``keep_reliable=null`` or ``harm_bound``) nothing is refined: their phase is not the capture's.
+    ``model_phase()``: the phase ``(H, W)`` of the net's own output, the agreement rule's second estimate
+    (asked for only when ``refine.agree_gap`` is set)."""
     refine = refine_options(cfg)
     if refine is None:
         return phase, None
@@ -222,8 +224,10 @@ def _refine(cfg: DictConfig, restorer, captured: torch.Tensor, phase: torch.Tens
                             getattr(restorer, "harm_bound", None) is not None)
     if floor is None:
         return phase, (refine, {"refined": 0, "noise_scale": None, "skipped": "the model's output reaches every pixel"})
-    out = refine_kept_phase(phase, captured, floor, refine, options.saturation_level, options.full_scale)
-    return out.phase, (refine, {"refined": int(out.refined.sum()), "noise_scale": out.noise_scale})
+    other = model_phase() if model_phase is not None and refine.agree_gap is not None else None
+    out = refine_kept_phase(phase, captured, floor, refine, options.saturation_level, options.full_scale, other)
+    return out.phase, (refine, {"refined": int(out.refined.sum()), "agreed": int(out.agreed.sum()),
+                                "noise_scale": out.noise_scale})
 
 
 def _decode_options(cfg: DictConfig, restorer, level: float) -> DecodeOptions:
@@ -270,8 +274,9 @@ def _load_restorer(ckpt: str, device: str | None, confidence_floor: float | None
 
 
 def _restore(restorer, scan: Scan, sequence: str, frames: torch.Tensor,
-             decode_phase) -> tuple[torch.Tensor, torch.Tensor]:
-    """Restore ``frames (N, H, W)`` with the checkpoint -> ``(restored (N, H, W), confidence (H, W))``.
+             decode_phase) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Restore ``frames (N, H, W)`` with the checkpoint -> ``(restored (N, H, W), confidence (H, W),
+    the net's own output (N, H, W))``.
 
     ``decode_phase()`` gives the classic absolute phase ``(H, W)``, asked for only by
     nets trained with ``phase_input: always``.
@@ -279,10 +284,10 @@ def _restore(restorer, scan: Scan, sequence: str, frames: torch.Tensor,
     try:
         restorer.check_scan(sequence, frames.shape[0], scan.bit_depth)
         phase = decode_phase() if restorer.phase_input == "always" else None
-        restored, confidence = restorer.restore(frames, phase)  # measures the camera period; may refuse it
+        out = restorer.restore_with_model(frames, phase)  # measures the camera period; may refuse it
     except CheckpointError as err:
         raise ReconstructError(f"ckpt: {err}") from None  # the message names the file
-    return restored.float().cpu().clamp(0, 1), confidence.float().cpu()
+    return out.frames.float().cpu().clamp(0, 1), out.confidence.float().cpu(), out.model.float().cpu()
 
 
 # ----------------------------------------------------------------------------- evaluation
@@ -361,13 +366,15 @@ def reconstruct(cfg: DictConfig, stages: Stages | None = None) -> Reconstruction
     options = _decode_options(cfg, restorer, level)
     with stages.stage("decode"):
         frames = capture.phase_shift[sequence]
-        restored = confidence = classic = None
+        restored = confidence = classic = model_phase = None
         if restorer is not None:
             classic = decode_capture(capture, scan, sequence, frames, options)
-            restored, confidence = _restore(restorer, scan, sequence, frames, lambda: classic.phase[0])
+            restored, confidence, model = _restore(restorer, scan, sequence, frames, lambda: classic.phase[0])
             frames = restored
+            model_phase = lambda: decode_capture(capture, scan, sequence, model, options).phase[0]  # noqa: E731
         result = decode_capture(capture, scan, sequence, frames, options)
-        phase, refinement = _refine(cfg, restorer, capture.phase_shift[sequence], result.phase[0], options)
+        phase, refinement = _refine(cfg, restorer, capture.phase_shift[sequence], result.phase[0], options,
+                                    model_phase)
 
     depth = points = intensity = None
     made = torch.isfinite(phase)

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import NamedTuple
 
 import torch
 
@@ -99,6 +100,15 @@ def fringe_confidence(captured: torch.Tensor, restored: torch.Tensor, noise_floo
     change = (restored - captured).pow(2).mean(0).sqrt()
     signal = (restored - restored.mean(0, keepdim=True)).pow(2).mean(0).sqrt()
     return (change / signal.clamp_min(noise_floor)).clamp(0.0, 1.0)
+
+
+class RestoredFrames(NamedTuple):
+    """``FringeRestorer.restore_with_model``: the ``frames (N, H, W)`` to decode (the net's output with the
+    do-no-harm rules applied), their ``confidence (H, W)`` and the net's own output ``model (N, H, W)``."""
+
+    frames: torch.Tensor
+    confidence: torch.Tensor
+    model: torch.Tensor
 
 
 class FringeRestorer:
@@ -311,6 +321,13 @@ class FringeRestorer:
         ``phase`` `(H, W)` (absolute, NaN where invalid) is needed only by nets
         trained with ``phase_input: always``; the paper's ``train_only`` nets
         restore from the fringes alone."""
+        out = self.restore_with_model(frames, phase)
+        return out.frames, out.confidence
+
+    @torch.no_grad()
+    def restore_with_model(self, frames: torch.Tensor, phase: torch.Tensor | None = None) -> RestoredFrames:
+        """``restore``, also returning the net's own output on every pixel (``RestoredFrames.model``):
+        what the do-no-harm rules (``keep_reliable``) replaced by the captured frames."""
         if not isinstance(frames, torch.Tensor) or frames.ndim != 3 or frames.shape[0] != self.steps:
             shape = tuple(frames.shape) if isinstance(frames, torch.Tensor) else type(frames).__name__
             raise ValueError(f"restore: frames must be a ({self.steps}, H, W) tensor of the "
@@ -327,13 +344,14 @@ class FringeRestorer:
                 phase = resample(phase.to(self.device, torch.float32)[None, None], tuple(scaled.shape[-2:]), "nearest")[0, 0]
         x = self._net_input(scaled, phase)
         out = tiled_apply(self._ensemble_forward, x, tile=self.tile, overlap=self.overlap, multiple=self.size_multiple)
-        restored = out[:, 0] if self.frames == 1 else out[0]
+        model = out[:, 0] if self.frames == 1 else out[0]
         if zoom != 1.0:
-            restored = resample(restored[None], size)[0]
-        restored = keep_reliable(captured, restored.clamp(0.0, 1.0), self.keep_reliable, fit_clipped=self.keep_fittable,
+            model = resample(model[None], size)[0]
+        model = model.clamp(0.0, 1.0)
+        restored = keep_reliable(captured, model, self.keep_reliable, fit_clipped=self.keep_fittable,
                                  bound=self.harm_bound)
         confidence = fringe_confidence(captured, restored, self.noise_floor)
-        return restored.cpu(), confidence.cpu()
+        return RestoredFrames(restored.cpu(), confidence.cpu(), model.cpu())
 
     def tile_periods(self, frames: torch.Tensor) -> torch.Tensor:
         """`(N, H, W)` -> `(ceil(H / t), ceil(W / t))` camera periods per block of the trained tile side

@@ -23,6 +23,13 @@ Where the full-resolution fit is not sure, the same fit runs on the phase binned
 block means of four eligible pixels, half the noise per sample, a window twice as wide), evaluated
 at the pixel's offset from its block's centre, under the same tests.
 
+Given a second, independent estimate of the same phase (``other``: e.g. a restoration network's, which
+reads the fringes on both sides of an edge), a pixel where no fit is sure takes the mean of the two
+where they agree: the full-resolution fit passes every test but the precision and balance ones (it
+agrees with the pixel and its window, the window is full enough), its std is below ``agree_max_std``,
+and the other estimate lies within ``agree_gap`` of it. Two estimates that agree to half the
+tolerance confirm a fit that, alone, is too loose or extrapolates beside an edge.
+
 The noise model's scale is calibrated on the scan itself: the median reduced chi-square of the
 fits is the ratio of the true to the modelled noise variance (``noise_scale`` its square root),
 so the thresholds hold for a camera noisier or quieter than ``CameraNoise`` says. A quadratic
@@ -97,6 +104,10 @@ class PhaseRefineOptions:
     levels: 1: the full-resolution fit only; L: where no finer fit is sure, also fit the phase binned
         2x2, 4x4, ... 2^(L-1) (block means over a window as many times wider, at 1 / block side the noise
         per sample), under the same tests.
+    agree_gap / agree_max_std: with a second estimate (``refine_phase(other=...)``): where no fit is sure,
+        the mean of the full-resolution fit and the other estimate where they differ by less than
+        ``agree_gap`` (rad), the fit's std is below ``agree_max_std`` (rad) and it passes its other
+        tests but the centroid one; ``agree_gap: null``: never.
     camera: the noise model of ``phase_noise_std`` (its scale is calibrated on the scan).
     chunk: centre pixels fitted at once (memory: about 3 KB each).
     """
@@ -114,6 +125,8 @@ class PhaseRefineOptions:
     min_fill: float = 0.6
     max_centroid: float = 0.35
     levels: int = 2
+    agree_gap: float | None = 0.05  # half the 0.1 rad tolerance
+    agree_max_std: float = 0.05
     camera: CameraNoise = CameraNoise()
     chunk: int = 65536
 
@@ -130,8 +143,11 @@ class PhaseRefineOptions:
             raise ValueError(f"PhaseRefineOptions.iterations: expected an int >= 0, got {self.iterations!r}")
         if not (isinstance(self.chunk, int) and self.chunk >= 1):
             raise ValueError(f"PhaseRefineOptions.chunk: expected an int >= 1, got {self.chunk!r}")
+        if self.agree_gap is not None and not (isinstance(self.agree_gap, (int, float))
+                                               and math.isfinite(self.agree_gap) and self.agree_gap > 0):
+            raise ValueError(f"PhaseRefineOptions.agree_gap: expected null or a finite number > 0, got {self.agree_gap!r}")
         for key in ("min_noise", "max_std", "max_std_ratio", "max_step", "residual_cut", "max_chi2_ratio",
-                    "max_centroid"):
+                    "max_centroid", "agree_max_std"):
             value = getattr(self, key)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"PhaseRefineOptions.{key}: expected a finite number > 0, got {value!r}")
@@ -180,11 +196,13 @@ class PhaseRefineOptions:
 
 @dataclass
 class PhaseRefinement:
-    """What ``refine_phase`` did: the ``phase (H, W)``, the ``refined (H, W)`` pixels and the calibrated
+    """What ``refine_phase`` did: the ``phase (H, W)``, the ``refined (H, W)`` pixels (all it changed), of
+    them the ``agreed (H, W)`` ones (the mean of the fit and the other estimate) and the calibrated
     ``noise_scale`` (true / modelled phase noise)."""
 
     phase: Tensor
     refined: Tensor
+    agreed: Tensor
     noise_scale: float
 
 
@@ -278,14 +296,22 @@ def _sure(fit: dict, at: Tensor, scale: float, sigma: Tensor, centre: Tensor, pi
           opts: PhaseRefineOptions) -> tuple[Tensor, Tensor]:
     """``(value, sure)`` of fits evaluated at ``at (P, TERMS)``, against the pixels' own ``sigma`` and
     ``centre`` phase (``pixel_scale``: their calibrated noise scale; ``scale``: the fit level's)."""
-    value, std = _at(fit["coef"], fit["inverse"], at)
-    std = std * scale
+    value, std, consistent = _consistent(fit, at, scale, sigma, centre, pixel_scale, opts)
     sigma = sigma * pixel_scale
-    sure = (fit["enough"] & (sigma > opts.min_noise) & (std < opts.max_std) & (std < opts.max_std_ratio * sigma)
-            & ((value - centre).abs() < opts.max_step * sigma) & (fit["inliers"] >= opts.min_inliers)
-            & (fit["chi2"] < opts.max_chi2_ratio * scale * scale) & (fit["fill"] >= opts.min_fill)
+    sure = (consistent & (sigma > opts.min_noise) & (std < opts.max_std) & (std < opts.max_std_ratio * sigma)
             & (fit["centroid"] < opts.max_centroid))
     return value, sure
+
+
+def _consistent(fit: dict, at: Tensor, scale: float, sigma: Tensor, centre: Tensor, pixel_scale: float,
+                opts: PhaseRefineOptions) -> tuple[Tensor, Tensor, Tensor]:
+    """``(value, std, consistent)``: the fits at ``at``, their calibrated std, and whether each agrees with
+    its pixel and window and has a window full enough (every test of ``_sure`` but precision and balance)."""
+    value, std = _at(fit["coef"], fit["inverse"], at)
+    consistent = (fit["enough"] & ((value - centre).abs() < opts.max_step * sigma * pixel_scale)
+                  & (fit["inliers"] >= opts.min_inliers) & (fit["chi2"] < opts.max_chi2_ratio * scale * scale)
+                  & (fit["fill"] >= opts.min_fill))
+    return value, std * scale, consistent
 
 
 def _terms_at(ox: Tensor, oy: Tensor) -> Tensor:
@@ -334,41 +360,53 @@ def _coarse(phase: Tensor, noise: Tensor, eligible: Tensor, pixels: Tensor, fact
 
 
 def refine_phase(phase: Tensor, noise: Tensor, eligible: Tensor,
-                 options: PhaseRefineOptions = PhaseRefineOptions()) -> PhaseRefinement:
+                 options: PhaseRefineOptions = PhaseRefineOptions(), other: Tensor | None = None) -> PhaseRefinement:
     """Refine the absolute ``phase (H, W)`` (rad, NaN where none) of the noisy ``eligible (H, W)`` pixels
     by local quadratic fits over eligible neighbours (module docstring).
 
     ``noise (H, W)``: each pixel's modelled phase std, rad (``phase_noise_std`` of the captured frames);
     ``eligible``: the pixels whose phase is the capture's own measurement (e.g. unclipped with enough
     modulation); only they are fitted and only they are changed.
+    ``other (H, W)``: a second, independent estimate of the absolute phase (rad, NaN where none), e.g. the
+    phase a restoration network's output decodes to; where no fit is sure, the agreement rule
+    (``agree_gap``) may take the mean of the fit and it.
     """
-    for name, tensor in (("phase", phase), ("noise", noise), ("eligible", eligible)):
+    tensors = (("phase", phase), ("noise", noise), ("eligible", eligible)) + ((("other", other),) if other is not None else ())
+    for name, tensor in tensors:
         if tensor.dim() != 2:
             raise ValueError(f"refine_phase: {name} must be (H, W), got {tuple(tensor.shape)}")
-    if noise.shape != phase.shape or eligible.shape != phase.shape:
-        raise ValueError(f"refine_phase: phase {tuple(phase.shape)}, noise {tuple(noise.shape)} and eligible "
-                         f"{tuple(eligible.shape)} must have one shape")
+        if tensor.shape != phase.shape:
+            raise ValueError(f"refine_phase: phase {tuple(phase.shape)} and {name} {tuple(tensor.shape)} must have one shape")
     if eligible.dtype != torch.bool:
         raise ValueError(f"refine_phase: eligible must be a bool mask, got {eligible.dtype}")
     eligible = eligible & torch.isfinite(phase) & torch.isfinite(noise) & (noise > 0)
     candidates = eligible & (noise > options.min_noise)
     centres = torch.nonzero(candidates.reshape(-1)).squeeze(1)
     out, refined = phase.clone().reshape(-1), torch.zeros(phase.numel(), dtype=torch.bool)
+    agreed = torch.zeros_like(refined)
     if centres.numel() == 0:
-        return PhaseRefinement(out.view(phase.shape), refined.view(phase.shape), float("nan"))
+        return PhaseRefinement(out.view(phase.shape), refined.view(phase.shape), agreed.view(phase.shape), float("nan"))
     scale = _noise_scale(phase, noise, eligible, centres, options)
     fit = _fit_all(phase, noise, eligible, centres, options, options.residual_cut * scale, options.iterations)
     sigma, centre = noise.reshape(-1)[centres].to(FIT_DTYPE), phase.reshape(-1)[centres].to(FIT_DTYPE)
     zero = torch.zeros(centres.numel(), dtype=FIT_DTYPE)
-    value, sure = _sure(fit, _terms_at(zero, zero), scale, sigma, centre, scale, options)
+    at = _terms_at(zero, zero)
+    value, sure = _sure(fit, at, scale, sigma, centre, scale, options)
     out[centres[sure]] = value[sure].to(phase.dtype)
     refined[centres[sure]] = True
     left = centres[~sure]
     for level in range(1, options.levels):  # where no finer fit was sure: 2x2-, 4x4-, ... binned fits
         if left.numel() == 0:
             break
-        pixels, value, sure = _coarse(phase, noise, eligible, left, 2 ** level, scale, options)
-        out[pixels[sure]] = value[sure].to(phase.dtype)
-        refined[pixels[sure]] = True
+        pixels, coarse, coarse_sure = _coarse(phase, noise, eligible, left, 2 ** level, scale, options)
+        out[pixels[coarse_sure]] = coarse[coarse_sure].to(phase.dtype)
+        refined[pixels[coarse_sure]] = True
         left = left[~refined[left]]
-    return PhaseRefinement(out.view(phase.shape), refined.view(phase.shape), scale)
+    if other is not None and options.agree_gap is not None:  # where no fit is sure: does the other estimate agree?
+        _, std, consistent = _consistent(fit, at, scale, sigma, centre, scale, options)
+        second = other.reshape(-1)[centres].to(FIT_DTYPE)
+        agree = (~refined[centres] & consistent & (std < options.agree_max_std) & torch.isfinite(second)
+                 & ((second - value).abs() < options.agree_gap))
+        out[centres[agree]] = ((value[agree] + second[agree]) / 2).to(phase.dtype)
+        refined[centres[agree]] = agreed[centres[agree]] = True
+    return PhaseRefinement(out.view(phase.shape), refined.view(phase.shape), agreed.view(phase.shape), scale)
