@@ -106,8 +106,8 @@ class PhaseRefineOptions:
         per sample), under the same tests.
     agree_gap / agree_max_std: with a second estimate (``refine_phase(other=...)``): where no fit is sure,
         the mean of the full-resolution fit and the other estimate where they differ by less than
-        ``agree_gap`` (rad), the fit's std is below ``agree_max_std`` (rad) and it passes its other
-        tests but the centroid one; ``agree_gap: null``: never.
+        ``agree_gap`` (rad), the fit's std is below ``agree_max_std`` (rad) and it passes every other
+        test but ``max_std``, ``max_std_ratio`` and ``max_centroid``; ``agree_gap: null``: never.
     camera: the noise model of ``phase_noise_std`` (its scale is calibrated on the scan).
     chunk: centre pixels fitted at once (memory: about 3 KB each).
     """
