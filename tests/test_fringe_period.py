@@ -113,3 +113,18 @@ def test_clipped_pixels_the_fit_serves_keep_their_frames_only_for_a_fitting_deco
         restored = torch.zeros_like(frames)
         merged = keep_reliable(frames, restored, 1.5, fit_clipped=True)
         assert torch.equal(merged[:, fitting], frames[:, fitting]) and torch.equal(merged[:, ~fitting], restored[:, ~fitting])
+
+
+def test_shrinking_frames_keeps_clipping_hard():
+    from src.models.period_scale import shrink_frames
+
+    frames = torch.rand(1, 3, 40, 40, generator=torch.Generator().manual_seed(0)) * 0.8
+    frames[:, 0, :20, :23] = 1.0  # a clipped block in frame 0: 5 x 5.75 samples of 4 x 4 px
+    plain, hard = resample(frames, (10, 10)), shrink_frames(frames, (10, 10), 254 / 255)
+    assert (hard[:, 0, :5, :5] == 1.0).all()  # wholly clipped footprints, whatever the filter's reach
+    assert hard[0, 0, 2, 5] == 1.0 and hard[0, 0, 2, 6] != 1.0  # 3/4 of its footprint clipped: more than clipped_share
+    assert (plain[:, 0, :5, :5] != 1.0).any()  # the anti-aliased filter alone blends the rim in
+    assert torch.equal(hard[:, 1:], plain[:, 1:]) and torch.equal(hard[:, 0, 6:], plain[:, 0, 6:])
+    assert torch.equal(shrink_frames(frames, (10, 10), 254 / 255, None), plain)
+    with pytest.raises(ValueError, match="larger than the frames'"):
+        shrink_frames(frames, (80, 80), 254 / 255)

@@ -233,3 +233,25 @@ def test_order_ensemble_is_the_mean_over_orderings_and_order_equivariant(tmp_pat
     per_frame = FringeRestorer.from_checkpoint(make_checkpoint(tmp_path / "p.ckpt", sequence="ps3", frames=1),
                                                device="cpu", tile=64, order_ensemble=True)
     assert per_frame.orderings == [None]
+
+
+def test_a_shrunk_scan_reaches_the_net_with_hard_clipping(tmp_path):
+    """Shrunk to the trained period, a clipped highlight stays full scale where most of a sample's
+    footprint is clipped (period_scale.shrink_frames), not the blend of highlight and rim an anti-aliased
+    filter makes; ``clipped_share=None`` gives the plain shrink; the net's own output comes back too."""
+    path = make_checkpoint(tmp_path / "c.ckpt", sequence="ps3", frames="N")
+    r = FringeRestorer.from_checkpoint(path, device="cpu", tile=64, keep_reliable=None)
+    frames = fringes(3, 144, 144, period=54.0, saturate=1.8)  # 3x the trained median period
+    seen = []
+    forward = r._ensemble_forward
+    r._ensemble_forward = lambda x: seen.append(x.clone()) or forward(x)
+    out = r.restore_with_model(frames)
+    assert r.last_period["zoom"] == pytest.approx(1 / 3, rel=0.05)
+    assert out.frames.shape == out.model.shape == frames.shape and torch.equal(out.frames, out.model)
+    hard = torch.cat([t for t in seen], -1)
+    seen.clear()
+    r.clipped_share = None
+    r.restore_with_model(frames)
+    soft = torch.cat([t for t in seen], -1)
+    assert (hard == 1.0).sum() > (soft == 1.0).sum() + 50  # the disc's rim blend is full scale again
+    assert torch.equal(hard[hard < 1.0], soft[hard < 1.0])  # nothing else changes

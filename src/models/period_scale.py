@@ -6,7 +6,7 @@ The training run records the range of camera periods its training crops had
 (``camera_period_range``, stored as ``hyper_parameters.camera_period``); at inference
 a scan whose measured period lies outside that range is resampled so that its period
 becomes the trained median (``zoom_for``), restored, and resampled back to the camera
-size (``resample``, anti-aliased when shrinking).
+size (``resample``, anti-aliased when shrinking; ``shrink_frames`` keeps clipping hard).
 
 What a restoration may change of the pixels classic decoding already serves is
 ``src.models.do_no_harm``.
@@ -24,6 +24,7 @@ from torch import Tensor
 from src.structured_light.fringe_period import PeriodOptions, tile_periods
 
 RANGE_KEY = "camera_period"
+CLIPPED_SHARE = 0.5  # a shrunk sample is clipped where most of its footprint is (shrink_frames)
 RANGE_PERCENTILES = (5.0, 95.0)  # tiles at the far tails of the training set are too few to have been learnt
 
 
@@ -100,3 +101,21 @@ def resample(images: Tensor, size: tuple[int, int], mode: str = "bicubic") -> Te
         return F.interpolate(images, size=size, mode="nearest")
     shrink = size[0] < images.shape[-2] or size[1] < images.shape[-1]
     return F.interpolate(images, size=size, mode=mode, align_corners=False, antialias=shrink)
+
+
+def shrink_frames(frames: Tensor, size: tuple[int, int], saturation_level: float,
+                  clipped_share: float | None = CLIPPED_SHARE) -> Tensor:
+    """``(B, N, H, W)`` frames in [0, 1] -> ``resample``d to the smaller ``size``, with clipping kept hard:
+    in each frame, a sample whose footprint is clipped (``>= saturation_level``) over more than
+    ``clipped_share`` of its area is full scale (1.0). ``None``: a plain ``resample``.
+
+    The anti-aliased filter blends a clipped highlight with its unclipped rim into values below full
+    scale that read as fringes; a net trained on captures, where a clipped pixel is full scale,
+    would take them for measurements. Footprints: ``adaptive_avg_pool2d``'s boxes."""
+    out = resample(frames, size)
+    if clipped_share is None or tuple(frames.shape[-2:]) == tuple(size):
+        return out
+    if size[0] > frames.shape[-2] or size[1] > frames.shape[-1]:
+        raise ValueError(f"shrink_frames: size {tuple(size)} is larger than the frames' {tuple(frames.shape[-2:])}")
+    share = F.adaptive_avg_pool2d((frames >= saturation_level).to(out.dtype), size)
+    return torch.where(share > clipped_share, torch.ones_like(out), out)

@@ -31,8 +31,8 @@ from .checkpoints import CheckpointError, load_checkpoint
 from src.structured_light.fringe_period import FringePeriod, PeriodError, tile_periods
 
 from .components.fringe_space import gate_by_amplitude, stack_orderings
-from .do_no_harm import NoiseBound, keep_reliable
-from .period_scale import RANGE_KEY, PeriodRange, resample, resampled_size, zoom_for
+from .do_no_harm import SATURATION_LEVEL, NoiseBound, keep_reliable
+from .period_scale import CLIPPED_SHARE, RANGE_KEY, PeriodRange, resample, resampled_size, shrink_frames, zoom_for
 from .tiling import tiled_apply
 
 # a GAN checkpoint keeps its generator, a restoration net, under the same net.* keys
@@ -128,7 +128,9 @@ class FringeRestorer:
     training captures), ``frames`` (1: each frame restored on its own, N: the
     whole sequence as channels), ``phase_input``, ``crop_size``, ``tile``,
     ``overlap``, ``size_multiple``, ``device``, ``path``, ``camera_period``
-    (``PeriodRange`` trained on), ``last_period`` (what the last ``restore`` measured and did).
+    (``PeriodRange`` trained on), ``last_period`` (what the last ``restore`` measured and did),
+    ``clipped_share`` (a scan shrunk to the trained period is clipped where most of a sample's
+    footprint is: ``period_scale.shrink_frames``; None: a plain anti-aliased shrink).
     """
 
     def __init__(self, net: torch.nn.Module, hparams: dict, path: Path, device: torch.device,
@@ -154,6 +156,7 @@ class FringeRestorer:
         self.keep_reliable = None if keep_reliable is None else float(keep_reliable)
         self.keep_fittable = bool(keep_fittable)
         self.harm_bound = harm_bound
+        self.clipped_share = CLIPPED_SHARE  # shrinking keeps clipping hard (period_scale.shrink_frames); None: off
         self.last_period: dict = {}
         if self.frames not in (1, self.steps):
             raise CheckpointError(f"{path}: hyper_parameters.frames={self.frames}; expected 1 or steps={self.steps}")
@@ -338,8 +341,10 @@ class FringeRestorer:
         zoom = self.zoom(captured)
         size = tuple(captured.shape[-2:])
         scaled = captured
-        if zoom != 1.0:
-            scaled = resample(captured[None], resampled_size(size, zoom))[0].clamp(0.0, 1.0)
+        if zoom != 1.0:  # shrunk, a mostly clipped footprint stays clipped, as the net saw clipping in training
+            target = resampled_size(size, zoom)
+            scaled = (shrink_frames(captured[None], target, SATURATION_LEVEL, self.clipped_share) if zoom < 1.0
+                      else resample(captured[None], target))[0].clamp(0.0, 1.0)
             if phase is not None:
                 phase = resample(phase.to(self.device, torch.float32)[None, None], tuple(scaled.shape[-2:]), "nearest")[0, 0]
         x = self._net_input(scaled, phase)
