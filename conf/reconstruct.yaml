@@ -25,6 +25,8 @@ keep_reliable: 1.5       # ckpt: unclipped pixels with modulation >= this (grey 
 harm_bound: null         # ckpt, with keep_reliable: null keeps those pixels' captured frames; {read_noise: 1.0, shot_noise: 0.03,
                          # k: 2} moves their phase towards the model's by at most k sigma of the capture's own phase
                          # noise (grey levels; src.models.do_no_harm, docs/deploy.md)
+clipped_share: 0.5       # ckpt, scan shrunk to the trained camera period: a sample whose footprint is clipped over more
+                         # than this share is full scale, as clipping looked in training; null: the plain anti-aliased shrink
 device: null             # torch device for ckpt inference; null: the restorer's choice
 overwrite: false         # replace a previous reconstruct output in out, nothing else (the old result stays until the new one is complete)
 progress: auto           # rich progress on stderr: auto (when stderr is a terminal), true, false

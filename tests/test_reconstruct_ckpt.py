@@ -230,6 +230,23 @@ def test_scan_of_another_period_is_resampled_not_refused(trained_ckpt, tmp_path)
         assert kept >= 0.995, kept
 
 
+def test_clipped_share_is_recorded_and_checked(tmp_path):
+    """``clipped_share`` (the hard clipping of a shrunk scan) reaches the restorer and summary.json;
+    null gives the plain shrink, whose restored highlight differs; a bad value is refused naming the key."""
+    fine = make_checkpoint(tmp_path / "fine.ckpt", sequence="ps3", frames="N", randomize=True,
+                           camera_period={"low": 4.0, "high": 6.0, "median": 5.0, "tile": 64})  # finer than the example's
+    hard = run(load_config(scan=str(EXAMPLE), out=str(tmp_path / "hard"), ckpt=str(fine)))
+    plain = run(load_config(scan=str(EXAMPLE), out=str(tmp_path / "plain"), ckpt=str(fine), clipped_share=None))
+    assert hard["camera_period"]["zoom"] < 0.5  # the example is shrunk to the checkpoint's period
+    assert hard["options"]["clipped_share"] == 0.5 and plain["options"]["clipped_share"] is None
+    assert not np.array_equal(np.load(tmp_path / "hard" / "phase.npy"), np.load(tmp_path / "plain" / "phase.npy"),
+                              equal_nan=True)
+    for bad in (1.0, -0.1, "half", True):
+        with pytest.raises(ReconstructError, match=r"clipped_share: expected null or a share in \[0, 1\)"):
+            run(load_config(scan=str(EXAMPLE), out=str(tmp_path / "bad"), ckpt=str(fine), clipped_share=bad))
+    assert not (tmp_path / "bad").exists()
+
+
 def test_harm_bound_moves_reliable_pixels_within_the_phase_noise(trained_ckpt, tmp_path):
     """``harm_bound``: reliable pixels take the model's phase only within k sigma of their own phase
     noise; the summary records the bound; a bad bound is refused naming the key."""

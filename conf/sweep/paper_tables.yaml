@@ -16,8 +16,9 @@ trainer:
 evaluate:
   suites:
     pathtraced_256: ${paths.data_dir}/suites/pathtraced_validation/256x256
-  suite_options:               # the nets alone: reconstruct's phase refinement, one classic step for every net,
-    model: {refine: none}      # is off, so the suite columns compare the nets (its gain: docs/evaluation.md)
+  suite_options:               # the nets alone: reconstruct's phase refinement (one classic step for every net) is off
+    model: {refine: none, clipped_share: null}  # and the shrink to the trained period is the plain anti-aliased one,
+                               # so the suite columns compare the nets (what the two add: docs/evaluation.md)
     refined_classic: false
 
 hydra:

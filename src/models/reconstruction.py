@@ -46,6 +46,7 @@ from src.utils.config import ConfigError, load_group_config
 from src.utils.output_dirs import marker_fields
 
 from .do_no_harm import NoiseBound, kept_modulation, refine_kept_phase
+from .period_scale import CLIPPED_SHARE
 from .restorer import CheckpointError, FringeRestorer
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "conf"
@@ -258,6 +259,17 @@ def harm_bound(cfg: DictConfig) -> NoiseBound | None:
         raise ValueError(f"harm_bound: {err}") from None
 
 
+def clipped_share(cfg: DictConfig) -> float | None:
+    """``cfg.clipped_share``: null, or the share in [0, 1) of a shrunk sample's footprint above which it is
+    clipped (``period_scale.shrink_frames``); ``ReconstructError`` naming the key for anything else."""
+    value = cfg.get("clipped_share", CLIPPED_SHARE)
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= float(value) < 1.0:
+        raise ReconstructError(f"clipped_share: expected null or a share in [0, 1), got {value!r}")
+    return float(value)
+
+
 def _load_restorer(ckpt: str, device: str | None, confidence_floor: float | None = None, self_ensemble: bool = False,
                    order_ensemble: bool = False, keep_reliable: float | None = 1.5, keep_fittable: bool = False,
                    bound: NoiseBound | None = None):
@@ -348,6 +360,8 @@ def reconstruct(cfg: DictConfig, stages: Stages | None = None) -> Reconstruction
                                                                        cfg.get("keep_reliable", 1.5),
                                                                        cfg.decode.get("saturated") == "fit",
                                                                        harm_bound(cfg))
+        if restorer is not None:
+            restorer.clipped_share = clipped_share(cfg)
         # with a model, default to the sequence it was trained to restore when the scan has it
         wanted = cfg.sequence
         if wanted is None and restorer is not None and restorer.sequence in scan.phase_shift:
@@ -402,6 +416,7 @@ def reconstruct(cfg: DictConfig, stages: Stages | None = None) -> Reconstruction
         summary["options"]["keep_reliable"] = restorer.keep_reliable
         summary["options"]["keep_fittable"] = restorer.keep_fittable
         summary["options"]["harm_bound"] = None if restorer.harm_bound is None else dataclasses.asdict(restorer.harm_bound)
+        summary["options"]["clipped_share"] = restorer.clipped_share
         summary["camera_period"] = restorer.last_period  # measured, trained, and the resampling it chose
     reference = _reference(scan, sequence, capture, cfg, level)
     if reference is not None:
