@@ -108,7 +108,7 @@ class RestorationEvaluator(nn.Module):
             self.fringe_ssim.update(frames, target)
             if "npr" in batch and batch["npr"].any():
                 self.fringe_psnr_npr.update(frames, target, batch["npr"].bool())
-        phase = refine(decode_restored(frames, batch, period=self.period, source=self.gray_source, options=self.decode).phase)
+        phase = refine(self.decode_phase(frames, batch))
         mask = refs.get("mask")
         self._update_phase(phase, refs, mask, self.aae_truth, self.aae_ref12, self.coverage)
         if self.matte_gray_source is not None and f"{self.matte_gray_source}/gray" in batch:

@@ -272,14 +272,16 @@ def clipped_share(cfg: DictConfig) -> float | None:
 
 def _load_restorer(ckpt: str, device: str | None, confidence_floor: float | None = None, self_ensemble: bool = False,
                    order_ensemble: bool = False, keep_reliable: float | None = 1.5, keep_fittable: bool = False,
-                   bound: NoiseBound | None = None):
-    """The checkpoint's ``FringeRestorer`` (with ``confidence_floor`` overriding its gate); errors name the file."""
+                   bound: NoiseBound | None = None, shrink_clipped_share: float | None = CLIPPED_SHARE):
+    """The checkpoint's ``FringeRestorer`` (with ``confidence_floor`` overriding its gate, and the
+    ``clipped_share`` of its shrink to the trained period); errors name the file."""
     try:
         restorer = FringeRestorer.from_checkpoint(ckpt, device=device, self_ensemble=self_ensemble,
                                                   order_ensemble=order_ensemble, keep_reliable=keep_reliable,
                                                   keep_fittable=keep_fittable, harm_bound=bound)
         if confidence_floor is not None:
             restorer.confidence_floor = float(confidence_floor)
+        restorer.clipped_share = shrink_clipped_share
         return restorer
     except CheckpointError as err:
         raise ReconstructError(f"ckpt: {err}") from None
@@ -359,9 +361,7 @@ def reconstruct(cfg: DictConfig, stages: Stages | None = None) -> Reconstruction
                                                                        bool(cfg.get("order_ensemble", False)),
                                                                        cfg.get("keep_reliable", 1.5),
                                                                        cfg.decode.get("saturated") == "fit",
-                                                                       harm_bound(cfg))
-        if restorer is not None:
-            restorer.clipped_share = clipped_share(cfg)
+                                                                       harm_bound(cfg), clipped_share(cfg))
         # with a model, default to the sequence it was trained to restore when the scan has it
         wanted = cfg.sequence
         if wanted is None and restorer is not None and restorer.sequence in scan.phase_shift:

@@ -297,10 +297,14 @@ def _sure(fit: dict, at: Tensor, scale: float, sigma: Tensor, centre: Tensor, pi
     """``(value, sure)`` of fits evaluated at ``at (P, TERMS)``, against the pixels' own ``sigma`` and
     ``centre`` phase (``pixel_scale``: their calibrated noise scale; ``scale``: the fit level's)."""
     value, std, consistent = _consistent(fit, at, scale, sigma, centre, pixel_scale, opts)
-    sigma = sigma * pixel_scale
-    sure = (consistent & (sigma > opts.min_noise) & (std < opts.max_std) & (std < opts.max_std_ratio * sigma)
+    return value, consistent & _precise(fit, std, sigma * pixel_scale, opts)
+
+
+def _precise(fit: dict, std: Tensor, sigma: Tensor, opts: PhaseRefineOptions) -> Tensor:
+    """The tests of ``_sure`` that ``_consistent`` leaves out: the pixel is noisy (calibrated ``sigma``), the
+    fit's calibrated ``std`` is small against the tolerance and against ``sigma``, its window is balanced."""
+    return ((sigma > opts.min_noise) & (std < opts.max_std) & (std < opts.max_std_ratio * sigma)
             & (fit["centroid"] < opts.max_centroid))
-    return value, sure
 
 
 def _consistent(fit: dict, at: Tensor, scale: float, sigma: Tensor, centre: Tensor, pixel_scale: float,
@@ -391,7 +395,9 @@ def refine_phase(phase: Tensor, noise: Tensor, eligible: Tensor,
     sigma, centre = noise.reshape(-1)[centres].to(FIT_DTYPE), phase.reshape(-1)[centres].to(FIT_DTYPE)
     zero = torch.zeros(centres.numel(), dtype=FIT_DTYPE)
     at = _terms_at(zero, zero)
-    value, sure = _sure(fit, at, scale, sigma, centre, scale, options)
+    # _sure's tests, their parts kept for the agreement rule below
+    value, std, consistent = _consistent(fit, at, scale, sigma, centre, scale, options)
+    sure = consistent & _precise(fit, std, sigma * scale, options)
     out[centres[sure]] = value[sure].to(phase.dtype)
     refined[centres[sure]] = True
     left = centres[~sure]
@@ -403,7 +409,6 @@ def refine_phase(phase: Tensor, noise: Tensor, eligible: Tensor,
         refined[pixels[coarse_sure]] = True
         left = left[~refined[left]]
     if other is not None and options.agree_gap is not None:  # where no fit is sure: does the other estimate agree?
-        _, std, consistent = _consistent(fit, at, scale, sigma, centre, scale, options)
         second = other.reshape(-1)[centres].to(FIT_DTYPE)
         agree = (~refined[centres] & consistent & (std < options.agree_max_std) & torch.isfinite(second)
                  & ((second - value).abs() < options.agree_gap))
