@@ -57,7 +57,9 @@ def test_training_range_and_zoom():
     assert trained.low < trained.median < trained.high and trained.tile == 64
     assert PeriodRange.from_dict(trained.as_dict()) == trained
     assert zoom_for(9.5, trained) == 1.0
-    assert zoom_for(40.0, trained) == pytest.approx(trained.median / 40.0)
+    # the least resampling that brings a scan into the range: to its nearer end
+    assert zoom_for(40.0, trained) == pytest.approx(trained.high / 40.0)
+    assert zoom_for(4.0, trained) == pytest.approx(trained.low / 4.0)
     with pytest.raises(ValueError, match="low <= median <= high"):
         PeriodRange.from_dict({"low": 5.0, "high": 4.0, "median": 4.5})
     with pytest.raises(ValueError, match="no 64-px tile"):

@@ -232,6 +232,11 @@ def test_phase_to_depth_on_a_plane_and_crops():
     assert crop_rig(rig, 5, 8, 20, 22).camera.size == (22, 20)
     with pytest.raises(ValueError, match="origin"):
         phase_to_depth(crop, rig, period=period)
+    # per-image periods (a widened twin's scenes): an image of period 2p has half the phase
+    both = phase_to_depth(torch.cat([phase, phase / 2]), rig, period=torch.tensor([period, 2 * period]))
+    torch.testing.assert_close(both, torch.cat([depth, depth]), rtol=0, atol=1e-6)
+    with pytest.raises(ValueError, match=r"period must be a number or \(B=2,\)"):
+        phase_to_depth(torch.cat([phase, phase]), rig, period=torch.tensor([period]))
 
 
 def test_evaluator_ranks_matte_over_capture():

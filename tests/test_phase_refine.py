@@ -177,6 +177,33 @@ def test_a_biased_or_missing_second_estimate_changes_nothing_it_should_not() -> 
         refine_phase(classic, noise, eligible, other=truth[:, :-1].float())
 
 
+def test_precise_pixels_take_the_mean_with_an_agreeing_second_estimate() -> None:
+    truth = _surface(20.0, 1e-4)
+    frames, classic = _capture(truth, torch.full(truth.shape, 60.0, dtype=torch.float64), seed=9)
+    noise = phase_noise_std(frames)
+    assert float(noise.max()) <= PhaseRefineOptions().min_noise  # every pixel precise: none is fitted
+    eligible = torch.ones(truth.shape, dtype=torch.bool)
+    gen = torch.Generator().manual_seed(10)
+    other = (truth + 0.015 * torch.randn(truth.shape, generator=gen, dtype=torch.float64)).float()
+    alone = refine_phase(classic, noise, eligible, other=other, options=PhaseRefineOptions(agree_precise=False))
+    assert not alone.refined.any() and torch.equal(alone.phase, classic)
+    both = refine_phase(classic, noise, eligible, other=other)
+    assert both.agreed.double().mean() > 0.9 and torch.equal(both.agreed, both.refined)
+    moved = (both.phase - classic).abs()
+    assert float(moved.max()) < PhaseRefineOptions().agree_gap / 2 + 1e-6
+    assert torch.equal(both.phase[~both.agreed], classic[~both.agreed])
+    error_before = float((classic.double() - truth).abs().mean())
+    error_after = float((both.phase.double() - truth).abs().mean())
+    assert error_after < 0.8 * error_before  # two estimates with independent errors: about 1 / sqrt(2)
+    assert _accurate(both.phase, truth, eligible) >= _accurate(classic, truth, eligible)
+    biased = refine_phase(classic, noise, eligible, other=(truth + 0.3).float())
+    assert not biased.agreed.any() and torch.equal(biased.phase, classic)
+    outside = eligible.clone()
+    outside[:, :30] = False  # ineligible pixels (e.g. clipped) never take the other estimate
+    part = refine_phase(classic, noise, outside, other=other)
+    assert not part.agreed[:, :30].any() and torch.equal(part.phase[:, :30], classic[:, :30])
+
+
 def test_chunking_gives_the_same_result() -> None:
     truth = _surface(15.0, 1e-4)
     frames, classic = _capture(truth, torch.full(truth.shape, 7.0, dtype=torch.float64), seed=4)
@@ -217,6 +244,7 @@ def test_bad_input_is_refused() -> None:
     ({"max_std": -1}, r"refine\.max_std: expected a finite number > 0"),
     ({"agree_gap": 0}, r"refine\.agree_gap: expected null or a finite number > 0"),
     ({"agree_max_std": float("inf")}, r"refine\.agree_max_std: expected a finite number > 0"),
+    ({"agree_precise": 1}, r"refine\.agree_precise: expected true or false"),
     ({"bogus": 1}, r"refine\.bogus: unknown refine option"),
     ({"camera": {"read_noise": -1}}, r"refine\.camera\.read_noise"),
     ({"camera": {"gain": 2}}, r"refine\.camera\.gain: unknown key"),

@@ -202,16 +202,23 @@ def test_confidence_floor_overrides_the_checkpoints_gate(scans, tmp_path):
 
 
 def test_scan_of_another_period_is_resampled_not_refused(trained_ckpt, tmp_path):
-    """The example scan (projector period 40, camera period ~2.5x the toy training's 16) is brought to the
-    trained camera period, restored and brought back; its reliable pixels decode exactly as classic
+    """The example scan, finer than the trained camera period range (the toy checkpoint's, recorded 1.25x
+    coarser), is enlarged into the range by the least factor, restored and brought back; its reliable pixels
+    decode exactly as classic
     (without the agreement rule, which alone may move them: refine.agree_gap)."""
-    summary = run(load_config(scan=str(EXAMPLE), out=str(tmp_path / "ex"), ckpt=str(trained_ckpt),
+    state = torch.load(trained_ckpt, map_location="cpu", weights_only=True)
+    state["hyper_parameters"]["camera_period"] = {  # the range 1.25x coarser: the example needs an enlargement
+        k: v * 1.25 if k != "tile" else v for k, v in state["hyper_parameters"]["camera_period"].items()}
+    coarse = tmp_path / "coarse.ckpt"
+    torch.save(state, coarse)
+    summary = run(load_config(scan=str(EXAMPLE), out=str(tmp_path / "ex"), ckpt=str(coarse),
                               refine={"agree_gap": None}))
     assert summary["refine"]["agreed"] == 0
     period = summary["camera_period"]
     trained = period["trained_px"]
-    assert not trained["low"] <= period["measured_px"] <= trained["high"]
-    assert period["zoom"] == pytest.approx(trained["median"] / period["measured_px"])
+    assert period["measured_px"] < trained["low"]
+    assert period["zoom"] == pytest.approx(trained["low"] / period["measured_px"])  # the least enlargement
+    assert period["zoom"] > 1.2 and period["restored_size"][0] > read_scan(EXAMPLE).truth["phase"].shape[0]
     classic = run(load_config(scan=str(EXAMPLE), out=str(tmp_path / "cl")))
     model_phase, classic_phase = np.load(tmp_path / "ex" / "phase.npy"), np.load(tmp_path / "cl" / "phase.npy")
     from src.models.do_no_harm import reliable_pixels

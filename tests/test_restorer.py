@@ -236,7 +236,7 @@ def test_order_ensemble_is_the_mean_over_orderings_and_order_equivariant(tmp_pat
 
 
 def test_a_shrunk_scan_reaches_the_net_with_hard_clipping(tmp_path):
-    """Shrunk to the trained period, a clipped highlight stays full scale where most of a sample's
+    """Shrunk into the trained period range, a clipped highlight stays full scale where most of a sample's
     footprint is clipped (period_scale.shrink_frames), not the blend of highlight and rim an anti-aliased
     filter makes; ``clipped_share=None`` gives the plain shrink; the net's own output comes back too."""
     path = make_checkpoint(tmp_path / "c.ckpt", sequence="ps3", frames="N")
@@ -246,7 +246,9 @@ def test_a_shrunk_scan_reaches_the_net_with_hard_clipping(tmp_path):
     forward = r._ensemble_forward
     r._ensemble_forward = lambda x: seen.append(x.clone()) or forward(x)
     out = r.restore_with_model(frames)
-    assert r.last_period["zoom"] == pytest.approx(1 / 3, rel=0.05)
+    period = r.last_period  # shrunk to the longest trained period, the nearer end of the range
+    assert period["zoom"] == pytest.approx(period["trained_px"]["high"] / period["measured_px"])
+    assert period["measured_px"] == pytest.approx(54.0, rel=0.05) and period["zoom"] < 0.5
     assert out.frames.shape == out.model.shape == frames.shape and torch.equal(out.frames, out.model)
     hard = torch.cat([t for t in seen], -1)
     seen.clear()

@@ -19,6 +19,8 @@ levels: 2              # where the full-resolution fit is not sure: also fit the
 agree_gap: 0.05        # rad, with a model: where no fit is sure, the mean of the fit and the model's phase where they differ
                        # by less than this (half the 0.1 rad tolerance) ...; null: never
 agree_max_std: 0.05    # ... the fit's std is below this (rad) and it passes every test but max_std(_ratio) and max_centroid
+agree_precise: true    # with a model: the precise pixels (noise <= min_noise, never fitted) take the mean of their phase
+                       # and the model's where the two differ by less than agree_gap
 camera:                # noise model sigma_I^2 = read_noise^2 + shot_noise * A, grey levels (its scale is calibrated per scan)
   read_noise: 1.0
   shot_noise: 0.03

@@ -86,13 +86,21 @@ def crop_rig(rig: Rig, top: int, left: int, height: int, width: int) -> Rig:
     return Rig(camera, rig.projector, rig.R, rig.T)
 
 
-def phase_to_depth(phase: torch.Tensor, rig: Rig, *, period: float, axis: str = "x", origin: torch.Tensor | None = None) -> torch.Tensor:
+def phase_to_depth(phase: torch.Tensor, rig: Rig, *, period: float | torch.Tensor, axis: str = "x",
+                   origin: torch.Tensor | None = None) -> torch.Tensor:
     """Depth (mm, camera z) ``(B, H, W)`` of absolute phase ``(B, H, W)``, NaN where the phase is NaN.
 
+    ``period``: projector px per fringe, one for the batch or ``(B,)`` one per image (a widened twin's
+    scenes project ``period x truth/period_scale``).
     ``origin (B, 2)``: (top, left) of each crop in the camera image; without it
     the maps must be the camera's full size.
     """
-    proj_x = projector_coordinate(phase, period)
+    if isinstance(period, torch.Tensor):
+        if period.shape != (phase.shape[0],):
+            raise ValueError(f"phase_to_depth: period must be a number or (B={phase.shape[0]},), got {tuple(period.shape)}")
+        proj_x = projector_coordinate(phase, 1.0) * period.to(phase.dtype).view(-1, 1, 1)
+    else:
+        proj_x = projector_coordinate(phase, period)
     height, width = phase.shape[-2:]
     if origin is None:
         if tuple(rig.camera.size) != (width, height):

@@ -118,7 +118,9 @@ class RestorationEvaluator(nn.Module):
             origin = batch.get("crop/origin")
             full = tuple(self.rig.camera.size) == (phase.shape[-1], phase.shape[-2])
             if origin is not None or full:
-                depth = phase_to_depth(phase, self.rig, period=self.period, axis=self.axis, origin=origin)
+                scale = batch.get("truth/period_scale")  # a widened twin's scenes project period x scale
+                period = self.period if scale is None else self.period * scale.reshape(-1).double()
+                depth = phase_to_depth(phase, self.rig, period=period, axis=self.axis, origin=origin)
                 self.depth_mae.update(depth, refs["depth"], mask)
                 self.depth_ssim.update(depth, refs["depth"], mask)
         return phase

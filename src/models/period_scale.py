@@ -5,7 +5,7 @@ a 3x3 or 7x7 neighbourhood spans a very different fraction of a fringe on anothe
 The training run records the range of camera periods its training crops had
 (``camera_period_range``, stored as ``hyper_parameters.camera_period``); at inference
 a scan whose measured period lies outside that range is resampled so that its period
-becomes the trained median (``zoom_for``), restored, and resampled back to the camera
+reaches the nearer end of the range (``zoom_for``), restored, and resampled back to the camera
 size (``resample``, anti-aliased when shrinking; ``shrink_frames`` keeps clipping hard).
 
 What a restoration may change of the pixels classic decoding already serves is
@@ -83,8 +83,12 @@ def camera_period_range(pool: Sequence[Mapping[str, Tensor]], key: str, tile: in
 
 def zoom_for(period: float, trained: PeriodRange) -> float:
     """Scale factor (new size / old size) that brings a scan of camera ``period`` into ``trained``:
-    1 inside the range, else the factor that makes its period the trained median."""
-    return 1.0 if trained.contains(period) else trained.median / float(period)
+    1 inside the range, else the least resampling that does, to the nearer end of the range. A
+    shrunk scan keeps the most camera pixels per fringe the net was trained on (detail lost in
+    shrinking is lost for good); an enlarged one gains no detail from a larger zoom, only pixels."""
+    if trained.contains(period):
+        return 1.0
+    return (trained.high if period > trained.high else trained.low) / float(period)
 
 
 def resampled_size(size: tuple[int, int], zoom: float) -> tuple[int, int]:

@@ -28,7 +28,11 @@ reads the fringes on both sides of an edge), a pixel where no fit is sure takes 
 where they agree: the full-resolution fit passes every test but the precision and balance ones (it
 agrees with the pixel and its window, the window is full enough), its std is below ``agree_max_std``,
 and the other estimate lies within ``agree_gap`` of it. Two estimates that agree to half the
-tolerance confirm a fit that, alone, is too loose or extrapolates beside an edge.
+tolerance confirm a fit that, alone, is too loose or extrapolates beside an edge. The precise pixels
+(``sigma <= min_noise``, never fitted) take the mean of their own phase and the other estimate where
+the two lie within ``agree_gap`` (``agree_precise``): two estimates of about the same precision whose
+errors are partly independent (the network reads a pixel's neighbours and is free of the 3-step
+decode's harmonic error) average to a smaller error, and a pixel moves by less than ``agree_gap / 2``.
 
 The noise model's scale is calibrated on the scan itself: the median reduced chi-square of the
 fits is the ratio of the true to the modelled noise variance (``noise_scale`` its square root),
@@ -108,6 +112,8 @@ class PhaseRefineOptions:
         the mean of the full-resolution fit and the other estimate where they differ by less than
         ``agree_gap`` (rad), the fit's std is below ``agree_max_std`` (rad) and it passes every other
         test but ``max_std``, ``max_std_ratio`` and ``max_centroid``; ``agree_gap: null``: never.
+    agree_precise: with a second estimate and ``agree_gap``, also the mean of a precise pixel's own phase
+        (modelled noise ``<= min_noise``) and the other estimate where they differ by less than ``agree_gap``.
     camera: the noise model of ``phase_noise_std`` (its scale is calibrated on the scan).
     chunk: centre pixels fitted at once (memory: about 3 KB each).
     """
@@ -127,14 +133,16 @@ class PhaseRefineOptions:
     levels: int = 2
     agree_gap: float | None = 0.05  # half the 0.1 rad tolerance
     agree_max_std: float = 0.05
+    agree_precise: bool = True
     camera: CameraNoise = CameraNoise()
     chunk: int = 65536
 
     def __post_init__(self) -> None:
         if not isinstance(self.camera, CameraNoise):
             raise ValueError(f"PhaseRefineOptions.camera: expected a CameraNoise, got {self.camera!r}")
-        if not isinstance(self.enabled, bool):
-            raise ValueError(f"PhaseRefineOptions.enabled: expected true or false, got {self.enabled!r}")
+        for key in ("enabled", "agree_precise"):
+            if not isinstance(getattr(self, key), bool):
+                raise ValueError(f"PhaseRefineOptions.{key}: expected true or false, got {getattr(self, key)!r}")
         if not (isinstance(self.radius, int) and 1 <= self.radius <= 16):
             raise ValueError(f"PhaseRefineOptions.radius: expected an int in [1, 16], got {self.radius!r}")
         if not (isinstance(self.levels, int) and 1 <= self.levels <= 6):
@@ -197,8 +205,8 @@ class PhaseRefineOptions:
 @dataclass
 class PhaseRefinement:
     """What ``refine_phase`` did: the ``phase (H, W)``, the ``refined (H, W)`` pixels (all it changed), of
-    them the ``agreed (H, W)`` ones (the mean of the fit and the other estimate) and the calibrated
-    ``noise_scale`` (true / modelled phase noise)."""
+    them the ``agreed (H, W)`` ones (the mean of the other estimate and the fit or, on a precise pixel,
+    its own phase) and the calibrated ``noise_scale`` (true / modelled phase noise)."""
 
     phase: Tensor
     refined: Tensor
@@ -363,6 +371,15 @@ def _coarse(phase: Tensor, noise: Tensor, eligible: Tensor, pixels: Tensor, fact
     return pixels, value, sure
 
 
+def _agree_precise(out: Tensor, other: Tensor, precise: Tensor, gap: float, refined: Tensor, agreed: Tensor) -> None:
+    """In place on flat ``out``: the ``precise`` pixels within ``gap`` of ``other`` take the mean of the two."""
+    pixels = torch.nonzero(precise).squeeze(1)
+    first, second = out[pixels], other[pixels].to(out.dtype)
+    agree = torch.isfinite(second) & ((second - first).abs() < gap)
+    out[pixels[agree]] = (first[agree] + second[agree]) / 2
+    refined[pixels[agree]] = agreed[pixels[agree]] = True
+
+
 def refine_phase(phase: Tensor, noise: Tensor, eligible: Tensor,
                  options: PhaseRefineOptions = PhaseRefineOptions(), other: Tensor | None = None) -> PhaseRefinement:
     """Refine the absolute ``phase (H, W)`` (rad, NaN where none) of the noisy ``eligible (H, W)`` pixels
@@ -373,7 +390,8 @@ def refine_phase(phase: Tensor, noise: Tensor, eligible: Tensor,
     modulation); only they are fitted and only they are changed.
     ``other (H, W)``: a second, independent estimate of the absolute phase (rad, NaN where none), e.g. the
     phase a restoration network's output decodes to; where no fit is sure, the agreement rule
-    (``agree_gap``) may take the mean of the fit and it.
+    (``agree_gap``) may take the mean of the fit and it, and a precise pixel the mean of its phase and it
+    (``agree_precise``).
     """
     tensors = (("phase", phase), ("noise", noise), ("eligible", eligible)) + ((("other", other),) if other is not None else ())
     for name, tensor in tensors:
@@ -388,6 +406,8 @@ def refine_phase(phase: Tensor, noise: Tensor, eligible: Tensor,
     centres = torch.nonzero(candidates.reshape(-1)).squeeze(1)
     out, refined = phase.clone().reshape(-1), torch.zeros(phase.numel(), dtype=torch.bool)
     agreed = torch.zeros_like(refined)
+    if other is not None and options.agree_gap is not None and options.agree_precise:
+        _agree_precise(out, other.reshape(-1), (eligible & ~candidates).reshape(-1), options.agree_gap, refined, agreed)
     if centres.numel() == 0:
         return PhaseRefinement(out.view(phase.shape), refined.view(phase.shape), agreed.view(phase.shape), float("nan"))
     scale = _noise_scale(phase, noise, eligible, centres, options)
