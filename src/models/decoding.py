@@ -98,9 +98,8 @@ def phase_to_depth(phase: torch.Tensor, rig: Rig, *, period: float | torch.Tenso
     if isinstance(period, torch.Tensor):
         if period.shape != (phase.shape[0],):
             raise ValueError(f"phase_to_depth: period must be a number or (B={phase.shape[0]},), got {tuple(period.shape)}")
-        proj_x = projector_coordinate(phase, 1.0) * period.to(phase.dtype).view(-1, 1, 1)
-    else:
-        proj_x = projector_coordinate(phase, period)
+        period = period.to(phase.dtype).view(-1, 1, 1)  # one per image, broadcast over (H, W)
+    proj_x = projector_coordinate(phase, period)
     height, width = phase.shape[-2:]
     if origin is None:
         if tuple(rig.camera.size) != (width, height):

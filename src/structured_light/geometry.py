@@ -309,8 +309,9 @@ def camera_rays(model: PinholeModel, height: int | None = None, width: int | Non
 
 
 # ----------------------------------------------------------------------------- triangulation
-def projector_coordinate(phase: Tensor, period: float) -> Tensor:
-    """Absolute phase -> projector pixel coordinate along the coded axis: ``phase * period / (2*pi)``."""
+def projector_coordinate(phase: Tensor, period: float | Tensor) -> Tensor:
+    """Absolute phase -> projector pixel coordinate along the coded axis: ``phase * period / (2*pi)``
+    (``period``: a number, or a tensor that broadcasts against ``phase``)."""
     return phase * (period / (2 * math.pi))
 
 
