@@ -277,3 +277,41 @@ def test_training_refuses_test_suites_that_do_not_exist_before_any_work(tmp_path
     cfg = compose_train([*TINY, f"evaluate.suites={{pt: {tmp_path}}}", "evaluate.suite_options.classic=[ps4]"], tmp_path)
     with pytest.raises(ConfigError, match=r"evaluate\.suite_options: .*needs ps3"):
         check_options(cfg)
+
+
+def test_a_scan_the_checkpoint_cannot_serve_is_refused_with_its_reason_and_the_rest_is_measured(
+        suite_root, ckpt, tmp_path, monkeypatch):
+    from src.evaluation.suites import evaluate_suites, suite_table, write_suite_results
+    from src.models.reconstruction import ScanPeriodRefused
+
+    options = SuiteOptions(classic=("ps3",), unsure=False, refined_classic=False,
+                           model={"self_ensemble": False, "order_ensemble": False})
+    # trained on 30-40 px periods: the ~4 px scans would need ~8x enlargement (at most 4x)
+    far = make_checkpoint(tmp_path / "far.ckpt", sequence="ps3", frames="N", randomize=True, output="fringe",
+                          kernel_size=5, confidence_floor=0.3,
+                          camera_period={"low": 30.0, "high": 40.0, "median": 35.0, "tile": 64})
+    (res,) = evaluate_suites({"far": suite_root}, far, options)
+    assert res.rows == [] and [Path(r["scan"]).parent.name for r in res.refused] == ["48x64", "64x64"]
+    assert all("enlarged" in r["reason"] and str(far) in r["reason"] for r in res.refused)
+    assert set(res.checks.values()) == {None}  # nothing measured: no check applies
+    assert suite_table([res])[1][0][:4] == ["far", "48x64, 64x64", "0", "2"]
+
+    real = suites_mod.measure_scan
+
+    def refuse_48(scan, *args, **kwargs):
+        if Path(scan).parent.name == "48x64":
+            raise ScanPeriodRefused(f"ckpt: {scan}: camera period not measurable")
+        return real(scan, *args, **kwargs)
+
+    monkeypatch.setattr(suites_mod, "measure_scan", refuse_48)
+    both = evaluate_suites({"all": suite_root, "p64": suite_root / "64x64"}, ckpt, options)
+    assert [(len(r.rows), len(r.refused)) for r in both] == [(1, 1), (1, 0)]
+    timeless = [{m: {k: v for k, v in values.items() if k != "seconds"} for m, values in r.means.items()} for r in both]
+    assert timeless[0] == timeless[1]  # the refused scan is in no mean
+    assert both[0].checks == both[1].checks
+    write_suite_results(tmp_path / "out", both)
+    md = (tmp_path / "out" / "suites.md").read_text()
+    assert "Refused scans" in md and "48x64/test_0000_gear_shiny: camera period not measurable" in md
+    data = json.loads((tmp_path / "out" / "suites.json").read_text())
+    assert [len(s["refused"]) for s in data["suites"]] == [1, 0]
+    assert list(csv.DictReader((tmp_path / "out" / "suites.csv").open()))[0]["refused"] == "1"

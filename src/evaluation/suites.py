@@ -35,7 +35,10 @@ wrong points; NaN when the rule leaves none out) with ``left_out`` (how many poi
 measured only for nets with a confidence rule).
 
 ``evaluate_suites`` averages the scans of each suite (NaN-skipping means) and applies the floor
-checks (``FLOOR_CHECKS``) to the means; ``suite_table`` / ``write_suite_results`` /
+checks (``FLOOR_CHECKS``) to the means. A scan the checkpoint cannot serve (``ScanPeriodRefused``: its
+fringe period cannot be measured or brought into the trained range) is *refused*: it is left out of
+the means, counted in the table's ``refused`` column and listed with the reason in ``suites.md``,
+and the other scans and suites are still measured; ``suite_table`` / ``write_suite_results`` /
 ``suite_metrics`` turn the results into the table, the files and the logged metrics.
 """
 from __future__ import annotations
@@ -53,7 +56,7 @@ from omegaconf import OmegaConf
 
 from src.models.do_no_harm import reliable_pixels
 from src.models.harm import confidence_separation, keep_classic_ceiling, point_quality, retention
-from src.models.reconstruction import load_config, reconstruct
+from src.models.reconstruction import ScanPeriodRefused, load_config, reconstruct
 from src.structured_light.decode_options import DecodeOptions
 from src.structured_light.io import read_scan
 from src.structured_light.saturation import saturation_mask
@@ -119,19 +122,22 @@ class SuiteOptions:
 
 @dataclass
 class SuiteResult:
-    """One suite: its per-scan ``rows``, their ``means`` (``{method: {metric: value}}``) and ``checks``
-    (``{check: True | False | None}``, None where a check does not apply)."""
+    """One suite: its per-scan ``rows``, their ``means`` (``{method: {metric: value}}``), ``checks``
+    (``{check: True | False | None}``, None where a check does not apply) and the ``refused`` scans
+    (``{"scan", "size", "reason"}``: the checkpoint cannot serve them; in no mean)."""
 
     name: str
     folder: str
     rows: list[dict]
     means: dict[str, dict[str, float]] = field(default_factory=dict)
     checks: dict[str, bool | None] = field(default_factory=dict)
+    refused: list[dict] = field(default_factory=list)
 
     @property
     def sizes(self) -> str:
         """The image sizes of the suite's scans, ``HxW`` (several when the suite has several parts)."""
-        return ", ".join(sorted({r["size"] for r in self.rows}, key=lambda s: [int(v) for v in s.split("x")]))
+        sizes = {r["size"] for r in self.rows + self.refused}
+        return ", ".join(sorted(sizes, key=lambda s: [int(v) for v in s.split("x")]))
 
 
 # ----------------------------------------------------------------------------- one scan
@@ -310,17 +316,23 @@ FLOOR_CHECKS = {  # check key -> (table title, what it asks)
 
 def evaluate_suite(name: str, folder: str | Path, ckpt: str | Path, options: SuiteOptions = SuiteOptions(),
                    log: Callable[[str], None] = lambda _: None) -> SuiteResult:
-    """Every scan of suite ``name`` at ``folder`` (``suite_scans``), their means and the floor checks."""
+    """Every scan of suite ``name`` at ``folder`` (``suite_scans``), their means and the floor checks; the
+    scans the checkpoint cannot serve (``ScanPeriodRefused``) are refused, with the reason, and in no mean."""
     scans = suite_scans(folder)
     if not scans:
         raise SuiteError(f"suites.{name}: {folder} holds no scan folder (*/scan.yaml)")
     gray_rule = checkpoint_gray_rule(ckpt)
-    rows = []
+    rows, refused = [], []
     for k, scan in enumerate(scans):
-        rows.append(measure_scan(scan, ckpt, options, gray_rule))
-        log(f"suite {name}: {k + 1}/{len(scans)} {scan.name}")
+        try:
+            rows.append(measure_scan(scan, ckpt, options, gray_rule))
+            log(f"suite {name}: {k + 1}/{len(scans)} {scan.name}")
+        except ScanPeriodRefused as err:
+            h, w = read_scan(scan).truth["phase"].shape
+            refused.append({"scan": str(scan), "size": f"{h}x{w}", "reason": str(err)})
+            log(f"suite {name}: {k + 1}/{len(scans)} {scan.name} refused: {err}")
     means = suite_means(rows)
-    return SuiteResult(name, str(folder), rows, means, floor_checks(means))
+    return SuiteResult(name, str(folder), rows, means, floor_checks(means), refused)
 
 
 def evaluate_suites(suites: Mapping[str, str | Path], ckpt: str | Path, options: SuiteOptions = SuiteOptions(),
@@ -372,10 +384,10 @@ def _verdict(ok: bool | None) -> str:
 
 def suite_table(results: list[SuiteResult]) -> tuple[list[str], list[list[str]]]:
     """Header and text rows, one row per suite: the ``COLUMNS`` means and the ``FLOOR_CHECKS`` verdicts."""
-    header = ["suite", "size", "scans"] + [c[2] for c in COLUMNS] + [title for title, _ in FLOOR_CHECKS.values()]
+    header = ["suite", "size", "scans", "refused"] + [c[2] for c in COLUMNS] + [title for title, _ in FLOOR_CHECKS.values()]
     rows = []
     for res in results:
-        cells = [res.name, res.sizes, str(len(res.rows))]
+        cells = [res.name, res.sizes, str(len(res.rows)), str(len(res.refused))]
         cells += [_cell(_value(res.means, m, k), scale, fmt) for m, k, _, scale, fmt in COLUMNS]
         cells += [_verdict(res.checks.get(key)) for key in FLOOR_CHECKS]
         rows.append(cells)
@@ -412,15 +424,17 @@ def suite_metrics(results: list[SuiteResult]) -> dict[str, float]:
             metrics.update({suite_metric_key(res.name, method, k): v for k, v in values.items()})
         metrics.update({suite_metric_key(res.name, "floor", k): float(ok) for k, ok in res.checks.items() if ok is not None})
         metrics[suite_metric_key(res.name, "scans")] = float(len(res.rows))
+        metrics[suite_metric_key(res.name, "refused")] = float(len(res.refused))
     return metrics
 
 
 def _csv(results: list[SuiteResult]) -> str:
-    """One line per suite: name, folder, sizes, scans, every mean ``<method>/<metric>`` and every check."""
+    """One line per suite: name, folder, sizes, scans, refused, every mean ``<method>/<metric>`` and every check."""
     keys = sorted({f"{m}/{k}" for res in results for m, values in res.means.items() for k in values})
-    rows = [[res.name, res.folder, res.sizes, len(res.rows), *(_value(res.means, *key.split("/", 1)) for key in keys),
+    rows = [[res.name, res.folder, res.sizes, len(res.rows), len(res.refused),
+             *(_value(res.means, *key.split("/", 1)) for key in keys),
              *(_verdict(res.checks.get(k)) for k in FLOOR_CHECKS)] for res in results]
-    return csv_text(["suite", "folder", "size", "scans", *keys, *(f"floor/{k}" for k in FLOOR_CHECKS)], rows)
+    return csv_text(["suite", "folder", "size", "scans", "refused", *keys, *(f"floor/{k}" for k in FLOOR_CHECKS)], rows)
 
 
 def _plain(value):
@@ -436,13 +450,17 @@ def _plain(value):
 
 def write_suite_results(out: str | Path, results: list[SuiteResult], note: str = "",
                         options: SuiteOptions | None = None) -> list[Path]:
-    """``suites.md`` (``note``, the table and the floor checks' wording), ``suites.csv`` (one line per
-    suite) and ``suites.json`` (the ``options`` measured with, means, checks and every scan's row) in
-    the folder ``out``, each written atomically; an existing file is never overwritten."""
+    """``suites.md`` (``note``, the table, the floor checks' wording and the refused scans with their
+    reasons), ``suites.csv`` (one line per suite) and ``suites.json`` (the ``options`` measured with,
+    means, checks, every scan's row and every refusal) in the folder ``out``, each written atomically;
+    an existing file is never overwritten."""
     out = Path(out)
     header, rows = suite_table(results)
     legend = "\n".join(f"- {title}: {what}" for title, what in FLOOR_CHECKS.values())
     md = (f"{note}\n\n" if note else "") + markdown_table(header, rows) + "\nFloor checks (on the suite means):\n\n" + legend + "\n"
+    refusals = [f"- {res.name}: {r['scan']}: {r['reason']}" for res in results for r in res.refused]
+    if refusals:
+        md += "\nRefused scans (the checkpoint cannot serve them; in no mean):\n\n" + "\n".join(refusals) + "\n"
     payload = _plain({"note": note, "options": asdict(options) if options is not None else None,
                       "suites": [asdict(res) | {"sizes": res.sizes} for res in results],
                       "floor_checks": {k: what for k, (_, what) in FLOOR_CHECKS.items()}})

@@ -47,7 +47,7 @@ from src.utils.output_dirs import marker_fields
 
 from .do_no_harm import NoiseBound, kept_modulation, refine_kept_phase
 from .period_scale import CLIPPED_SHARE
-from .restorer import CheckpointError, FringeRestorer
+from .restorer import CheckpointError, FringeRestorer, ScanPeriodError
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "conf"
 STAGES = ("read", "decode", "triangulate", "write")
@@ -57,6 +57,11 @@ MARKER = "summary.json"  # holds marker_fields(TOOL): overwrite=true recognises 
 
 class ReconstructError(ValueError):
     """A bad option or an input the reconstruction cannot use; the message says which."""
+
+
+class ScanPeriodRefused(ReconstructError):
+    """The checkpoint cannot serve the scan: its camera fringe period cannot be measured or brought into
+    the trained range (``restorer.ScanPeriodError``); the message names the checkpoint and both periods."""
 
 
 @dataclass
@@ -299,6 +304,8 @@ def _restore(restorer, scan: Scan, sequence: str, frames: torch.Tensor,
         restorer.check_scan(sequence, frames.shape[0], scan.bit_depth)
         phase = decode_phase() if restorer.phase_input == "always" else None
         out = restorer.restore_with_model(frames, phase)  # measures the camera period; may refuse it
+    except ScanPeriodError as err:
+        raise ScanPeriodRefused(f"ckpt: {err}") from None
     except CheckpointError as err:
         raise ReconstructError(f"ckpt: {err}") from None  # the message names the file
     return out.frames.float().cpu().clamp(0, 1), out.confidence.float().cpu(), out.model.float().cpu()
