@@ -214,6 +214,50 @@ def test_chunking_gives_the_same_result() -> None:
     torch.testing.assert_close(whole.phase, parts.phase)
 
 
+def _refit_every_window(values, sigmas, weights0, terms, cut, iterations):
+    """The reweighted fits done plainly, in the same float32 arithmetic: every window refitted on every
+    pass -> (coef, chi2, kept share)."""
+    products = (terms[:, None] * terms[None]).reshape(36, -1).T
+    weights = weights0
+    for step in range(iterations + 1):
+        normal = (weights @ products).view(-1, 6, 6)
+        diagonal = normal.diagonal(dim1=1, dim2=2)
+        diagonal.add_(1e-6 * diagonal.mean(1, keepdim=True) + 1e-30)
+        rhs = ((weights * values) @ terms.T)[..., None]
+        coef = torch.linalg.solve_ex(normal, rhs)[0][..., 0]
+        residual = (values - coef @ terms) / sigmas
+        inlier = (weights0 > 0) & (residual.abs() < cut)
+        if step < iterations:
+            weights = weights0 * inlier
+    used = inlier & (weights > 0)
+    n_used = used.sum(1)
+    return coef, (residual.square() * used).sum(1) / (n_used - 6), n_used / (weights0 > 0).sum(1)
+
+
+def test_only_windows_whose_kept_neighbours_change_are_refitted_and_the_fits_are_the_plain_ones() -> None:
+    from src.structured_light import phase_refine
+
+    gen = torch.Generator().manual_seed(3)
+    dy, dx, terms = phase_refine._window(4)
+    count, width = 3000, terms.shape[1]
+    surface = torch.randn(count, 6, generator=gen) * torch.tensor([0.0, 2.0, 1.0, 0.3, 0.2, 0.3])
+    sigmas = 0.02 + 0.1 * torch.rand(count, width, generator=gen)
+    values = surface @ terms + sigmas * torch.randn(count, width, generator=gen)
+    jumps = torch.rand(count, width, generator=gen) < 0.015  # fringe-order errors: most windows have one
+    values = values + 2 * math.pi * jumps
+    weights0 = torch.where(torch.rand(count, width, generator=gen) < 0.9, sigmas ** -2, 0.0)  # some not usable
+    fast = phase_refine._fit_chunk(values, sigmas, weights0, terms, 3.0, 2)
+    coef, chi2, inliers = _refit_every_window(values, sigmas, weights0, terms, 3.0, 2)
+    fitted = fast["enough"]
+    assert float(fitted.double().mean()) > 0.99
+    torch.testing.assert_close(fast["inliers"], inliers)  # the same neighbours left out of every window
+    torch.testing.assert_close(fast["chi2"][fitted], chi2[fitted], rtol=1e-3, atol=1e-3)
+    # the coefficients of the windows that keep most of their neighbours (a thin one is ill-conditioned)
+    kept = fitted & (inliers >= 0.5)
+    torch.testing.assert_close(fast["coef"][kept], coef[kept], rtol=1e-4, atol=1e-4)
+    assert 0.5 < float((inliers < 1).double().mean()) < 1  # most windows had a neighbour to leave out, not all
+
+
 def test_phase_noise_std_follows_the_camera_model() -> None:
     values = np.array([0.2, 0.1, 0.3])
     shifts = 2 * np.pi * np.arange(3) / 3

@@ -25,4 +25,4 @@ camera:                # noise model sigma_I^2 = read_noise^2 + shot_noise * A, 
   read_noise: 1.0
   shot_noise: 0.03
   full_scale: 255.0
-chunk: 65536           # centre pixels fitted at once (about 3 KB each)
+chunk: 16384           # centre pixels fitted at once (about 3 KB each; a chunk of about 50 MB runs faster than larger ones)

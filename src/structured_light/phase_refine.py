@@ -135,7 +135,7 @@ class PhaseRefineOptions:
     agree_max_std: float = 0.05
     agree_precise: bool = True
     camera: CameraNoise = CameraNoise()
-    chunk: int = 65536
+    chunk: int = 16384
 
     def __post_init__(self) -> None:
         if not isinstance(self.camera, CameraNoise):
@@ -225,31 +225,54 @@ def _window(radius: int) -> tuple[Tensor, Tensor, Tensor]:
 def _fit_chunk(values: Tensor, sigmas: Tensor, weights0: Tensor, terms: Tensor, cut: float, iterations: int) -> dict:
     """Weighted quadratic fits of ``values (P, M)`` (phase minus the centre's), refitted ``iterations`` times
     without the neighbours whose residual exceeds ``cut`` modelled sigmas -> per-centre stats, with the
-    coefficients ``coef (P, TERMS)`` and the inverse normal matrix ``inverse (P, TERMS, TERMS)`` (their covariance)."""
+    coefficients ``coef (P, TERMS)`` and the inverse normal matrix ``inverse (P, TERMS, TERMS)`` (their covariance).
+
+    A centre whose neighbours kept are the ones its last fit used has converged: refitting it would solve
+    the same system again, so only the others are refitted (most windows have no neighbour to leave out)."""
     products = (terms[:, None] * terms[None]).reshape(TERMS * TERMS, -1).T  # (M, 36): the normal matrix's terms
-    identity = torch.eye(TERMS, dtype=values.dtype).expand(values.shape[0], TERMS, TERMS)
-    weights = weights0
-    for step in range(iterations + 1):
+
+    def solve(weights: Tensor, values: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         normal = (weights @ products).view(-1, TERMS, TERMS)
         diagonal = normal.diagonal(dim1=1, dim2=2)
         diagonal.add_(1e-6 * diagonal.mean(1, keepdim=True) + 1e-30)  # a whisker of ridge: float32-safe
         rhs = ((weights * values) @ terms.T)[..., None]
+        identity = torch.eye(TERMS, dtype=values.dtype).expand(values.shape[0], TERMS, TERMS)
         solution, info = torch.linalg.solve_ex(normal, torch.cat([rhs, identity], 2))
-        solved = (info == 0) & torch.isfinite(solution).all(2).all(1)  # a window too thin to fit is left alone
-        solution = torch.where(solved[:, None, None], solution, torch.zeros_like(solution))
-        coef = solution[..., 0]
-        residual = (values - coef @ terms) / sigmas
-        inlier = (weights0 > 0) & (residual.abs() < cut)
+        ok = (info == 0) & torch.isfinite(solution).all(2).all(1)  # a window too thin to fit is left alone
+        solution = torch.where(ok[:, None, None], solution, torch.zeros_like(solution))
+        return solution[..., 0], solution[..., 1:], ok
+
+    coef, inverse, solved = solve(weights0, values)
+    residual = (values - coef @ terms) / sigmas
+    within = residual.abs() < cut
+    weights, active = weights0, torch.zeros(0, dtype=torch.long)
+    if iterations > 0:
+        kept = torch.where(within, weights0, 0.0)
+        active = torch.nonzero((kept != weights0).any(1)).squeeze(1)
+        if active.numel():
+            weights = weights0.clone()
+            weights[active] = kept[active]
+    for step in range(1, iterations + 1):
+        if active.numel() == 0:
+            break
+        w, v = weights[active], values[active]
+        coef[active], inverse[active], solved[active] = solve(w, v)
+        residual[active] = moved = (v - coef[active] @ terms) / sigmas[active]
+        within[active] = inside = moved.abs() < cut
         if step < iterations:
-            weights = weights0 * inlier
+            kept = torch.where(inside, weights0[active], 0.0)
+            changed = (kept != w).any(1)
+            active = active[changed]
+            weights[active] = kept[changed]
+    inlier = (weights0 > 0) & within
     used = inlier & (weights > 0)
     n_used, n_usable = used.sum(1), (weights0 > 0).sum(1)
     total = weights0.sum(1).clamp_min(torch.finfo(values.dtype).tiny)
     x, y = terms[1], terms[2]
     return {
         "coef": coef,
-        "inverse": solution[..., 1:],
-        "chi2": (residual.square() * used).sum(1) / (n_used - TERMS).clamp_min(1),
+        "inverse": inverse,
+        "chi2": torch.where(used, residual.square(), 0.0).sum(1) / (n_used - TERMS).clamp_min(1),
         "inliers": n_used / n_usable.clamp_min(1),
         "fill": n_usable.to(values.dtype) / values.shape[1],
         "centroid": torch.hypot(weights0 @ x / total, weights0 @ y / total),
@@ -279,11 +302,14 @@ def _fit_all(phase: Tensor, noise: Tensor, eligible: Tensor, centres: Tensor, op
     offsets = dy * padded_w + dx
     rows, cols = centres // width, centres % width
     flat = (rows + r) * padded_w + (cols + r)
+    if values.numel() < 2 ** 31:  # int32 indices: half the memory traffic of the gathers
+        offsets, flat = offsets.to(torch.int32), flat.to(torch.int32)
     parts: dict[str, list[Tensor]] = {}
     for start in range(0, flat.numel(), opts.chunk):
         index = flat[start:start + opts.chunk, None] + offsets[None]
+        gather = lambda t: t.index_select(0, index.view(-1)).view(index.shape)  # noqa: E731 (faster than t[index])
         centre = values[flat[start:start + opts.chunk]]
-        stats = _fit_chunk(values[index] - centre[:, None], sigmas[index], weights[index], terms, cut, iterations)
+        stats = _fit_chunk(gather(values) - centre[:, None], gather(sigmas), gather(weights), terms, cut, iterations)
         stats["coef"][:, 0] += centre
         for key, value in stats.items():
             parts.setdefault(key, []).append(value)
