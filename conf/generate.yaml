@@ -43,7 +43,7 @@ suites:
     parts:
       - {size: [256, 256], n: 8}
       - {size: [480, 640], n: 4}
-      - {size: [1240, 1624], n: 1}
+      - {size: [1240, 1624], n: 3}
   own:                           # the main job's test scenes: the test split of conf/data/synthetic.yaml (its
     root: data/suites/twin_own   # scene count, size, seed and split) as scan folders, root/128x128/
     from_data: synthetic
