@@ -95,6 +95,33 @@ def test_a_step_between_surfaces_is_not_smoothed_over() -> None:
     assert out.refined[band].double().mean() < out.refined[far].double().mean() / 2
 
 
+def test_shape_the_quadratic_does_not_follow_is_not_fitted_even_where_the_noise_scale_absorbs_it() -> None:
+    # a fine ripple (gear teeth at this scale) in every window: the scan's median chi-square, and with it
+    # the calibrated noise scale, rises, so the chi-square test no longer sees it; the residuals' lag-1
+    # correlation does, since white camera noise never runs together
+    y, x = torch.meshgrid(torch.arange(SIZE, dtype=torch.float64), torch.arange(SIZE, dtype=torch.float64), indexing="ij")
+    eligible = torch.ones((SIZE, SIZE), dtype=torch.bool)
+    inner = torch.zeros_like(eligible)
+    inner[4:-4, 4:-4] = True
+
+    def run(truth: torch.Tensor, seed: int) -> list:
+        frames, classic = _capture(truth, torch.full(truth.shape, 20.0, dtype=torch.float64), seed=seed)
+        right = ((classic.double() - truth).abs() < TOL) & inner
+        outs = [refine_phase(classic, phase_noise_std(frames), eligible, o)
+                for o in (PhaseRefineOptions(), PhaseRefineOptions(max_correlation=0.2))]
+        return [(float(o.refined[inner].double().mean()), int((((o.phase.double() - truth).abs() >= TOL) & right).sum()),
+                 o.noise_scale) for o in outs]
+
+    rippled = _surface(20.0, 0.0) + 0.15 * torch.sin(2 * math.pi * x / 11) * torch.sin(2 * math.pi * y / 13)
+    (blind_share, blind_lost, scale), (share, lost, _) = run(rippled, seed=8)
+    assert scale > 1.3, scale  # the ripple inflates the calibrated noise
+    assert blind_share > 0.95 and share < 0.3, (blind_share, share)
+    assert lost <= blind_lost, (lost, blind_lost)
+    # on a surface the quadratic follows, the test leaves white noise's fits alone
+    (blind_share, _, _), (share, _, _) = run(_surface(20.0, 2e-4), seed=9)
+    assert share >= 0.97 * blind_share, (blind_share, share)
+
+
 def test_only_eligible_pixels_change_and_ineligible_ones_are_not_neighbours() -> None:
     truth = _surface(20.0, 0.0)
     frames, classic = _capture(truth, torch.full(truth.shape, 7.0, dtype=torch.float64), seed=3)
@@ -286,6 +313,7 @@ def test_bad_input_is_refused() -> None:
     ({"levels": 0}, r"refine\.levels: expected an int in \[1, 6\]"),
     ({"min_inliers": 1.5}, r"refine\.min_inliers: expected a share"),
     ({"max_std": -1}, r"refine\.max_std: expected a finite number > 0"),
+    ({"max_correlation": 1.5}, r"refine\.max_correlation: expected null or a number in \(-1, 1\]"),
     ({"agree_gap": 0}, r"refine\.agree_gap: expected null or a finite number > 0"),
     ({"agree_max_std": float("inf")}, r"refine\.agree_max_std: expected a finite number > 0"),
     ({"agree_precise": 1}, r"refine\.agree_precise: expected true or false"),

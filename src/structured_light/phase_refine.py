@@ -15,7 +15,8 @@ the centre, ``c0``, replaces the pixel's phase only where the fit is sure of it:
   ``< max_std_ratio * sigma``);
 - the fit agrees with the pixel (``|c0 - phi| < max_step * sigma``) and with its window (a reduced
   chi-square ``< max_chi2_ratio`` times the scan's median, at least ``min_inliers`` of the
-  neighbours kept): a discontinuity or a curved flank that a quadratic does not follow fails it;
+  neighbours kept, optionally residuals whose lag-1 correlation is ``< max_correlation``, as the camera's
+  white noise's): a discontinuity or a curved flank that a quadratic does not follow fails it;
 - the window is full enough and balanced around the pixel (``min_fill`` of it usable, weighted
   centroid within ``max_centroid`` of the radius): near an edge the fit would extrapolate.
 
@@ -104,6 +105,8 @@ class PhaseRefineOptions:
     iterations: reweighting passes after the first fit.
     min_inliers: share of the usable neighbours the fit must keep.
     max_chi2_ratio: the window's reduced chi-square at most this times the scan's median.
+    max_correlation: the lag-1 correlation of the fit's residuals over adjacent neighbours at most this
+        (white noise: about 0); null (the default): no such test.
     min_fill / max_centroid: share of the window that is usable; weighted centroid offset, in radii.
     levels: 1: the full-resolution fit only; L: where no finer fit is sure, also fit the phase binned
         2x2, 4x4, ... 2^(L-1) (block means over a window as many times wider, at 1 / block side the noise
@@ -131,6 +134,7 @@ class PhaseRefineOptions:
     min_fill: float = 0.6
     max_centroid: float = 0.35
     levels: int = 2
+    max_correlation: float | None = None  # 0.2: white noise is about 0 +- 0.08 over a 9x9 window's 144 pairs
     agree_gap: float | None = 0.05  # half the 0.1 rad tolerance
     agree_max_std: float = 0.05
     agree_precise: bool = True
@@ -151,6 +155,10 @@ class PhaseRefineOptions:
             raise ValueError(f"PhaseRefineOptions.iterations: expected an int >= 0, got {self.iterations!r}")
         if not (isinstance(self.chunk, int) and self.chunk >= 1):
             raise ValueError(f"PhaseRefineOptions.chunk: expected an int >= 1, got {self.chunk!r}")
+        if self.max_correlation is not None and not (isinstance(self.max_correlation, (int, float))
+                                                     and -1 < self.max_correlation <= 1):
+            raise ValueError(f"PhaseRefineOptions.max_correlation: expected null or a number in (-1, 1], "
+                             f"got {self.max_correlation!r}")
         if self.agree_gap is not None and not (isinstance(self.agree_gap, (int, float))
                                                and math.isfinite(self.agree_gap) and self.agree_gap > 0):
             raise ValueError(f"PhaseRefineOptions.agree_gap: expected null or a finite number > 0, got {self.agree_gap!r}")
@@ -222,7 +230,8 @@ def _window(radius: int) -> tuple[Tensor, Tensor, Tensor]:
     return dy, dx, torch.stack([torch.ones_like(x), x, y, x * x, x * y, y * y])
 
 
-def _fit_chunk(values: Tensor, sigmas: Tensor, weights0: Tensor, terms: Tensor, cut: float, iterations: int) -> dict:
+def _fit_chunk(values: Tensor, sigmas: Tensor, weights0: Tensor, terms: Tensor, cut: float, iterations: int,
+               correlation: bool = False) -> dict:
     """Weighted quadratic fits of ``values (P, M)`` (phase minus the centre's), refitted ``iterations`` times
     without the neighbours whose residual exceeds ``cut`` modelled sigmas -> per-centre stats, with the
     coefficients ``coef (P, TERMS)`` and the inverse normal matrix ``inverse (P, TERMS, TERMS)`` (their covariance).
@@ -269,7 +278,7 @@ def _fit_chunk(values: Tensor, sigmas: Tensor, weights0: Tensor, terms: Tensor, 
     n_used, n_usable = used.sum(1), (weights0 > 0).sum(1)
     total = weights0.sum(1).clamp_min(torch.finfo(values.dtype).tiny)
     x, y = terms[1], terms[2]
-    return {
+    stats = {
         "coef": coef,
         "inverse": inverse,
         "chi2": torch.where(used, residual.square(), 0.0).sum(1) / (n_used - TERMS).clamp_min(1),
@@ -278,6 +287,24 @@ def _fit_chunk(values: Tensor, sigmas: Tensor, weights0: Tensor, terms: Tensor, 
         "centroid": torch.hypot(weights0 @ x / total, weights0 @ y / total),
         "enough": (n_used > TERMS) & solved,
     }
+    if correlation:  # only where a test reads it: it costs a pass over every window's pairs
+        stats["correlation"] = _residual_correlation(torch.where(used, residual, 0.0), used)
+    return stats
+
+
+def _residual_correlation(residual: Tensor, used: Tensor) -> Tensor:
+    """Lag-1 correlation ``(P,)`` of the fits' normalised residuals ``(P, M)`` (0 where not ``used``) over
+    the pairs of horizontally or vertically adjacent neighbours both used: about 0 for the camera's
+    white noise, near 1 where a bias that the quadratic does not follow (glare, blooming, interreflection,
+    a fringe-locked harmonic) moves whole runs of neighbours together."""
+    side = math.isqrt(residual.shape[1])
+    grid = torch.arange(residual.shape[1]).view(side, side)
+    first = torch.cat([grid[:, :-1].reshape(-1), grid[:-1, :].reshape(-1)])
+    second = torch.cat([grid[:, 1:].reshape(-1), grid[1:, :].reshape(-1)])
+    pairs = (used[:, first] & used[:, second]).sum(1).clamp_min(1)
+    lagged = (residual[:, first] * residual[:, second]).sum(1) / pairs
+    spread = residual.square().sum(1) / used.sum(1).clamp_min(1)
+    return lagged / spread.clamp_min(torch.finfo(residual.dtype).tiny)
 
 
 def _at(coef: Tensor, inverse: Tensor, at: Tensor) -> tuple[Tensor, Tensor]:
@@ -309,7 +336,8 @@ def _fit_all(phase: Tensor, noise: Tensor, eligible: Tensor, centres: Tensor, op
         index = flat[start:start + opts.chunk, None] + offsets[None]
         gather = lambda t: t.index_select(0, index.view(-1)).view(index.shape)  # noqa: E731 (faster than t[index])
         centre = values[flat[start:start + opts.chunk]]
-        stats = _fit_chunk(gather(values) - centre[:, None], gather(sigmas), gather(weights), terms, cut, iterations)
+        stats = _fit_chunk(gather(values) - centre[:, None], gather(sigmas), gather(weights), terms, cut, iterations,
+                           correlation=opts.max_correlation is not None)
         stats["coef"][:, 0] += centre
         for key, value in stats.items():
             parts.setdefault(key, []).append(value)
@@ -349,6 +377,8 @@ def _consistent(fit: dict, at: Tensor, scale: float, sigma: Tensor, centre: Tens
     consistent = (fit["enough"] & ((value - centre).abs() < opts.max_step * sigma * pixel_scale)
                   & (fit["inliers"] >= opts.min_inliers) & (fit["chi2"] < opts.max_chi2_ratio * scale * scale)
                   & (fit["fill"] >= opts.min_fill))
+    if opts.max_correlation is not None:
+        consistent &= fit["correlation"] < opts.max_correlation
     return value, std * scale, consistent
 
 
