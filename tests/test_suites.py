@@ -94,7 +94,9 @@ def test_model_runs_at_reconstruct_defaults_and_classic_under_the_paper_rule(sui
     monkeypatch.setattr(suites_mod, "reconstruct", lambda cfg: seen.append(cfg) or real(cfg))
     scan = suite_scans(suite_root / "64x64")[0]
     row = measure_scan(scan, ckpt)
-    classic, refined, model = seen[:3], seen[3], seen[4:]
+    # the model first (a scan it cannot serve costs no classic decode), its ungated pass last
+    model, classic, refined = [seen[0], seen[5]], seen[1:4], seen[4]
+    assert len(seen) == 6
     assert [c.sequence for c in classic] == ["ps3", "ps4", "ps12"] and len(model) == 2
     for cfg in [*classic, refined]:
         assert cfg.ckpt is None and cfg.fuse_exposures is False
@@ -290,7 +292,11 @@ def test_a_scan_the_checkpoint_cannot_serve_is_refused_with_its_reason_and_the_r
     far = make_checkpoint(tmp_path / "far.ckpt", sequence="ps3", frames="N", randomize=True, output="fringe",
                           kernel_size=5, confidence_floor=0.3,
                           camera_period={"low": 30.0, "high": 40.0, "median": 35.0, "tile": 64})
+    calls, real_phase = [], suites_mod._phase
+    monkeypatch.setattr(suites_mod, "_phase", lambda *a, **k: calls.append(k.get("ckpt")) or real_phase(*a, **k))
     (res,) = evaluate_suites({"far": suite_root}, far, options)
+    assert calls == [str(far)] * 2  # the model is asked first: a refused scan costs no classic decode
+    monkeypatch.setattr(suites_mod, "_phase", real_phase)
     assert res.rows == [] and [Path(r["scan"]).parent.name for r in res.refused] == ["48x64", "64x64"]
     assert all("enlarged" in r["reason"] and str(far) in r["reason"] for r in res.refused)
     assert set(res.checks.values()) == {None}  # nothing measured: no check applies

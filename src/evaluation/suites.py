@@ -228,32 +228,33 @@ def measure_scan(scan: str | Path, ckpt: str | Path, options: SuiteOptions = Sui
     row: dict = {"scan": str(scan), "size": f"{h}x{w}"}
     level = (data.full_scale - 1.0) / data.full_scale  # one code below full scale, as reconstruct's default
     unclipped = ~saturation_mask(data.phase_shift["ps3"].float(), level).numpy() if "ps3" in data.phase_shift else None
+    # the model first: a scan it cannot serve (ScanPeriodRefused) is refused before any classic decode
+    started = time.perf_counter()
+    restored, summary, depth = _phase(scan, options.depth, ckpt=str(ckpt), sequence=options.sequence,
+                                      device=options.device, **dict(options.model))
+    row[f"{MODEL}/seconds"] = time.perf_counter() - started
+    row.update({f"{MODEL}/{k}": v for k, v in _quality(restored, depth, data, mask).items()})
     classic3 = None
     for seq in options.classic:
         if seq not in data.phase_shift:
             continue
-        phase, summary, depth = _phase(scan, options.depth, sequence=seq, fuse_exposures=False,
-                                       decode=options.classic_decode, decode_fields=gray_rule, refine="none")
+        phase, classic_summary, depth = _phase(scan, options.depth, sequence=seq, fuse_exposures=False,
+                                               decode=options.classic_decode, decode_fields=gray_rule, refine="none")
         row.update({f"{seq}/{k}": v for k, v in _quality(phase, depth, data, mask).items()})
         if seq == "ps3":
             classic3 = phase
             # what the default restorer keeps as captured (do_no_harm.keep_reliable): all but clipped or dark
-            kept = reliable_pixels(data.phase_shift["ps3"].float(), summary["options"]["min_modulation"], level,
-                                   summary["options"]["full_scale"]).numpy()
+            kept = reliable_pixels(data.phase_shift["ps3"].float(), classic_summary["options"]["min_modulation"],
+                                   level, classic_summary["options"]["full_scale"]).numpy()
     if options.refined_classic and classic3 is not None:  # what the refinement alone gives (no network)
         refined, _, depth = _phase(scan, options.depth, sequence="ps3", fuse_exposures=False,
                                    decode=options.classic_decode, decode_fields=gray_rule)
         row.update({f"{REFINED_CLASSIC}/{k}": v for k, v in _quality(refined, depth, data, mask).items()})
         row[f"{REFINED_CLASSIC}/retention_unclipped"] = retention(refined, classic3, truth, mask, region=unclipped)
-    started = time.perf_counter()
-    phase, summary, depth = _phase(scan, options.depth, ckpt=str(ckpt), sequence=options.sequence,
-                                   device=options.device, **dict(options.model))
-    row[f"{MODEL}/seconds"] = time.perf_counter() - started
-    row.update({f"{MODEL}/{k}": v for k, v in _quality(phase, depth, data, mask).items()})
     if classic3 is not None:  # the kept pixels' phase as the model's run left it (refined, agreed)
-        row[f"{MODEL}/ceiling"] = keep_classic_ceiling(phase, truth, mask, ~kept)
-        row[f"{MODEL}/retention"] = retention(phase, classic3, truth, mask)
-        row[f"{MODEL}/retention_unclipped"] = retention(phase, classic3, truth, mask, region=unclipped)
+        row[f"{MODEL}/ceiling"] = keep_classic_ceiling(restored, truth, mask, ~kept)
+        row[f"{MODEL}/retention"] = retention(restored, classic3, truth, mask)
+        row[f"{MODEL}/retention_unclipped"] = retention(restored, classic3, truth, mask, region=unclipped)
     period = summary.get("camera_period") or {}
     row[f"{MODEL}/period_px"] = float(period.get("measured_px", math.nan))
     row[f"{MODEL}/zoom"] = float(period.get("zoom", math.nan))
@@ -261,7 +262,7 @@ def measure_scan(scan: str | Path, ckpt: str | Path, options: SuiteOptions = Sui
     if options.unsure and summary["options"].get("confidence_floor") is not None:
         ungated, _, _ = _phase(scan, ckpt=str(ckpt), sequence=options.sequence, device=options.device,
                                confidence_floor=0.0, **dict(options.model))
-        sep = confidence_separation(ungated, phase, truth, mask)
+        sep = confidence_separation(ungated, restored, truth, mask)
         row[f"{MODEL}/unsure_precision"], row[f"{MODEL}/unsure_recall"] = sep["unsure_precision"], sep["unsure_recall"]
         row[f"{MODEL}/left_out"] = float(sep["left_out"])
     return row
