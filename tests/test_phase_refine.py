@@ -314,6 +314,7 @@ def test_bad_input_is_refused() -> None:
     ({"min_inliers": 1.5}, r"refine\.min_inliers: expected a share"),
     ({"max_std": -1}, r"refine\.max_std: expected a finite number > 0"),
     ({"max_correlation": 1.5}, r"refine\.max_correlation: expected null or a number in \(-1, 1\]"),
+    ({"max_correlation": True}, r"refine\.max_correlation: expected null or a number in \(-1, 1\]"),
     ({"agree_gap": 0}, r"refine\.agree_gap: expected null or a finite number > 0"),
     ({"agree_max_std": float("inf")}, r"refine\.agree_max_std: expected a finite number > 0"),
     ({"agree_precise": 1}, r"refine\.agree_precise: expected true or false"),

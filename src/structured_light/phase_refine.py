@@ -156,6 +156,7 @@ class PhaseRefineOptions:
         if not (isinstance(self.chunk, int) and self.chunk >= 1):
             raise ValueError(f"PhaseRefineOptions.chunk: expected an int >= 1, got {self.chunk!r}")
         if self.max_correlation is not None and not (isinstance(self.max_correlation, (int, float))
+                                                     and not isinstance(self.max_correlation, bool)
                                                      and -1 < self.max_correlation <= 1):
             raise ValueError(f"PhaseRefineOptions.max_correlation: expected null or a number in (-1, 1], "
                              f"got {self.max_correlation!r}")
