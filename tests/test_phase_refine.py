@@ -122,6 +122,34 @@ def test_shape_the_quadratic_does_not_follow_is_not_fitted_even_where_the_noise_
     assert share >= 0.97 * blind_share, (blind_share, share)
 
 
+def test_a_narrower_window_catches_bumps_that_hide_in_the_noise() -> None:
+    # small bumps (about 1.5 px, 0.3 rad) on a dim surface: a 9x9 quadratic flattens them, and at about
+    # 0.16 rad of noise its chi-square barely sees it; a 7x7 window's fit follows them more closely, so the
+    # cross-scale test refuses the 9x9 fits there
+    y, x = torch.meshgrid(torch.arange(SIZE, dtype=torch.float64), torch.arange(SIZE, dtype=torch.float64), indexing="ij")
+    bumps = sum(0.3 * torch.exp(-((x - cx) ** 2 + (y - cy) ** 2) / (2 * 1.5 ** 2))
+                for cy in range(6, SIZE, 12) for cx in range(6, SIZE, 12))
+    eligible = torch.ones((SIZE, SIZE), dtype=torch.bool)
+    inner = torch.zeros_like(eligible)
+    inner[4:-4, 4:-4] = True
+
+    def run(truth: torch.Tensor, seed: int) -> list:
+        frames, classic = _capture(truth, torch.full(truth.shape, 7.0, dtype=torch.float64), seed=seed)
+        right = ((classic.double() - truth).abs() < TOL) & inner
+        outs = [refine_phase(classic, phase_noise_std(frames), eligible, o)
+                for o in (PhaseRefineOptions(), PhaseRefineOptions(check_radius=3))]
+        assert torch.equal(outs[1].phase[~outs[1].refined], classic[~outs[1].refined])
+        return [(float(o.refined[inner].double().mean()), int((((o.phase.double() - truth).abs() >= TOL) & right).sum()))
+                for o in outs]
+
+    (blind_share, blind_lost), (share, lost) = run(_surface(20.0, 0.0) + bumps, seed=8)
+    assert blind_lost > 100 and lost < 0.7 * blind_lost, (blind_lost, lost)
+    assert share < blind_share
+    # on a surface the quadratic follows, it refuses about the 5 % of fits a 2-sigma test refuses by chance
+    (blind_share, blind_lost), (share, lost) = run(_surface(20.0, 2e-4), seed=9)
+    assert 0.9 * blind_share <= share < blind_share and lost <= blind_lost, (blind_share, share, blind_lost, lost)
+
+
 def test_only_eligible_pixels_change_and_ineligible_ones_are_not_neighbours() -> None:
     truth = _surface(20.0, 0.0)
     frames, classic = _capture(truth, torch.full(truth.shape, 7.0, dtype=torch.float64), seed=3)
@@ -315,6 +343,9 @@ def test_bad_input_is_refused() -> None:
     ({"max_std": -1}, r"refine\.max_std: expected a finite number > 0"),
     ({"max_correlation": 1.5}, r"refine\.max_correlation: expected null or a number in \(-1, 1\]"),
     ({"max_correlation": True}, r"refine\.max_correlation: expected null or a number in \(-1, 1\]"),
+    ({"check_radius": 4}, r"refine\.check_radius: expected null or an int in \[1, radius - 1 = 3\]"),
+    ({"check_radius": True}, r"refine\.check_radius: expected null or an int"),
+    ({"check_sigmas": 0}, r"refine\.check_sigmas: expected a finite number > 0"),
     ({"agree_gap": 0}, r"refine\.agree_gap: expected null or a finite number > 0"),
     ({"agree_max_std": float("inf")}, r"refine\.agree_max_std: expected a finite number > 0"),
     ({"agree_precise": 1}, r"refine\.agree_precise: expected true or false"),

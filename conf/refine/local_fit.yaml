@@ -15,6 +15,9 @@ min_inliers: 0.9       # share of the usable neighbours the fit must keep
 max_chi2_ratio: 1.5    # window reduced chi-square at most this times the scan's median
 max_correlation: null  # e.g. 0.2: lag-1 correlation of the fit's residuals at most this (white camera noise:
                        # about 0 +- 0.08); null: no such test (docs/structured_light.md: what it trades)
+check_radius: null     # e.g. 3: the cross-scale test: a (2 check_radius + 1)^2 window's fit must agree with the
+                       # full window's (and each binned level with the level below) ...; null: no such test
+check_sigmas: 2.0      # ... to within this many sigmas of their difference (docs/structured_light.md: what it trades)
 min_fill: 0.6          # share of the window that is usable (eligible neighbours)
 max_centroid: 0.35     # weighted centroid of the usable neighbours within this share of the radius
 levels: 2              # where the full-resolution fit is not sure: also fit the phase binned 2x2 (a window twice as wide)

@@ -17,12 +17,17 @@ the centre, ``c0``, replaces the pixel's phase only where the fit is sure of it:
   chi-square ``< max_chi2_ratio`` times the scan's median, at least ``min_inliers`` of the
   neighbours kept, optionally residuals whose lag-1 correlation is ``< max_correlation``, as the camera's
   white noise's): a discontinuity or a curved flank that a quadratic does not follow fails it;
+- optionally (``check_radius``), a narrower window's fit agrees with it at the pixel, to within
+  ``check_sigmas`` of their difference's std (nested least-squares fits of one surface differ with
+  variance ``std_narrow^2 - std_wide^2``): a bump or flank smaller than the window, which the wide
+  fit flattens and which hides in the noise's chi-square on a dim surface, pulls the two apart;
 - the window is full enough and balanced around the pixel (``min_fill`` of it usable, weighted
   centroid within ``max_centroid`` of the radius): near an edge the fit would extrapolate.
 
 Where the full-resolution fit is not sure, the same fit runs on the phase binned 2x2 (``levels``:
 block means of four eligible pixels, half the noise per sample, a window twice as wide), evaluated
-at the pixel's offset from its block's centre, under the same tests.
+at the pixel's offset from its block's centre, under the same tests (with ``check_radius``, the
+full-resolution fit is the narrower one that the binned fit must agree with).
 
 Given a second, independent estimate of the same phase (``other``: e.g. a restoration network's, which
 reads the fringes on both sides of an edge), a pixel where no fit is sure takes the mean of the two
@@ -107,6 +112,9 @@ class PhaseRefineOptions:
     max_chi2_ratio: the window's reduced chi-square at most this times the scan's median.
     max_correlation: the lag-1 correlation of the fit's residuals over adjacent neighbours at most this
         (white noise: about 0); null (the default): no such test.
+    check_radius / check_sigmas: the cross-scale test: the fit of a ``(2 check_radius + 1)^2`` window
+        (``check_radius < radius``) must agree with the full window's to within ``check_sigmas`` stds of
+        their difference, and each binned level's with the level below it; null (the default): no such test.
     min_fill / max_centroid: share of the window that is usable; weighted centroid offset, in radii.
     levels: 1: the full-resolution fit only; L: where no finer fit is sure, also fit the phase binned
         2x2, 4x4, ... 2^(L-1) (block means over a window as many times wider, at 1 / block side the noise
@@ -135,6 +143,8 @@ class PhaseRefineOptions:
     max_centroid: float = 0.35
     levels: int = 2
     max_correlation: float | None = None  # 0.2: white noise is about 0 +- 0.08 over a 9x9 window's 144 pairs
+    check_radius: int | None = None
+    check_sigmas: float = 2.0
     agree_gap: float | None = 0.05  # half the 0.1 rad tolerance
     agree_max_std: float = 0.05
     agree_precise: bool = True
@@ -155,6 +165,10 @@ class PhaseRefineOptions:
             raise ValueError(f"PhaseRefineOptions.iterations: expected an int >= 0, got {self.iterations!r}")
         if not (isinstance(self.chunk, int) and self.chunk >= 1):
             raise ValueError(f"PhaseRefineOptions.chunk: expected an int >= 1, got {self.chunk!r}")
+        if self.check_radius is not None and not (isinstance(self.check_radius, int) and not isinstance(self.check_radius, bool)
+                                                  and 1 <= self.check_radius < self.radius):
+            raise ValueError(f"PhaseRefineOptions.check_radius: expected null or an int in [1, radius - 1 = "
+                             f"{self.radius - 1}], got {self.check_radius!r}")
         if self.max_correlation is not None and not (isinstance(self.max_correlation, (int, float))
                                                      and not isinstance(self.max_correlation, bool)
                                                      and -1 < self.max_correlation <= 1):
@@ -164,7 +178,7 @@ class PhaseRefineOptions:
                                                and math.isfinite(self.agree_gap) and self.agree_gap > 0):
             raise ValueError(f"PhaseRefineOptions.agree_gap: expected null or a finite number > 0, got {self.agree_gap!r}")
         for key in ("min_noise", "max_std", "max_std_ratio", "max_step", "residual_cut", "max_chi2_ratio",
-                    "max_centroid", "agree_max_std"):
+                    "max_centroid", "agree_max_std", "check_sigmas"):
             value = getattr(self, key)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"PhaseRefineOptions.{key}: expected a finite number > 0, got {value!r}")
@@ -355,16 +369,8 @@ def _noise_scale(phase: Tensor, noise: Tensor, eligible: Tensor, centres: Tensor
     return math.sqrt(ratio) if math.isfinite(ratio) and ratio > 0 else 1.0
 
 
-def _sure(fit: dict, at: Tensor, scale: float, sigma: Tensor, centre: Tensor, pixel_scale: float,
-          opts: PhaseRefineOptions) -> tuple[Tensor, Tensor]:
-    """``(value, sure)`` of fits evaluated at ``at (P, TERMS)``, against the pixels' own ``sigma`` and
-    ``centre`` phase (``pixel_scale``: their calibrated noise scale; ``scale``: the fit level's)."""
-    value, std, consistent = _consistent(fit, at, scale, sigma, centre, pixel_scale, opts)
-    return value, consistent & _precise(fit, std, sigma * pixel_scale, opts)
-
-
 def _precise(fit: dict, std: Tensor, sigma: Tensor, opts: PhaseRefineOptions) -> Tensor:
-    """The tests of ``_sure`` that ``_consistent`` leaves out: the pixel is noisy (calibrated ``sigma``), the
+    """The sureness tests that ``_consistent`` leaves out: the pixel is noisy (calibrated ``sigma``), the
     fit's calibrated ``std`` is small against the tolerance and against ``sigma``, its window is balanced."""
     return ((sigma > opts.min_noise) & (std < opts.max_std) & (std < opts.max_std_ratio * sigma)
             & (fit["centroid"] < opts.max_centroid))
@@ -373,7 +379,7 @@ def _precise(fit: dict, std: Tensor, sigma: Tensor, opts: PhaseRefineOptions) ->
 def _consistent(fit: dict, at: Tensor, scale: float, sigma: Tensor, centre: Tensor, pixel_scale: float,
                 opts: PhaseRefineOptions) -> tuple[Tensor, Tensor, Tensor]:
     """``(value, std, consistent)``: the fits at ``at``, their calibrated std, and whether each agrees with
-    its pixel and window and has a window full enough (every test of ``_sure`` but precision and balance)."""
+    its pixel and window and has a window full enough (every sureness test but ``_precise``'s)."""
     value, std = _at(fit["coef"], fit["inverse"], at)
     consistent = (fit["enough"] & ((value - centre).abs() < opts.max_step * sigma * pixel_scale)
                   & (fit["inliers"] >= opts.min_inliers) & (fit["chi2"] < opts.max_chi2_ratio * scale * scale)
@@ -381,6 +387,25 @@ def _consistent(fit: dict, at: Tensor, scale: float, sigma: Tensor, centre: Tens
     if opts.max_correlation is not None:
         consistent &= fit["correlation"] < opts.max_correlation
     return value, std * scale, consistent
+
+
+def _scales_agree(wide: Tensor, wide_std: Tensor, narrow: Tensor, narrow_std: Tensor, sigmas: float) -> Tensor:
+    """Whether a wide window's fit agrees with a narrower one's at the same pixel (calibrated stds): nested
+    least-squares estimates of one surface differ with variance ``narrow_std^2 - wide_std^2``, so a gap of more
+    than ``sigmas`` of that is a shape the wide window's quadratic does not follow."""
+    spread = (narrow_std.square() - wide_std.square()).clamp_min(torch.finfo(wide.dtype).tiny).sqrt()
+    return torch.isfinite(narrow) & ((wide - narrow).abs() < sigmas * spread)
+
+
+def _narrow_fit(phase: Tensor, noise: Tensor, eligible: Tensor, centres: Tensor, scale: float,
+                opts: PhaseRefineOptions) -> tuple[Tensor, Tensor]:
+    """``(value, std)`` ``(P,)`` of the ``check_radius`` window's fits at ``centres`` (NaN where it cannot fit)."""
+    narrow = dataclasses.replace(opts, radius=opts.check_radius, check_radius=None)
+    fit = _fit_all(phase, noise, eligible, centres, narrow, opts.residual_cut * scale, opts.iterations)
+    zero = torch.zeros(centres.numel(), dtype=FIT_DTYPE)
+    value, std = _at(fit["coef"], fit["inverse"], _terms_at(zero, zero))
+    value = torch.where(fit["enough"], value, torch.full_like(value, math.nan))
+    return value, std * scale
 
 
 def _terms_at(ox: Tensor, oy: Tensor) -> Tensor:
@@ -401,9 +426,9 @@ def _binned(phase: Tensor, noise: Tensor, eligible: Tensor, factor: int) -> tupl
 
 
 def _coarse(phase: Tensor, noise: Tensor, eligible: Tensor, pixels: Tensor, factor: int, pixel_scale: float,
-            opts: PhaseRefineOptions) -> tuple[Tensor, Tensor, Tensor]:
+            opts: PhaseRefineOptions) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """The fits of the ``factor``-binned map (a window ``factor`` times as wide, 1 / factor the noise per
-    sample) for the flat ``pixels`` -> ``(pixels, value, sure)`` of those it covers."""
+    sample) for the flat ``pixels`` -> ``(pixels, value, std, sure)`` of those it covers (``std``: calibrated)."""
     width = phase.shape[1]
     phase_b, noise_b, eligible_b = _binned(phase, noise, eligible, factor)
     rows, cols = pixels // width, pixels % width
@@ -414,7 +439,7 @@ def _coarse(phase: Tensor, noise: Tensor, eligible: Tensor, pixels: Tensor, fact
     pixels, rows, cols, cells = pixels[covered], rows[covered], cols[covered], cells[covered]
     empty = torch.zeros(0, dtype=FIT_DTYPE)
     if pixels.numel() == 0:
-        return pixels, empty, torch.zeros(0, dtype=torch.bool)
+        return pixels, empty, empty, torch.zeros(0, dtype=torch.bool)
     scale = _noise_scale(phase_b, noise_b, eligible_b, torch.nonzero(eligible_b.reshape(-1)).squeeze(1), opts)
     unique, which = torch.unique(cells, return_inverse=True)
     fit = _fit_all(phase_b, noise_b, eligible_b, unique, opts, opts.residual_cut * scale, opts.iterations)
@@ -424,8 +449,8 @@ def _coarse(phase: Tensor, noise: Tensor, eligible: Tensor, pixels: Tensor, fact
     ox = ((cols % factor).to(FIT_DTYPE) - centre_of_block) / (factor * opts.radius)
     oy = ((rows % factor).to(FIT_DTYPE) - centre_of_block) / (factor * opts.radius)
     sigma, centre = noise.reshape(-1)[pixels].to(FIT_DTYPE), phase.reshape(-1)[pixels].to(FIT_DTYPE)
-    value, sure = _sure(fit, _terms_at(ox, oy), scale, sigma, centre, pixel_scale, opts)
-    return pixels, value, sure
+    value, std, consistent = _consistent(fit, _terms_at(ox, oy), scale, sigma, centre, pixel_scale, opts)
+    return pixels, value, std, consistent & _precise(fit, std, sigma * pixel_scale, opts)
 
 
 def _agree_precise(out: Tensor, other: Tensor, precise: Tensor, gap: float, refined: Tensor, agreed: Tensor) -> None:
@@ -472,16 +497,28 @@ def refine_phase(phase: Tensor, noise: Tensor, eligible: Tensor,
     sigma, centre = noise.reshape(-1)[centres].to(FIT_DTYPE), phase.reshape(-1)[centres].to(FIT_DTYPE)
     zero = torch.zeros(centres.numel(), dtype=FIT_DTYPE)
     at = _terms_at(zero, zero)
-    # _sure's tests, their parts kept for the agreement rule below
+    # the sureness tests, their parts kept for the agreement rule below
     value, std, consistent = _consistent(fit, at, scale, sigma, centre, scale, options)
+    if options.check_radius is not None:  # the cross-scale test: a narrower window's fit must agree
+        which = torch.nonzero(consistent).squeeze(1)
+        narrow, narrow_std = _narrow_fit(phase, noise, eligible, centres[which], scale, options)
+        consistent[which] = _scales_agree(value[which], std[which], narrow, narrow_std, options.check_sigmas)
     sure = consistent & _precise(fit, std, sigma * scale, options)
     out[centres[sure]] = value[sure].to(phase.dtype)
     refined[centres[sure]] = True
     left = centres[~sure]
+    finer = finer_std = None
+    if options.check_radius is not None and options.levels > 1:  # each level checked against the one below it
+        finer = torch.full((phase.numel(),), math.nan, dtype=FIT_DTYPE)
+        finer_std = torch.full_like(finer, math.inf)
+        finer[centres], finer_std[centres] = torch.where(consistent, value, math.nan), std
     for level in range(1, options.levels):  # where no finer fit was sure: 2x2-, 4x4-, ... binned fits
         if left.numel() == 0:
             break
-        pixels, coarse, coarse_sure = _coarse(phase, noise, eligible, left, 2 ** level, scale, options)
+        pixels, coarse, coarse_std, coarse_sure = _coarse(phase, noise, eligible, left, 2 ** level, scale, options)
+        if finer is not None:
+            coarse_sure &= _scales_agree(coarse, coarse_std, finer[pixels], finer_std[pixels], options.check_sigmas)
+            finer[pixels], finer_std[pixels] = coarse, coarse_std
         out[pixels[coarse_sure]] = coarse[coarse_sure].to(phase.dtype)
         refined[pixels[coarse_sure]] = True
         left = left[~refined[left]]
