@@ -280,3 +280,20 @@ def test_phase_refinement_changes_only_dim_unclipped_pixels_and_is_recorded(tmp_
     with pytest.raises(ReconstructError, match=r"refine\.max_std: expected a finite number > 0"):
         reconstruct(EXAMPLE, tmp_path / "c", refine={"max_std": 0})
     assert not (tmp_path / "c").exists()
+
+
+def test_the_conservative_refinement_takes_a_subset_of_the_default_fits(tmp_path: Path) -> None:
+    # refine=conservative: local_fit with the cross-scale test on and no agreement rule; without a
+    # network, its refined pixels are some of the default's, with the same values
+    default = reconstruct(EXAMPLE, tmp_path / "a", decode="paper", sequence="ps3", fuse_exposures=False)
+    cautious = reconstruct(EXAMPLE, tmp_path / "b", decode="paper", sequence="ps3", fuse_exposures=False,
+                           refine="conservative")
+    plain = reconstruct(EXAMPLE, tmp_path / "c", decode="paper", sequence="ps3", fuse_exposures=False, refine="none")
+    options = cautious["options"]["refine"]
+    assert options["check_radius"] == 3 and options["agree_gap"] is None
+    assert options["radius"] == default["options"]["refine"]["radius"]  # the rest is local_fit's
+    a, b, c = (np.load(tmp_path / d / "phase.npy") for d in "abc")
+    by_default, by_cautious = np.isfinite(a) & (a != c), np.isfinite(b) & (b != c)
+    assert 0 < by_cautious.sum() < by_default.sum()
+    assert not (by_cautious & ~by_default).any()
+    assert np.allclose(a[by_cautious], b[by_cautious], rtol=0, atol=1e-5)  # the same fits (up to float rounding)
