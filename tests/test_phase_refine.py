@@ -19,10 +19,14 @@ TOL = 0.1
 SIZE = 96
 
 
+def _grid() -> tuple[torch.Tensor, torch.Tensor]:
+    """Pixel rows and columns ``(H, W)``, float64."""
+    return torch.meshgrid(torch.arange(SIZE, dtype=torch.float64), torch.arange(SIZE, dtype=torch.float64), indexing="ij")
+
+
 def _surface(period: float, curvature: float) -> torch.Tensor:
     """A smooth absolute phase (H, W): a fringe ramp along x with a bowl on top, float64."""
-    y, x = torch.meshgrid(torch.arange(SIZE, dtype=torch.float64), torch.arange(SIZE, dtype=torch.float64),
-                          indexing="ij")
+    y, x = _grid()
     return 2 * math.pi * x / period + curvature * ((x - SIZE / 2) ** 2 + 0.5 * (y - SIZE / 3) ** 2)
 
 
@@ -95,30 +99,33 @@ def test_a_step_between_surfaces_is_not_smoothed_over() -> None:
     assert out.refined[band].double().mean() < out.refined[far].double().mean() / 2
 
 
+def _with_and_without(truth: torch.Tensor, amplitude: float, seed: int, test: PhaseRefineOptions) -> list:
+    """``(refined share, classic-right pixels lost, noise scale)`` of the default refinement and of ``test``, on a
+    uniform capture of ``truth`` (away from the border); ``test`` leaves every pixel it does not refine as captured."""
+    frames, classic = _capture(truth, torch.full(truth.shape, amplitude, dtype=torch.float64), seed=seed)
+    eligible = torch.ones(truth.shape, dtype=torch.bool)
+    inner = torch.zeros_like(eligible)
+    inner[4:-4, 4:-4] = True
+    right = ((classic.double() - truth).abs() < TOL) & inner
+    outs = [refine_phase(classic, phase_noise_std(frames), eligible, o) for o in (PhaseRefineOptions(), test)]
+    assert torch.equal(outs[1].phase[~outs[1].refined], classic[~outs[1].refined])
+    return [(float(o.refined[inner].double().mean()), int((((o.phase.double() - truth).abs() >= TOL) & right).sum()),
+             o.noise_scale) for o in outs]
+
+
 def test_shape_the_quadratic_does_not_follow_is_not_fitted_even_where_the_noise_scale_absorbs_it() -> None:
     # a fine ripple (gear teeth at this scale) in every window: the scan's median chi-square, and with it
     # the calibrated noise scale, rises, so the chi-square test no longer sees it; the residuals' lag-1
     # correlation does, since white camera noise never runs together
-    y, x = torch.meshgrid(torch.arange(SIZE, dtype=torch.float64), torch.arange(SIZE, dtype=torch.float64), indexing="ij")
-    eligible = torch.ones((SIZE, SIZE), dtype=torch.bool)
-    inner = torch.zeros_like(eligible)
-    inner[4:-4, 4:-4] = True
-
-    def run(truth: torch.Tensor, seed: int) -> list:
-        frames, classic = _capture(truth, torch.full(truth.shape, 20.0, dtype=torch.float64), seed=seed)
-        right = ((classic.double() - truth).abs() < TOL) & inner
-        outs = [refine_phase(classic, phase_noise_std(frames), eligible, o)
-                for o in (PhaseRefineOptions(), PhaseRefineOptions(max_correlation=0.2))]
-        return [(float(o.refined[inner].double().mean()), int((((o.phase.double() - truth).abs() >= TOL) & right).sum()),
-                 o.noise_scale) for o in outs]
-
+    y, x = _grid()
     rippled = _surface(20.0, 0.0) + 0.15 * torch.sin(2 * math.pi * x / 11) * torch.sin(2 * math.pi * y / 13)
-    (blind_share, blind_lost, scale), (share, lost, _) = run(rippled, seed=8)
+    test = PhaseRefineOptions(max_correlation=0.2)
+    (blind_share, blind_lost, scale), (share, lost, _) = _with_and_without(rippled, 20.0, 8, test)
     assert scale > 1.3, scale  # the ripple inflates the calibrated noise
     assert blind_share > 0.95 and share < 0.3, (blind_share, share)
     assert lost <= blind_lost, (lost, blind_lost)
     # on a surface the quadratic follows, the test leaves white noise's fits alone
-    (blind_share, _, _), (share, _, _) = run(_surface(20.0, 2e-4), seed=9)
+    (blind_share, _, _), (share, _, _) = _with_and_without(_surface(20.0, 2e-4), 20.0, 9, test)
     assert share >= 0.97 * blind_share, (blind_share, share)
 
 
@@ -126,27 +133,15 @@ def test_a_narrower_window_catches_bumps_that_hide_in_the_noise() -> None:
     # small bumps (about 1.5 px, 0.3 rad) on a dim surface: a 9x9 quadratic flattens them, and at about
     # 0.16 rad of noise its chi-square barely sees it; a 7x7 window's fit follows them more closely, so the
     # cross-scale test refuses the 9x9 fits there
-    y, x = torch.meshgrid(torch.arange(SIZE, dtype=torch.float64), torch.arange(SIZE, dtype=torch.float64), indexing="ij")
+    y, x = _grid()
     bumps = sum(0.3 * torch.exp(-((x - cx) ** 2 + (y - cy) ** 2) / (2 * 1.5 ** 2))
                 for cy in range(6, SIZE, 12) for cx in range(6, SIZE, 12))
-    eligible = torch.ones((SIZE, SIZE), dtype=torch.bool)
-    inner = torch.zeros_like(eligible)
-    inner[4:-4, 4:-4] = True
-
-    def run(truth: torch.Tensor, seed: int) -> list:
-        frames, classic = _capture(truth, torch.full(truth.shape, 7.0, dtype=torch.float64), seed=seed)
-        right = ((classic.double() - truth).abs() < TOL) & inner
-        outs = [refine_phase(classic, phase_noise_std(frames), eligible, o)
-                for o in (PhaseRefineOptions(), PhaseRefineOptions(check_radius=3))]
-        assert torch.equal(outs[1].phase[~outs[1].refined], classic[~outs[1].refined])
-        return [(float(o.refined[inner].double().mean()), int((((o.phase.double() - truth).abs() >= TOL) & right).sum()))
-                for o in outs]
-
-    (blind_share, blind_lost), (share, lost) = run(_surface(20.0, 0.0) + bumps, seed=8)
+    test = PhaseRefineOptions(check_radius=3)
+    (blind_share, blind_lost, _), (share, lost, _) = _with_and_without(_surface(20.0, 0.0) + bumps, 7.0, 8, test)
     assert blind_lost > 100 and lost < 0.7 * blind_lost, (blind_lost, lost)
     assert share < blind_share
     # on a surface the quadratic follows, it refuses about the 5 % of fits a 2-sigma test refuses by chance
-    (blind_share, blind_lost), (share, lost) = run(_surface(20.0, 2e-4), seed=9)
+    (blind_share, blind_lost, _), (share, lost, _) = _with_and_without(_surface(20.0, 2e-4), 7.0, 9, test)
     assert 0.9 * blind_share <= share < blind_share and lost <= blind_lost, (blind_share, share, blind_lost, lost)
 
 
