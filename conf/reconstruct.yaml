@@ -6,7 +6,7 @@ scan: ???                # scan folder (with scan.yaml)
 out: ???                 # output folder: created; a non-empty one is refused unless overwrite=true; never the scan folder, inside it or around it
 sequence: null           # phase-shift sequence to decode; null: the model's sequence with ckpt, else ps4 if present, else the first listed
                          # decode rules: the conf/decode/ group (decode=strict, decode.min_modulation=3, ...);
-                         # phase refinement: the conf/refine/ group (refine=none, refine.max_std=0.05, ...)
+                         # phase refinement: the conf/refine/ group (refine=none, refine=conservative, refine.max_std=0.05, ...)
 ckpt_gray_rule: true     # with ckpt: decode.min_gray_contrast / order_repair as the checkpoint was trained with
                          # (main job: 2 grey levels, repair); false: as decode says
 fuse_exposures: null     # per-pixel multi-exposure fusion (ME baseline); null: on when the scan has exposures and no ckpt
@@ -35,7 +35,8 @@ defaults:
   - _self_
   - decode: saturation_aware   # clipped frames left out of each pixel's fit; decode=strict drops such pixels
   - refine: local_fit          # dim unclipped pixels of the capture's own phase: a local quadratic fit where it is sure
-                               # (conf/refine/, src.structured_light.phase_refine); refine=none: off
+                               # (conf/refine/, src.structured_light.phase_refine); refine=none: off;
+                               # refine=conservative: fewer fits, for glare-heavy rigs (docs/structured_light.md)
   - override hydra/hydra_logging: none
   - override hydra/job_logging: none
 
