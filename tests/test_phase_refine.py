@@ -321,6 +321,18 @@ def test_phase_noise_std_follows_the_camera_model() -> None:
         phase_noise_std(torch.zeros(2, 4, 4))
 
 
+def test_no_window_full_enough_leaves_the_phase_as_captured() -> None:
+    # a checkerboard of eligible pixels fills half of every window (min_fill 0.6): no fit is consistent,
+    # so the cross-scale test has nothing to check
+    truth = _surface(20.0, 0.0)
+    frames, classic = _capture(truth, torch.full(truth.shape, 7.0, dtype=torch.float64), seed=4)
+    y, x = _grid()
+    eligible = (y + x) % 2 == 0
+    for options in (PhaseRefineOptions(), PhaseRefineOptions(check_radius=3)):
+        out = refine_phase(classic, phase_noise_std(frames), eligible, options)
+        assert not out.refined.any() and torch.equal(out.phase, classic)
+
+
 def test_bad_input_is_refused() -> None:
     phase = torch.zeros(8, 8)
     with pytest.raises(ValueError, match="eligible must be a bool mask"):

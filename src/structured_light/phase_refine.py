@@ -400,6 +400,9 @@ def _scales_agree(wide: Tensor, wide_std: Tensor, narrow: Tensor, narrow_std: Te
 def _narrow_fit(phase: Tensor, noise: Tensor, eligible: Tensor, centres: Tensor, scale: float,
                 opts: PhaseRefineOptions) -> tuple[Tensor, Tensor]:
     """``(value, std)`` ``(P,)`` of the ``check_radius`` window's fits at ``centres`` (NaN where it cannot fit)."""
+    if centres.numel() == 0:
+        empty = torch.zeros(0, dtype=FIT_DTYPE)
+        return empty, empty
     narrow = dataclasses.replace(opts, radius=opts.check_radius, check_radius=None)
     fit = _fit_all(phase, noise, eligible, centres, narrow, opts.residual_cut * scale, opts.iterations)
     zero = torch.zeros(centres.numel(), dtype=FIT_DTYPE)
