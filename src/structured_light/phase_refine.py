@@ -403,7 +403,8 @@ def _narrow_fit(phase: Tensor, noise: Tensor, eligible: Tensor, centres: Tensor,
     if centres.numel() == 0:
         empty = torch.zeros(0, dtype=FIT_DTYPE)
         return empty, empty
-    narrow = dataclasses.replace(opts, radius=opts.check_radius, check_radius=None)
+    # only the fit's value and std are read: no residual correlation to compute
+    narrow = dataclasses.replace(opts, radius=opts.check_radius, check_radius=None, max_correlation=None)
     fit = _fit_all(phase, noise, eligible, centres, narrow, opts.residual_cut * scale, opts.iterations)
     zero = torch.zeros(centres.numel(), dtype=FIT_DTYPE)
     value, std = _at(fit["coef"], fit["inverse"], _terms_at(zero, zero))
