@@ -346,6 +346,12 @@ def test_bad_input_is_refused() -> None:
 @pytest.mark.parametrize("config, message", [
     ({"radius": 0}, r"refine\.radius: expected an int in \[1, 16\]"),
     ({"levels": 0}, r"refine\.levels: expected an int in \[1, 6\]"),
+    ({"radius": True}, r"refine\.radius: expected an int in \[1, 16\]"),  # True would pass as 1
+    ({"chunk": False}, r"refine\.chunk: expected an int >= 1"),
+    ({"max_step": True}, r"refine\.max_step: expected a finite number > 0"),
+    ({"min_fill": True}, r"refine\.min_fill: expected a share"),
+    ({"agree_gap": True}, r"refine\.agree_gap: expected null or a finite number > 0"),
+    ({"camera": {"full_scale": True}}, r"refine\.camera\.full_scale"),
     ({"min_inliers": 1.5}, r"refine\.min_inliers: expected a share"),
     ({"max_std": -1}, r"refine\.max_std: expected a finite number > 0"),
     ({"max_correlation": 1.5}, r"refine\.max_correlation: expected null or a number in \(-1, 1\]"),
