@@ -75,7 +75,7 @@ def test_bounded_frames_stay_unclipped():
 
 
 @pytest.mark.parametrize("field, value", [("k", -1.0), ("read_noise", float("nan")), ("shot_noise", "x"),
-                                          ("full_scale", 0.0)])
+                                          ("full_scale", 0.0), ("k", True), ("full_scale", True)])
 def test_noise_bound_refuses_bad_values(field, value):
     with pytest.raises(ValueError, match=f"NoiseBound.{field}"):
         NoiseBound(**{field: value})

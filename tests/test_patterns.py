@@ -114,6 +114,8 @@ def test_gray_capacity_errors():
         (lambda: phase_shift_patterns(8, 8, 2, 4.0), "steps"),
         (lambda: phase_shift_intensity(torch.zeros(2, 2), 2, 4.0), "steps"),
         (lambda: phase_shift_patterns(8, 8, 4, 0.0), "period"),
+        (lambda: phase_shift_patterns(8, 8, 4, True), "period"),  # a bool is no period (True would be 1 px)
+        (lambda: phase_shift_patterns(True, 8, 4, 4.0), "width/height"),
         (lambda: gray_code_intensity(torch.zeros(2, 2), 0, 4.0), "bits"),
         (lambda: phase_shift_patterns(8, 8, 4, 4.0, axis="z"), "axis"),
         (lambda: phase_shift_intensity(torch.zeros(3), 4, 4.0), "x"),

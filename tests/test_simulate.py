@@ -59,6 +59,7 @@ def test_config_defaults_match_the_hydra_group():
     ({"scene": {"families": ["spoon"]}}, "simulator.scene.families"),
     ({"scene": {"plane_distance": [600.0, 700.0]}}, "simulator.scene.plane_distance"),
     ({"sequence": {"bits": 4}}, "simulator.sequence.bits"),
+    ({"scene": {"objects": [True, 2]}}, "simulator.scene.objects"),
 ])
 def test_config_errors_name_the_key(bad, key):
     with pytest.raises(ConfigError, match=re.escape(key)):

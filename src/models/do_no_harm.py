@@ -66,9 +66,9 @@ class NoiseBound:
     def __post_init__(self) -> None:
         for key in ("read_noise", "shot_noise", "k"):
             value = getattr(self, key)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+            if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"NoiseBound.{key}: expected a finite number >= 0, got {value!r}")
-        if not self.full_scale > 0:
+        if isinstance(self.full_scale, bool) or not (isinstance(self.full_scale, (int, float)) and self.full_scale > 0):
             raise ValueError(f"NoiseBound.full_scale: expected > 0, got {self.full_scale!r}")
 
 

@@ -389,5 +389,5 @@ def _range(key: str, pair: tuple, lo: float, hi: float) -> None:
 
 def _int_range(key: str, pair: tuple, lo: int) -> None:
     a, b = pair
-    if not (isinstance(a, int) and isinstance(b, int) and lo <= a <= b):
+    if any(isinstance(v, bool) or not isinstance(v, int) for v in (a, b)) or not lo <= a <= b:
         raise ConfigError(f"{key}: expected integers [low, high] with {lo} <= low <= high, got {list(pair)}")

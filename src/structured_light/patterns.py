@@ -47,7 +47,7 @@ def _check_steps(steps: int, name: str = "steps") -> int:
 
 
 def _check_period(period: float) -> float:
-    if not (isinstance(period, (int, float)) and math.isfinite(period) and period > 0):
+    if isinstance(period, bool) or not (isinstance(period, (int, float)) and math.isfinite(period) and period > 0):
         raise ValueError(f"period: expected a finite number of projector pixels > 0, got {period!r}")
     return float(period)
 
@@ -67,7 +67,7 @@ def check_gray_capacity(width: int, period: float, bits: int) -> None:
     """
     _check_period(period)
     _check_bits(bits)
-    if not (isinstance(width, int) and width > 0):
+    if isinstance(width, bool) or not (isinstance(width, int) and width > 0):
         raise ValueError(f"width: expected a positive integer number of projector pixels, got {width!r}")
     if period * 2**bits < width:
         need = max(1, math.ceil(math.log2(width / period)))
@@ -165,7 +165,7 @@ def complementary_intensity(x: Tensor, bits: int, period: float, inverse: bool =
 def _projector_coordinates(
     width: int, height: int, axis: str, dtype: torch.dtype, device: torch.device | str | None
 ) -> Tensor:
-    if not (isinstance(width, int) and isinstance(height, int) and width > 0 and height > 0):
+    if any(isinstance(v, bool) or not isinstance(v, int) or v <= 0 for v in (width, height)):
         raise ValueError(f"width/height: expected positive integers, got {width!r} x {height!r}")
     if axis == "x":
         return torch.arange(width, dtype=dtype, device=device).expand(height, width)
