@@ -264,10 +264,18 @@ def test_missing_scan_folder(tmp_path: Path) -> None:
     assert list(tmp_path.iterdir()) == []
 
 
-def test_phase_refinement_changes_only_dim_unclipped_pixels_and_is_recorded(tmp_path: Path) -> None:
-    refined = reconstruct(EXAMPLE, tmp_path / "a", decode="paper", sequence="ps3", fuse_exposures=False)
-    plain = reconstruct(EXAMPLE, tmp_path / "b", decode="paper", sequence="ps3", fuse_exposures=False, refine="none")
-    a, b = np.load(tmp_path / "a" / "phase.npy"), np.load(tmp_path / "b" / "phase.npy")
+@pytest.fixture(scope="module")
+def classic3_refined_and_plain(tmp_path_factory) -> tuple[dict, np.ndarray, dict, np.ndarray]:
+    """The example's classic 3-step decode with the default refinement and with none: (summary, phase) each."""
+    root = tmp_path_factory.mktemp("refine")
+    refined = reconstruct(EXAMPLE, root / "a", decode="paper", sequence="ps3", fuse_exposures=False)
+    plain = reconstruct(EXAMPLE, root / "b", decode="paper", sequence="ps3", fuse_exposures=False, refine="none")
+    return refined, np.load(root / "a" / "phase.npy"), plain, np.load(root / "b" / "phase.npy")
+
+
+def test_phase_refinement_changes_only_dim_unclipped_pixels_and_is_recorded(classic3_refined_and_plain,
+                                                                            tmp_path: Path) -> None:
+    refined, a, plain, b = classic3_refined_and_plain
     assert plain["options"]["refine"] is None and "refine" not in plain
     assert refined["options"]["refine"]["radius"] == load_config().refine.radius
     changed = np.isfinite(a) & (a != b)
@@ -282,17 +290,17 @@ def test_phase_refinement_changes_only_dim_unclipped_pixels_and_is_recorded(tmp_
     assert not (tmp_path / "c").exists()
 
 
-def test_the_conservative_refinement_takes_a_subset_of_the_default_fits(tmp_path: Path) -> None:
+def test_the_conservative_refinement_takes_a_subset_of_the_default_fits(classic3_refined_and_plain,
+                                                                        tmp_path: Path) -> None:
     # refine=conservative: local_fit with the cross-scale test on and no agreement rule; without a
     # network, its refined pixels are some of the default's, with the same values
-    default = reconstruct(EXAMPLE, tmp_path / "a", decode="paper", sequence="ps3", fuse_exposures=False)
+    default, a, _, c = classic3_refined_and_plain
     cautious = reconstruct(EXAMPLE, tmp_path / "b", decode="paper", sequence="ps3", fuse_exposures=False,
                            refine="conservative")
-    plain = reconstruct(EXAMPLE, tmp_path / "c", decode="paper", sequence="ps3", fuse_exposures=False, refine="none")
     options = cautious["options"]["refine"]
     assert options["check_radius"] == 3 and options["agree_gap"] is None
     assert options["radius"] == default["options"]["refine"]["radius"]  # the rest is local_fit's
-    a, b, c = (np.load(tmp_path / d / "phase.npy") for d in "abc")
+    b = np.load(tmp_path / "b" / "phase.npy")
     by_default, by_cautious = np.isfinite(a) & (a != c), np.isfinite(b) & (b != c)
     assert 0 < by_cautious.sum() < by_default.sum()
     assert not (by_cautious & ~by_default).any()
