@@ -23,6 +23,7 @@ from src.calibration import CaptureError, calibrate_capture, read_capture
 from src.calibration.stereo import CalibrationResult
 from src.structured_light.io import read_calibration, write_calibration
 from src.utils.cli import fail, run_hydra_cli
+from src.utils.numbers import is_number
 from src.utils.output_dirs import OutputPathError, check_output_dir, marker_fields, output_directory
 
 log = logging.getLogger(__name__)
@@ -61,7 +62,7 @@ def check_options(cfg: DictConfig | dict) -> None:
     """Types and ranges of the numeric and switch options; ``ValueError`` names the key."""
     for key, low, default in (("window", 1, 10), ("min_modulation", 0, 5.0)):
         value = cfg.get(key, default)
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or value < low or value != value:
+        if not is_number(value) or value < low or value != value:
             raise ValueError(f"{key}={value!r}: expected a number >= {low}")
     for key in ("fix_k3", "zero_tangent", "refine_intrinsics", "overwrite"):
         if key in cfg and not isinstance(cfg.get(key), bool):

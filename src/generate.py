@@ -31,6 +31,7 @@ from src.simulate.seeding import SceneIndex, SplitError
 from src.simulate.shards import ShardError
 from src.simulate.suites import SuiteError
 from src.utils.cli import fail, run_hydra_cli
+from src.utils.numbers import is_int
 from src.utils.output_dirs import OutputPathError, check_output_path
 
 CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
@@ -86,7 +87,7 @@ def realism(cfg: DictConfig, sim: SimConfig, scenes: int) -> dict:
 
 def _integer(cfg: DictConfig, key: str, low: int) -> None:
     value = cfg[key]
-    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+    if not is_int(value) or value < low:
         raise GenerateError(f"{key}={value!r}: expected a whole number >= {low}")
 
 

@@ -38,6 +38,7 @@ from torch import Tensor
 
 from src.structured_light.decode import modulation, saturation_aware_fit, saturation_mask
 from src.structured_light.phase_refine import CameraNoise, PhaseRefinement, PhaseRefineOptions, phase_noise_std, refine_phase
+from src.utils.numbers import is_number
 
 from .components.fringe_space import from_harmonic, harmonic
 
@@ -66,9 +67,9 @@ class NoiseBound:
     def __post_init__(self) -> None:
         for key in ("read_noise", "shot_noise", "k"):
             value = getattr(self, key)
-            if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+            if not (is_number(value) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"NoiseBound.{key}: expected a finite number >= 0, got {value!r}")
-        if isinstance(self.full_scale, bool) or not (isinstance(self.full_scale, (int, float)) and self.full_scale > 0):
+        if not (is_number(self.full_scale) and self.full_scale > 0):
             raise ValueError(f"NoiseBound.full_scale: expected > 0, got {self.full_scale!r}")
 
 

@@ -43,6 +43,7 @@ from src.structured_light.io import (
     write_ply,
 )
 from src.utils.config import ConfigError, load_group_config
+from src.utils.numbers import is_number
 from src.utils.output_dirs import marker_fields
 
 from .do_no_harm import NoiseBound, kept_modulation, refine_kept_phase
@@ -270,7 +271,7 @@ def clipped_share(cfg: DictConfig) -> float | None:
     value = cfg.get("clipped_share", CLIPPED_SHARE)
     if value is None:
         return None
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= float(value) < 1.0:
+    if not is_number(value) or not 0.0 <= float(value) < 1.0:
         raise ReconstructError(f"clipped_share: expected null or a share in [0, 1), got {value!r}")
     return float(value)
 

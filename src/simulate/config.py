@@ -16,6 +16,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
+from src.utils.numbers import is_int, is_number
+
 __all__ = [
     "CameraConfig",
     "ConfigError",
@@ -330,11 +332,11 @@ def _coerce(key: str, value: Any, default: Any) -> Any:
             raise ConfigError(f"{key}: expected true/false, got {value!r}")
         return value
     if isinstance(default, int):
-        if isinstance(value, bool) or not isinstance(value, int):
+        if not is_int(value):
             raise ConfigError(f"{key}: expected an integer, got {value!r}")
         return value
     if isinstance(default, float):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        if not (is_number(value) and math.isfinite(value)):
             raise ConfigError(f"{key}: expected a finite number, got {value!r}")
         return float(value)
     if isinstance(default, str):
@@ -389,5 +391,5 @@ def _range(key: str, pair: tuple, lo: float, hi: float) -> None:
 
 def _int_range(key: str, pair: tuple, lo: int) -> None:
     a, b = pair
-    if any(isinstance(v, bool) or not isinstance(v, int) for v in (a, b)) or not lo <= a <= b:
+    if not (is_int(a) and is_int(b) and lo <= a <= b):
         raise ConfigError(f"{key}: expected integers [low, high] with {lo} <= low <= high, got {list(pair)}")

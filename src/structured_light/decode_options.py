@@ -14,6 +14,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from src.utils.numbers import is_number
+
 __all__ = ["DecodeOptions", "SATURATION_RULES", "THRESHOLD_MODES"]
 
 THRESHOLD_MODES = ("auto", "inverse", "white_black", "background")
@@ -117,7 +119,7 @@ class DecodeOptions:
 
 def _number(options: DecodeOptions, name: str, low: float, open_low: bool = False) -> None:
     value = getattr(options, name)
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    ok = is_number(value) and math.isfinite(value)
     ok = ok and (value > low if open_low else value >= low)
     if not ok:
         bound = f"> {low:g}" if open_low else f">= {low:g}"

@@ -27,6 +27,8 @@ import math
 import torch
 from torch import Tensor
 
+from src.utils.numbers import is_int, is_number
+
 __all__ = [
     "check_gray_capacity",
     "phase_shift_intensity",
@@ -47,14 +49,14 @@ def _check_steps(steps: int, name: str = "steps") -> int:
 
 
 def _check_period(period: float) -> float:
-    if isinstance(period, bool) or not (isinstance(period, (int, float)) and math.isfinite(period) and period > 0):
+    if not (is_number(period) and math.isfinite(period) and period > 0):
         raise ValueError(f"period: expected a finite number of projector pixels > 0, got {period!r}")
     return float(period)
 
 
 def _check_bits(bits: int) -> int:
     # 30 bits keeps every order inside int32 arithmetic used by the decoder.
-    if isinstance(bits, bool) or not isinstance(bits, int) or not 1 <= bits <= 30:
+    if not (is_int(bits) and 1 <= bits <= 30):
         raise ValueError(f"bits: expected an integer number of Gray-code bits in [1, 30], got {bits!r}")
     return bits
 
@@ -67,7 +69,7 @@ def check_gray_capacity(width: int, period: float, bits: int) -> None:
     """
     _check_period(period)
     _check_bits(bits)
-    if isinstance(width, bool) or not (isinstance(width, int) and width > 0):
+    if not (is_int(width) and width > 0):
         raise ValueError(f"width: expected a positive integer number of projector pixels, got {width!r}")
     if period * 2**bits < width:
         need = max(1, math.ceil(math.log2(width / period)))
@@ -165,7 +167,7 @@ def complementary_intensity(x: Tensor, bits: int, period: float, inverse: bool =
 def _projector_coordinates(
     width: int, height: int, axis: str, dtype: torch.dtype, device: torch.device | str | None
 ) -> Tensor:
-    if any(isinstance(v, bool) or not isinstance(v, int) or v <= 0 for v in (width, height)):
+    if not all(is_int(v) and v > 0 for v in (width, height)):
         raise ValueError(f"width/height: expected positive integers, got {width!r} x {height!r}")
     if axis == "x":
         return torch.arange(width, dtype=dtype, device=device).expand(height, width)

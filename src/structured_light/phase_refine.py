@@ -59,6 +59,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from src.utils.numbers import is_int, is_number
+
 from .phase_shift import background, modulation
 
 __all__ = ["CameraNoise", "PhaseRefineOptions", "PhaseRefinement", "phase_noise_std", "refine_phase"]
@@ -66,16 +68,6 @@ __all__ = ["CameraNoise", "PhaseRefineOptions", "PhaseRefinement", "phase_noise_
 TERMS = 6  # quadratic surface: 1, x, y, x^2, x y, y^2
 CALIBRATION_FITS = 20000  # fits the noise scale is calibrated on: its median's error is well under 1 %
 FIT_DTYPE = torch.float32  # float64 gives the same refined pixels at twice the time (docs/structured_light.md)
-
-
-def _is_int(value: Any) -> bool:
-    """An int that is not a bool (``True`` would pass as ``1``)."""
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def _is_number(value: Any) -> bool:
-    """An int or float that is not a bool."""
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True)
@@ -89,9 +81,9 @@ class CameraNoise:
     def __post_init__(self) -> None:
         for key in ("read_noise", "shot_noise"):
             value = getattr(self, key)
-            if not (_is_number(value) and math.isfinite(value) and value >= 0):
+            if not (is_number(value) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"CameraNoise.{key}: expected a finite number >= 0, got {value!r}")
-        if not (_is_number(self.full_scale) and self.full_scale > 0):
+        if not (is_number(self.full_scale) and self.full_scale > 0):
             raise ValueError(f"CameraNoise.full_scale: expected > 0, got {self.full_scale!r}")
 
 
@@ -167,31 +159,31 @@ class PhaseRefineOptions:
         for key in ("enabled", "agree_precise"):
             if not isinstance(getattr(self, key), bool):
                 raise ValueError(f"PhaseRefineOptions.{key}: expected true or false, got {getattr(self, key)!r}")
-        if not (_is_int(self.radius) and 1 <= self.radius <= 16):
+        if not (is_int(self.radius) and 1 <= self.radius <= 16):
             raise ValueError(f"PhaseRefineOptions.radius: expected an int in [1, 16], got {self.radius!r}")
-        if not (_is_int(self.levels) and 1 <= self.levels <= 6):
+        if not (is_int(self.levels) and 1 <= self.levels <= 6):
             raise ValueError(f"PhaseRefineOptions.levels: expected an int in [1, 6], got {self.levels!r}")
-        if not (_is_int(self.iterations) and self.iterations >= 0):
+        if not (is_int(self.iterations) and self.iterations >= 0):
             raise ValueError(f"PhaseRefineOptions.iterations: expected an int >= 0, got {self.iterations!r}")
-        if not (_is_int(self.chunk) and self.chunk >= 1):
+        if not (is_int(self.chunk) and self.chunk >= 1):
             raise ValueError(f"PhaseRefineOptions.chunk: expected an int >= 1, got {self.chunk!r}")
-        if self.check_radius is not None and not (_is_int(self.check_radius) and 1 <= self.check_radius < self.radius):
+        if self.check_radius is not None and not (is_int(self.check_radius) and 1 <= self.check_radius < self.radius):
             raise ValueError(f"PhaseRefineOptions.check_radius: expected null or an int in [1, radius - 1 = "
                              f"{self.radius - 1}], got {self.check_radius!r}")
-        if self.max_correlation is not None and not (_is_number(self.max_correlation) and -1 < self.max_correlation <= 1):
+        if self.max_correlation is not None and not (is_number(self.max_correlation) and -1 < self.max_correlation <= 1):
             raise ValueError(f"PhaseRefineOptions.max_correlation: expected null or a number in (-1, 1], "
                              f"got {self.max_correlation!r}")
-        if self.agree_gap is not None and not (_is_number(self.agree_gap) and math.isfinite(self.agree_gap)
+        if self.agree_gap is not None and not (is_number(self.agree_gap) and math.isfinite(self.agree_gap)
                                                and self.agree_gap > 0):
             raise ValueError(f"PhaseRefineOptions.agree_gap: expected null or a finite number > 0, got {self.agree_gap!r}")
         for key in ("min_noise", "max_std", "max_std_ratio", "max_step", "residual_cut", "max_chi2_ratio",
                     "max_centroid", "agree_max_std", "check_sigmas"):
             value = getattr(self, key)
-            if not (_is_number(value) and math.isfinite(value) and value > 0):
+            if not (is_number(value) and math.isfinite(value) and value > 0):
                 raise ValueError(f"PhaseRefineOptions.{key}: expected a finite number > 0, got {value!r}")
         for key in ("min_inliers", "min_fill"):
             value = getattr(self, key)
-            if not (_is_number(value) and 0 <= value <= 1):
+            if not (is_number(value) and 0 <= value <= 1):
                 raise ValueError(f"PhaseRefineOptions.{key}: expected a share in [0, 1], got {value!r}")
 
     @classmethod

@@ -8,6 +8,8 @@ from typing import Any
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
+from .numbers import is_int, is_number
+
 
 class ConfigError(ValueError):
     """A configuration that cannot work; the message names the key and the fix."""
@@ -64,8 +66,7 @@ def require_number(cfg: Any, key: str, low: float, *, integer: bool = False, nul
     value = OmegaConf.select(cfg, key, default=_UNSET, throw_on_resolution_failure=False)
     if value is _UNSET or (value is None and not OmegaConf.is_missing(cfg, key) and null):
         return
-    kinds = (int,) if integer else (int, float)
-    ok = isinstance(value, kinds) and not isinstance(value, bool) and value == value and value >= low
+    ok = (is_int(value) if integer else is_number(value)) and value == value and value >= low
     ok = ok and (high is None or value <= high)
     if not ok:
         what = "a whole number" if integer else "a number"

@@ -32,6 +32,8 @@ from typing import Any, Callable, Iterator, Sequence, Union
 import torch
 from torch import Tensor
 
+from .numbers import is_int, is_number
+
 __all__ = ["Buffer", "Const", "Dim", "Float", "Floats", "Int", "IsDtype", "KERNELS", "Kernel", "KernelFunction",
            "KernelRegistry", "Size", "Stride", "Threads"]
 
@@ -229,13 +231,13 @@ class KernelFunction:
             return torch.get_num_threads()
         value = kwargs[spec.name]
         if isinstance(spec, Int):
-            if isinstance(value, bool) or not isinstance(value, int):
+            if not is_int(value):
                 raise TypeError(f"{self.label}: {spec.name} must be an int, got {type(value).__name__}")
             if (spec.low is not None and value < spec.low) or (spec.high is not None and value > spec.high):
                 raise ValueError(f"{self.label}: {spec.name} must lie in [{spec.low}, {spec.high}], got {value}")
             return value
         if isinstance(spec, Float):
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
+            if not is_number(value):
                 raise TypeError(f"{self.label}: {spec.name} must be a float, got {type(value).__name__}")
             return float(value)
         values = tuple(int(v) if spec.integer else float(v) for v in value)
