@@ -41,6 +41,7 @@ from omegaconf import DictConfig
 from src.models.checkpoints import DIGEST_KEY, TORCHSCRIPT_META, load_onnx, load_torchscript, onnx_digest, weights_digest
 from src.models.restorer import CheckpointError, FringeRestorer
 from src.utils.cli import fail, run_hydra_cli
+from src.utils.numbers import is_int, is_number
 from src.utils.output_dirs import OutputPathError, check_output_path, temporary_file
 
 log = logging.getLogger(__name__)
@@ -200,11 +201,11 @@ def check_options(fmt, tile, opset, check_tol) -> None:
     """Every export option, before the checkpoint is read; ``ExportError`` names the key."""
     if fmt not in FORMATS:
         raise ExportError(f"format={fmt!r}: expected one of {sorted(FORMATS)}")
-    if tile is not None and (isinstance(tile, bool) or not isinstance(tile, int) or tile < 1):
+    if tile is not None and (not is_int(tile) or tile < 1):
         raise ExportError(f"tile={tile!r}: expected a positive number of pixels or null")
-    if isinstance(opset, bool) or not isinstance(opset, int) or opset < 16:
+    if not is_int(opset) or opset < 16:
         raise ExportError(f"opset={opset!r}: expected an ONNX opset >= 16 (GridSample)")
-    if isinstance(check_tol, bool) or not isinstance(check_tol, (int, float)) or not 0 < check_tol < float("inf"):
+    if not is_number(check_tol) or not 0 < check_tol < float("inf"):
         raise ExportError(f"check_tol={check_tol!r}: expected a tolerance > 0")
 
 

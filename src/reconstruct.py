@@ -35,6 +35,7 @@ from src.models.reconstruction import (
 from src.structured_light.decode import DecodeOptions
 from src.structured_light.io import ScanFormatError
 from src.utils.cli import fail, run_hydra_cli
+from src.utils.numbers import is_number
 from src.utils.output_dirs import OutputPathError, check_output_dir, output_directory
 
 def _check_options(cfg: DictConfig) -> None:
@@ -55,7 +56,7 @@ def _check_options(cfg: DictConfig) -> None:
     if cfg.fuse_exposures not in (None, True, False):
         raise ReconstructError(f"fuse_exposures: expected true, false or null, got {cfg.fuse_exposures!r}")
     keep = cfg.get("keep_reliable")
-    if keep is not None and (isinstance(keep, bool) or not isinstance(keep, (int, float)) or not math.isfinite(keep) or keep < 0):
+    if keep is not None and (not is_number(keep) or not math.isfinite(keep) or keep < 0):
         raise ReconstructError(f"keep_reliable: expected a grey level >= 0 or null (off), got {keep!r}")
     try:
         harm_bound(cfg)
@@ -75,10 +76,10 @@ def _check_options(cfg: DictConfig) -> None:
     if cfg.fuse_exposures is True and cfg.ckpt is not None:
         raise ReconstructError("fuse_exposures=true and ckpt=...: choose one (the model replaces exposure fusion)")
     ref = cfg.reference_min_modulation
-    if isinstance(ref, bool) or not isinstance(ref, (int, float)) or not math.isfinite(ref) or ref < 0:
+    if not is_number(ref) or not math.isfinite(ref) or ref < 0:
         raise ReconstructError(f"reference_min_modulation: expected a grey level >= 0, got {ref!r}")
     floor = cfg.confidence_floor
-    if floor is not None and (isinstance(floor, bool) or not isinstance(floor, (int, float)) or not 0 <= floor < 1):
+    if floor is not None and (not is_number(floor) or not 0 <= floor < 1):
         raise ReconstructError(f"confidence_floor must be in [0, 1) (a share of the ideal amplitude) or null, "
                                f"got {floor!r}")
 

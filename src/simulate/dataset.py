@@ -24,6 +24,8 @@ from typing import Any, Mapping, Sequence
 import torch
 from torch.utils.data import Dataset, get_worker_info
 
+from src.utils.numbers import is_int
+
 from .config import SimConfig
 from .render import TwinRenderer
 from .seeding import SceneIndex, SplitError
@@ -67,7 +69,7 @@ class SyntheticFringeDataset(Dataset):
         self.config = config if isinstance(config, SimConfig) else SimConfig.from_dict(config)
         self.index = SceneIndex(splits)
         self.index.check(split)
-        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        if not is_int(n) or n < 1:
             raise SplitError(f"n: a dataset needs at least one sample, got n={n!r} for split {split!r}")
         if len(size) != 2 or any(int(s) < 8 for s in size):
             raise ValueError(f"size: expected (H, W) with both >= 8 pixels, got {tuple(size)}")

@@ -14,6 +14,8 @@ from typing import Any, Mapping, Sequence
 
 import torch
 
+from src.utils.numbers import is_int
+
 from ..config import SimConfig
 from ..seeding import SceneIndex, SplitError
 from .config import PathTracedConfig
@@ -38,7 +40,7 @@ class PathTracedDataset:
             PathTracedConfig.from_dict(pathtraced)
         self.index = SceneIndex()
         self.index.check(split)
-        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        if not is_int(n) or n < 1:
             raise SplitError(f"n: a dataset needs at least one sample, got n={n!r} for split {split!r}")
         self.split, self.seed, self.n, self.noise = split, int(seed), n, noise
         self.renderer = PathTracedRenderer(self.config, self.pathtraced, (int(size[0]), int(size[1])))
