@@ -298,7 +298,7 @@ def test_the_conservative_refinement_takes_a_subset_of_the_default_fits(classic3
     cautious = reconstruct(EXAMPLE, tmp_path / "b", decode="paper", sequence="ps3", fuse_exposures=False,
                            refine="conservative")
     options = cautious["options"]["refine"]
-    assert options["check_radius"] == 3 and options["agree_gap"] is None
+    assert options["check_radius"] == 3 and options["agree_gap"] is None and options["agree_precise"] is False
     assert options["radius"] == default["options"]["refine"]["radius"]  # the rest is local_fit's
     b = np.load(tmp_path / "b" / "phase.npy")
     by_default, by_cautious = np.isfinite(a) & (a != c), np.isfinite(b) & (b != c)

@@ -7,3 +7,4 @@ defaults:
   - _self_
 check_radius: 3
 agree_gap: null
+agree_precise: false   # needs agree_gap: off with it, so that the summary records what ran
