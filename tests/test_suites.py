@@ -306,7 +306,7 @@ def test_a_scan_the_checkpoint_cannot_serve_is_refused_with_its_reason_and_the_r
 
     def refuse_48(scan, *args, **kwargs):
         if Path(scan).parent.name == "48x64":
-            raise ScanPeriodRefused(f"ckpt: {scan}: camera period not measurable")
+            raise ScanPeriodRefused(f"ckpt: {scan}: camera period not measurable", (48, 64))
         return real(scan, *args, **kwargs)
 
     monkeypatch.setattr(suites_mod, "measure_scan", refuse_48)

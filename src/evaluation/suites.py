@@ -329,7 +329,7 @@ def evaluate_suite(name: str, folder: str | Path, ckpt: str | Path, options: Sui
             rows.append(measure_scan(scan, ckpt, options, gray_rule))
             log(f"suite {name}: {k + 1}/{len(scans)} {scan.name}")
         except ScanPeriodRefused as err:
-            h, w = read_scan(scan).truth["phase"].shape
+            h, w = err.size
             refused.append({"scan": str(scan), "size": f"{h}x{w}", "reason": str(err)})
             log(f"suite {name}: {k + 1}/{len(scans)} {scan.name} refused: {err}")
     means = suite_means(rows)

@@ -62,7 +62,12 @@ class ReconstructError(ValueError):
 
 class ScanPeriodRefused(ReconstructError):
     """The checkpoint cannot serve the scan: its camera fringe period cannot be measured or brought into
-    the trained range (``restorer.ScanPeriodError``); the message names the checkpoint and both periods."""
+    the trained range (``restorer.ScanPeriodError``); the message names the checkpoint and both periods.
+    ``size``: the scan's ``(H, W)``, camera pixels."""
+
+    def __init__(self, message: str, size: tuple[int, int]) -> None:
+        super().__init__(message)
+        self.size = size
 
 
 @dataclass
@@ -306,7 +311,7 @@ def _restore(restorer, scan: Scan, sequence: str, frames: torch.Tensor,
         phase = decode_phase() if restorer.phase_input == "always" else None
         out = restorer.restore_with_model(frames, phase)  # measures the camera period; may refuse it
     except ScanPeriodError as err:
-        raise ScanPeriodRefused(f"ckpt: {err}") from None
+        raise ScanPeriodRefused(f"ckpt: {err}", tuple(frames.shape[-2:])) from None
     except CheckpointError as err:
         raise ReconstructError(f"ckpt: {err}") from None  # the message names the file
     return out.frames.float().cpu().clamp(0, 1), out.confidence.float().cpu(), out.model.float().cpu()
