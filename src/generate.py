@@ -96,8 +96,7 @@ def check_options(cfg: DictConfig) -> None:
     for key, low in (("n", 0), ("seed", 0), ("shard_size", 1), ("render_batch", 1), ("realism", 0)):
         _integer(cfg, key, low)
     size = cfg["size"]
-    if not OmegaConf.is_list(size) or len(size) != 2 or any(isinstance(v, bool) or not isinstance(v, int) or v < 8
-                                                          for v in size):
+    if not OmegaConf.is_list(size) or len(size) != 2 or any(not is_int(v) or v < 8 for v in size):
         raise GenerateError(f"size={size!r}: expected [H, W] in pixels, each >= 8")
     if cfg.mesh_pose not in ("random", "as_is"):
         raise GenerateError(f"mesh_pose={cfg.mesh_pose!r}: expected random or as_is")

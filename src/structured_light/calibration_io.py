@@ -24,6 +24,8 @@ import numpy as np
 import torch
 import yaml
 
+from src.utils.numbers import is_int
+
 __all__ = ["CalibrationError", "read_calibration", "write_calibration"]
 
 
@@ -67,7 +69,7 @@ def _pinhole(path: Path, key: str, value: Any):
     dist = _matrix(path, f"{key}.dist", value["dist"], (5,))
     size = value["size"]
     if (not isinstance(size, list) or len(size) != 2
-            or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in size)):
+            or not all(is_int(v) and v > 0 for v in size)):
         raise CalibrationError(f"{path}: {key}.size: expected [width, height] positive integers, got {size!r}")
     try:
         return PinholeModel(torch.from_numpy(K), torch.from_numpy(dist), (size[0], size[1]), key)

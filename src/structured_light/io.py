@@ -45,6 +45,7 @@ import torch
 import yaml
 from PIL import Image
 
+from src.utils.numbers import is_int, is_number
 from src.utils.output_dirs import discard_partial, remove_stale_temporaries, temporary_sibling
 
 from .calibration_io import CalibrationError, read_calibration, write_calibration
@@ -305,14 +306,14 @@ class _Where:
         return value
 
     def integer(self, value: Any, key: str, minimum: int) -> int:
-        if isinstance(value, bool) or not isinstance(value, int):
+        if not is_int(value):
             raise self.error(key, f"expected an integer, got {_short(value)}")
         if value < minimum:
             raise self.error(key, f"must be >= {minimum}, got {_short(value)}")
         return value
 
     def number(self, value: Any, key: str, positive: bool = False) -> float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
+        if not is_number(value):
             raise self.error(key, f"expected a number, got {_short(value)}")
         try:
             finite = math.isfinite(value)

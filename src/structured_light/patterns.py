@@ -43,7 +43,7 @@ __all__ = [
 
 
 def _check_steps(steps: int, name: str = "steps") -> int:
-    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 3:
+    if not is_int(steps) or steps < 3:
         raise ValueError(f"{name}: an N-step phase shift needs an integer N >= 3, got {steps!r}")
     return steps
 
