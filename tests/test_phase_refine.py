@@ -308,6 +308,49 @@ def test_only_windows_whose_kept_neighbours_change_are_refitted_and_the_fits_are
     assert 0.5 < float((inliers < 1).double().mean()) < 1  # most windows had a neighbour to leave out, not all
 
 
+def test_floored_weights_report_the_estimators_own_std() -> None:
+    # weights other than 1 / sigma^2 give another estimator; its std under the noise is the sandwich
+    # N^-1 (X' W S W X) N^-1, not N^-1: fits of pure noise must scatter as the reported std says
+    from src.structured_light import phase_refine
+
+    gen = torch.Generator().manual_seed(5)
+    _, _, terms = phase_refine._window(4)
+    count, width = 20000, terms.shape[1]
+    sigma = torch.where(torch.rand(width, generator=gen) < 0.15, 0.01, 0.3).expand(count, width)  # a few bright ones
+    values = sigma * torch.randn(count, width, generator=gen)
+    floored = (sigma.square() + 0.15 ** 2).reciprocal()
+    for weights, flag in ((sigma ** -2, False), (floored, True)):
+        fit = phase_refine._fit_chunk(values, sigma, weights, terms, math.inf, 0, floored=flag)
+        reported = float(fit["inverse"][:, 0, 0].mean().sqrt())
+        assert float(fit["coef"][:, 0].std()) == pytest.approx(reported, rel=0.03)
+    naive = float(phase_refine._fit_chunk(values, sigma, floored, terms, math.inf, 0)["inverse"][:, 0, 0].mean().sqrt())
+    assert naive > 1.5 * reported  # the inverse normal matrix of the floored weights is not this std
+
+
+def test_a_few_bright_biased_neighbours_do_not_settle_a_dim_pixels_fit() -> None:
+    # a dim surface (noise about 0.2 rad) dotted with bright pixels whose phase a bias puts 0.3 rad off,
+    # as glints with blooming around them: weighted by 1 / sigma^2 alone, the bright pixels settle the dim
+    # pixels' fits and carry the bias over; the weight floor keeps them to their share
+    truth = _surface(20.0, 0.0)
+    gen = torch.Generator().manual_seed(6)
+    bright = torch.rand(truth.shape, generator=gen, dtype=torch.float64) < 0.08
+    amplitude = torch.where(bright, 60.0, 5.0).double()
+    frames, classic = _capture(truth, amplitude, seed=6)
+    phase = torch.where(bright, classic + 0.3, classic)
+    eligible = torch.ones(truth.shape, dtype=torch.bool)
+    dim = ~bright
+    dim[:4] = dim[-4:] = False
+    dim[:, :4] = dim[:, -4:] = False
+    results = {}
+    for floor in (0.0, PhaseRefineOptions().weight_floor):
+        out = refine_phase(phase, phase_noise_std(frames), eligible, PhaseRefineOptions(weight_floor=floor))
+        moved = out.refined & dim
+        results[floor] = (float((out.phase.double() - truth).abs()[moved].median()), _accurate(out.phase, truth, dim))
+    (plain_error, plain_accurate), (floored_error, floored_accurate) = results.values()
+    assert plain_error > 0.05 and floored_error < plain_error / 2, results  # measured: 0.067 and 0.024 rad
+    assert floored_accurate > plain_accurate + 0.3, results  # measured: 51 % and 99.9 % within 0.1 rad
+
+
 def test_phase_noise_std_follows_the_camera_model() -> None:
     values = np.array([0.2, 0.1, 0.3])
     shifts = 2 * np.pi * np.arange(3) / 3
@@ -362,6 +405,9 @@ def test_bad_input_is_refused() -> None:
     ({"agree_gap": 0}, r"refine\.agree_gap: expected null or a finite number > 0"),
     ({"agree_max_std": float("inf")}, r"refine\.agree_max_std: expected a finite number > 0"),
     ({"agree_precise": 1}, r"refine\.agree_precise: expected true or false"),
+    ({"weight_floor": -0.1}, r"refine\.weight_floor: expected a number in \[0, 10\] \(rad\)"),
+    ({"weight_floor": True}, r"refine\.weight_floor: expected a number in \[0, 10\]"),
+    ({"weight_floor": float("nan")}, r"refine\.weight_floor: expected a number in \[0, 10\]"),
     ({"bogus": 1}, r"refine\.bogus: unknown refine option"),
     ({"camera": {"read_noise": -1}}, r"refine\.camera\.read_noise"),
     ({"camera": {"gain": 2}}, r"refine\.camera\.gain: unknown key"),

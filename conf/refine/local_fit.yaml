@@ -26,6 +26,9 @@ agree_gap: 0.05        # rad, with a model: where no fit is sure, the mean of th
 agree_max_std: 0.05    # ... the fit's std is below this (rad) and it passes every test but max_std(_ratio) and max_centroid
 agree_precise: true    # with a model: the precise pixels (noise <= min_noise, never fitted) take the mean of their phase
                        # and the model's where the two differ by less than agree_gap
+weight_floor: 0.15     # rad, added in quadrature to each neighbour's calibrated noise in the fit's weights, so a few bright
+                       # neighbours (beside highlights, where glare and blooming bias the phase) do not settle a dim
+                       # pixel's fit alone; the fit's std stays its own under the noise (0: weights 1 / sigma^2)
 camera:                # noise model sigma_I^2 = read_noise^2 + shot_noise * A, grey levels (its scale is calibrated per scan)
   read_noise: 1.0
   shot_noise: 0.03

@@ -5,10 +5,11 @@ reaches a tenth of a radian and more, so classic decoding misses the 0.1 rad acc
 most dim pixels although their neighbours measure the same smooth surface. ``refine_phase`` fits,
 around each such pixel, a quadratic surface to the absolute phase of its ``(2r+1)^2`` neighbours:
 
-    phi(x, y) ~ c0 + c1 x + c2 y + c3 x^2 + c4 x y + c5 y^2       (x, y: offsets, weights 1 / sigma^2)
+    phi(x, y) ~ c0 + c1 x + c2 y + c3 x^2 + c4 x y + c5 y^2       (x, y: offsets)
 
-by weighted least squares, with the neighbours off by more than ``residual_cut`` sigma left out
-(``iterations`` reweighting passes: fringe-order errors, other surfaces, edges). The fitted value at
+by weighted least squares (weights ``1 / (sigma^2 + weight_floor^2)``, below), with the neighbours off by
+more than ``residual_cut`` sigma left out (``iterations`` reweighting passes: fringe-order errors, other
+surfaces, edges). The fitted value at
 the centre, ``c0``, replaces the pixel's phase only where the fit is sure of it:
 
 - the pixel is noisy (``sigma > min_noise``) and the fit is much surer (std ``< max_std`` rad and
@@ -39,6 +40,14 @@ tolerance confirm a fit that, alone, is too loose or extrapolates beside an edge
 the two lie within ``agree_gap`` (``agree_precise``): two estimates of about the same precision whose
 errors are partly independent (the network reads a pixel's neighbours and is free of the 3-step
 decode's harmonic error) average to a smaller error, and a pixel moves by less than ``agree_gap / 2``.
+
+The weights are not the plain ``1 / sigma^2``: a neighbour's phase also carries errors that do not
+average out (the 3-step decode's harmonic error; the bias that glare, blooming or interreflection put
+on patches of a few pixels, largest beside highlights, where the bright and most precise neighbours
+sit). ``weight_floor`` (rad) is added in quadrature to each neighbour's calibrated noise in the
+weights, so that a few bright neighbours do not settle a dim pixel's fit alone. The fit's std stays
+that of this estimator under the noise model (``(X'WX)^-1 X'W S W X (X'WX)^-1``, ``S`` the noise
+variances), so the sureness tests keep their meaning.
 
 The noise model's scale is calibrated on the scan itself: the median reduced chi-square of the
 fits is the ratio of the true to the modelled noise variance (``noise_scale`` its square root),
@@ -127,6 +136,8 @@ class PhaseRefineOptions:
         test but ``max_std``, ``max_std_ratio`` and ``max_centroid``; ``agree_gap: null``: never.
     agree_precise: with a second estimate and ``agree_gap``, also the mean of a precise pixel's own phase
         (modelled noise ``<= min_noise``) and the other estimate where they differ by less than ``agree_gap``.
+    weight_floor: rad, added in quadrature to each neighbour's calibrated noise in the fit's weights
+        (``1 / (sigma^2 + weight_floor^2)``; module docstring); 0: weights ``1 / sigma^2``.
     camera: the noise model of ``phase_noise_std`` (its scale is calibrated on the scan).
     chunk: centre pixels fitted at once (memory: about 3 KB each).
     """
@@ -150,6 +161,7 @@ class PhaseRefineOptions:
     agree_gap: float | None = 0.05  # half the 0.1 rad tolerance
     agree_max_std: float = 0.05
     agree_precise: bool = True
+    weight_floor: float = 0.15
     camera: CameraNoise = CameraNoise()
     chunk: int = 16384
 
@@ -181,6 +193,8 @@ class PhaseRefineOptions:
             value = getattr(self, key)
             if not (is_number(value) and math.isfinite(value) and value > 0):
                 raise ValueError(f"PhaseRefineOptions.{key}: expected a finite number > 0, got {value!r}")
+        if not (is_number(self.weight_floor) and math.isfinite(self.weight_floor) and 0 <= self.weight_floor <= 10):
+            raise ValueError(f"PhaseRefineOptions.weight_floor: expected a number in [0, 10] (rad), got {self.weight_floor!r}")
         for key in ("min_inliers", "min_fill"):
             value = getattr(self, key)
             if not (is_number(value) and 0 <= value <= 1):
@@ -245,10 +259,12 @@ def _window(radius: int) -> tuple[Tensor, Tensor, Tensor]:
 
 
 def _fit_chunk(values: Tensor, sigmas: Tensor, weights0: Tensor, terms: Tensor, cut: float, iterations: int,
-               correlation: bool = False) -> dict:
+               correlation: bool = False, floored: bool = False) -> dict:
     """Weighted quadratic fits of ``values (P, M)`` (phase minus the centre's), refitted ``iterations`` times
     without the neighbours whose residual exceeds ``cut`` modelled sigmas -> per-centre stats, with the
-    coefficients ``coef (P, TERMS)`` and the inverse normal matrix ``inverse (P, TERMS, TERMS)`` (their covariance).
+    coefficients ``coef (P, TERMS)`` and their covariance ``inverse (P, TERMS, TERMS)`` under the noise
+    ``sigmas``: the inverse normal matrix where the weights are ``1 / sigmas^2``; with ``floored`` weights
+    (any others), the sandwich ``N^-1 (X' W S W X) N^-1``.
 
     A centre whose neighbours kept are the ones its last fit used has converged: refitting it would solve
     the same system again, so only the others are refitted (most windows have no neighbour to leave out)."""
@@ -287,6 +303,9 @@ def _fit_chunk(values: Tensor, sigmas: Tensor, weights0: Tensor, terms: Tensor, 
             changed = (kept != w).any(1)
             active = active[changed]
             weights[active] = kept[changed]
+    if floored:  # weights other than 1 / sigma^2: the estimator's covariance under the noise itself
+        noise = ((weights.square() * sigmas.square()) @ products).view(-1, TERMS, TERMS)
+        inverse = inverse @ noise @ inverse
     inlier = (weights0 > 0) & within
     used = inlier & (weights > 0)
     n_used, n_usable = used.sum(1), (weights0 > 0).sum(1)
@@ -329,9 +348,10 @@ def _at(coef: Tensor, inverse: Tensor, at: Tensor) -> tuple[Tensor, Tensor]:
 
 
 def _fit_all(phase: Tensor, noise: Tensor, eligible: Tensor, centres: Tensor, opts: PhaseRefineOptions,
-             cut: float, iterations: int) -> dict:
+             cut: float, iterations: int, floor: float = 0.0) -> dict:
     """``_fit_chunk`` over the flat ``centres`` in chunks; neighbours gathered from the padded maps.
-    ``eligible``: the usable pixels, their phase finite and their noise finite and > 0."""
+    ``eligible``: the usable pixels, their phase finite and their noise finite and > 0; ``floor``: added in
+    quadrature to ``noise`` in the weights, in its (modelled) units: ``weight_floor / noise_scale``."""
     r = opts.radius
     height, width = phase.shape
     dy, dx, terms = _window(r)
@@ -339,7 +359,9 @@ def _fit_all(phase: Tensor, noise: Tensor, eligible: Tensor, centres: Tensor, op
     pad = lambda t, fill: torch.nn.functional.pad(t[None, None], (r, r, r, r), value=fill)[0, 0].reshape(-1)  # noqa: E731
     values = pad(torch.where(eligible, phase, 0.0).to(FIT_DTYPE), 0.0)
     sigmas = pad(torch.where(eligible, noise, 1.0).to(FIT_DTYPE), 1.0)
-    weights = pad(torch.where(eligible, noise.to(FIT_DTYPE).clamp_min(1e-6) ** -2, 0.0), 0.0)
+    sigma = noise.to(FIT_DTYPE).clamp_min(1e-6)
+    inverse_variance = sigma ** -2 if floor == 0 else (sigma.square() + floor * floor).reciprocal()
+    weights = pad(torch.where(eligible, inverse_variance, 0.0), 0.0)
     offsets = dy * padded_w + dx
     rows, cols = centres // width, centres % width
     flat = (rows + r) * padded_w + (cols + r)
@@ -351,7 +373,7 @@ def _fit_all(phase: Tensor, noise: Tensor, eligible: Tensor, centres: Tensor, op
         gather = lambda t: t.index_select(0, index.view(-1)).view(index.shape)  # noqa: E731 (faster than t[index])
         centre = values[flat[start:start + opts.chunk]]
         stats = _fit_chunk(gather(values) - centre[:, None], gather(sigmas), gather(weights), terms, cut, iterations,
-                           correlation=opts.max_correlation is not None)
+                           correlation=opts.max_correlation is not None, floored=floor > 0)
         stats["coef"][:, 0] += centre
         for key, value in stats.items():
             parts.setdefault(key, []).append(value)
@@ -404,7 +426,8 @@ def _narrow_fit(phase: Tensor, noise: Tensor, eligible: Tensor, centres: Tensor,
         return empty, empty
     # only the fit's value and std are read: no residual correlation to compute
     narrow = dataclasses.replace(opts, radius=opts.check_radius, check_radius=None, max_correlation=None)
-    fit = _fit_all(phase, noise, eligible, centres, narrow, opts.residual_cut * scale, opts.iterations)
+    fit = _fit_all(phase, noise, eligible, centres, narrow, opts.residual_cut * scale, opts.iterations,
+                   opts.weight_floor / scale)
     zero = torch.zeros(centres.numel(), dtype=FIT_DTYPE)
     value, std = _at(fit["coef"], fit["inverse"], _terms_at(zero, zero))
     value = torch.where(fit["enough"], value, torch.full_like(value, math.nan))
@@ -445,7 +468,8 @@ def _coarse(phase: Tensor, noise: Tensor, eligible: Tensor, pixels: Tensor, fact
         return pixels, empty, empty, torch.zeros(0, dtype=torch.bool)
     scale = _noise_scale(phase_b, noise_b, eligible_b, torch.nonzero(eligible_b.reshape(-1)).squeeze(1), opts)
     unique, which = torch.unique(cells, return_inverse=True)
-    fit = _fit_all(phase_b, noise_b, eligible_b, unique, opts, opts.residual_cut * scale, opts.iterations)
+    fit = _fit_all(phase_b, noise_b, eligible_b, unique, opts, opts.residual_cut * scale, opts.iterations,
+                   opts.weight_floor / scale)
     fit = {key: value[which] for key, value in fit.items()}
     # a pixel's centre lies off its block's centre by a fraction of a block, in block-radius units
     centre_of_block = (factor - 1) / 2
@@ -496,7 +520,8 @@ def refine_phase(phase: Tensor, noise: Tensor, eligible: Tensor,
     if centres.numel() == 0:
         return PhaseRefinement(out.view(phase.shape), refined.view(phase.shape), agreed.view(phase.shape), float("nan"))
     scale = _noise_scale(phase, noise, eligible, centres, options)
-    fit = _fit_all(phase, noise, eligible, centres, options, options.residual_cut * scale, options.iterations)
+    fit = _fit_all(phase, noise, eligible, centres, options, options.residual_cut * scale, options.iterations,
+                   options.weight_floor / scale)
     sigma, centre = noise.reshape(-1)[centres].to(FIT_DTYPE), phase.reshape(-1)[centres].to(FIT_DTYPE)
     zero = torch.zeros(centres.numel(), dtype=FIT_DTYPE)
     at = _terms_at(zero, zero)
