@@ -292,15 +292,19 @@ def test_phase_refinement_changes_only_dim_unclipped_pixels_and_is_recorded(clas
 
 def test_the_conservative_refinement_takes_a_subset_of_the_default_fits(classic3_refined_and_plain,
                                                                         tmp_path: Path) -> None:
-    # refine=conservative: local_fit with the cross-scale test on and no agreement rule; without a
-    # network, its refined pixels are some of the default's, with the same values
-    default, a, _, c = classic3_refined_and_plain
+    # refine=conservative: local_fit with the cross-scale test on, no agreement rule and plain 1 / sigma^2
+    # weights; without a network, its refined pixels are some of those of local_fit with plain weights,
+    # with the same values
+    default, _, _, c = classic3_refined_and_plain
+    reconstruct(EXAMPLE, tmp_path / "a", decode="paper", sequence="ps3", fuse_exposures=False,
+                refine={"weight_floor": 0.0})
     cautious = reconstruct(EXAMPLE, tmp_path / "b", decode="paper", sequence="ps3", fuse_exposures=False,
                            refine="conservative")
     options = cautious["options"]["refine"]
     assert options["check_radius"] == 3 and options["agree_gap"] is None and options["agree_precise"] is False
+    assert options["weight_floor"] == 0.0
     assert options["radius"] == default["options"]["refine"]["radius"]  # the rest is local_fit's
-    b = np.load(tmp_path / "b" / "phase.npy")
+    a, b = np.load(tmp_path / "a" / "phase.npy"), np.load(tmp_path / "b" / "phase.npy")
     by_default, by_cautious = np.isfinite(a) & (a != c), np.isfinite(b) & (b != c)
     assert 0 < by_cautious.sum() < by_default.sum()
     assert not (by_cautious & ~by_default).any()
