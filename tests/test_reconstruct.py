@@ -290,8 +290,8 @@ def test_phase_refinement_changes_only_dim_unclipped_pixels_and_is_recorded(clas
     assert not (tmp_path / "c").exists()
 
 
-def test_the_conservative_refinement_takes_a_subset_of_the_default_fits(classic3_refined_and_plain,
-                                                                        tmp_path: Path) -> None:
+def test_the_conservative_refinement_takes_a_subset_of_the_plain_weighted_fits(classic3_refined_and_plain,
+                                                                              tmp_path: Path) -> None:
     # refine=conservative: local_fit with the cross-scale test on, no agreement rule and plain 1 / sigma^2
     # weights; without a network, its refined pixels are some of those of local_fit with plain weights,
     # with the same values
