@@ -380,6 +380,14 @@ def _fit_all(phase: Tensor, noise: Tensor, eligible: Tensor, centres: Tensor, op
     return {key: torch.cat(value) for key, value in parts.items()}
 
 
+def _fit_calibrated(phase: Tensor, noise: Tensor, eligible: Tensor, centres: Tensor, opts: PhaseRefineOptions,
+                    scale: float) -> dict:
+    """``_fit_all`` with the residual cut and the weight floor of ``opts`` under the calibrated ``scale``
+    (true / modelled noise): the fits every sureness test reads."""
+    return _fit_all(phase, noise, eligible, centres, opts, opts.residual_cut * scale, opts.iterations,
+                    opts.weight_floor / scale)
+
+
 def _noise_scale(phase: Tensor, noise: Tensor, eligible: Tensor, centres: Tensor, opts: PhaseRefineOptions) -> float:
     """True over modelled phase noise: the root of the median reduced chi-square of plain fits (no
     neighbour left out, so the cut cannot bias it) at up to ``CALIBRATION_FITS`` evenly spread centres."""
@@ -426,8 +434,7 @@ def _narrow_fit(phase: Tensor, noise: Tensor, eligible: Tensor, centres: Tensor,
         return empty, empty
     # only the fit's value and std are read: no residual correlation to compute
     narrow = dataclasses.replace(opts, radius=opts.check_radius, check_radius=None, max_correlation=None)
-    fit = _fit_all(phase, noise, eligible, centres, narrow, opts.residual_cut * scale, opts.iterations,
-                   opts.weight_floor / scale)
+    fit = _fit_calibrated(phase, noise, eligible, centres, narrow, scale)
     zero = torch.zeros(centres.numel(), dtype=FIT_DTYPE)
     value, std = _at(fit["coef"], fit["inverse"], _terms_at(zero, zero))
     value = torch.where(fit["enough"], value, torch.full_like(value, math.nan))
@@ -468,8 +475,7 @@ def _coarse(phase: Tensor, noise: Tensor, eligible: Tensor, pixels: Tensor, fact
         return pixels, empty, empty, torch.zeros(0, dtype=torch.bool)
     scale = _noise_scale(phase_b, noise_b, eligible_b, torch.nonzero(eligible_b.reshape(-1)).squeeze(1), opts)
     unique, which = torch.unique(cells, return_inverse=True)
-    fit = _fit_all(phase_b, noise_b, eligible_b, unique, opts, opts.residual_cut * scale, opts.iterations,
-                   opts.weight_floor / scale)
+    fit = _fit_calibrated(phase_b, noise_b, eligible_b, unique, opts, scale)
     fit = {key: value[which] for key, value in fit.items()}
     # a pixel's centre lies off its block's centre by a fraction of a block, in block-radius units
     centre_of_block = (factor - 1) / 2
@@ -520,8 +526,7 @@ def refine_phase(phase: Tensor, noise: Tensor, eligible: Tensor,
     if centres.numel() == 0:
         return PhaseRefinement(out.view(phase.shape), refined.view(phase.shape), agreed.view(phase.shape), float("nan"))
     scale = _noise_scale(phase, noise, eligible, centres, options)
-    fit = _fit_all(phase, noise, eligible, centres, options, options.residual_cut * scale, options.iterations,
-                   options.weight_floor / scale)
+    fit = _fit_calibrated(phase, noise, eligible, centres, options, scale)
     sigma, centre = noise.reshape(-1)[centres].to(FIT_DTYPE), phase.reshape(-1)[centres].to(FIT_DTYPE)
     zero = torch.zeros(centres.numel(), dtype=FIT_DTYPE)
     at = _terms_at(zero, zero)
