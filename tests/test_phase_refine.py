@@ -351,6 +351,71 @@ def test_a_few_bright_biased_neighbours_do_not_settle_a_dim_pixels_fit() -> None
     assert floored_accurate > plain_accurate + 0.3, results  # measured: 51 % and 99.9 % within 0.1 rad
 
 
+def _gamma_capture(truth: torch.Tensor, amplitude: torch.Tensor, gamma: float, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """``_capture`` through a projector of residual ``gamma``: ``level + 2 amplitude (p^gamma - 1/2)``, ``p`` the
+    pattern ``(1 + cos(phi + shift)) / 2``; its 3-step phase carries the harmonic error ``~ sin(3 phi)``."""
+    gen = torch.Generator().manual_seed(seed)
+    shifts = torch.arange(3, dtype=torch.float64).view(3, 1, 1) * 2 * math.pi / 3
+    pattern = (1 + torch.cos(truth + shifts)) / 2
+    clean = amplitude + 6.0 + 2 * amplitude * (pattern ** gamma - 0.5)
+    camera = CameraNoise()
+    sigma = torch.sqrt(camera.read_noise ** 2 + camera.shot_noise * clean.clamp_min(0))
+    frames = ((clean + sigma * torch.randn(clean.shape, generator=gen, dtype=torch.float64)) / 255.0).clamp(0, 1)
+    wrapped = wrapped_phase(frames[None])[0].double()
+    return frames.float(), (wrapped + 2 * math.pi * torch.round((truth - wrapped) / (2 * math.pi))).float()
+
+
+def _half_dim(period: float, gamma: float, seed: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(truth, frames, classic, bright)``: ``_surface`` through ``_gamma_capture``, its left half dim."""
+    truth = _surface(period, 2e-4)
+    amplitude = torch.full(truth.shape, 40.0, dtype=torch.float64)
+    amplitude[:, : SIZE // 2] = 6.0
+    frames, classic = _gamma_capture(truth, amplitude, gamma, seed)
+    return truth, frames, classic, amplitude > 20
+
+
+@pytest.mark.parametrize("period", [9.0, 20.0, 40.0, 60.0])
+def test_the_harmonic_error_of_a_residual_gamma_is_measured_and_taken_out_of_the_fits(period: float) -> None:
+    # a projector gamma of 1.3 puts a ~0.085 rad ripple at 3x the fringe frequency on every pixel; at 60 px
+    # the ripple is 20 px long and a 9x9 quadratic follows most of it: it is measured over a wider window
+    truth, frames, classic, bright = _half_dim(period, 1.3, seed=4)
+    terms = torch.stack([torch.sin(3 * truth), torch.cos(3 * truth)], -1)[bright]  # the ripple where noise is low
+    expected = torch.linalg.lstsq(terms, (classic.double() - truth)[bright][:, None]).solution[:, 0]
+    eligible = torch.ones(truth.shape, dtype=torch.bool)
+    noise = phase_noise_std(frames)
+    out = refine_phase(classic, noise, eligible, steps=3)
+    plain = refine_phase(classic, noise, eligible, PhaseRefineOptions(harmonic=False), steps=3)
+    assert plain.harmonic is None and refine_phase(classic, noise, eligible).harmonic is None  # no steps: no step
+    assert math.hypot(*expected.tolist()) > 0.05
+    assert math.dist(out.harmonic, expected.tolist()) < 0.15 * math.hypot(*expected.tolist())
+    assert torch.equal(out.phase[~out.refined], classic[~out.refined])  # the pixels no fit refines keep theirs
+    # on the dim half (off the image border): the ripple no longer fails the fits' consistency tests, and a
+    # fit no longer carries the part of it that the quadratic follows. At 9 px the binned level's wider
+    # window averaged the (3 px) ripple out already, and the sharper full-resolution fits it now passes
+    # leave a few more pixels just outside the tolerance
+    dim = torch.zeros_like(eligible)
+    dim[5:-5, 5:SIZE // 2 - 5] = True
+    right = ((classic.double() - truth).abs() < TOL) & dim
+    kept = lambda p: float((((p.double() - truth).abs() < TOL) & right).sum() / right.sum())  # noqa: E731
+    assert kept(out.phase) >= 0.995
+    assert _accurate(out.phase, truth, dim) >= _accurate(plain.phase, truth, dim) - 0.005
+    if period > 9:
+        assert _accurate(out.phase, truth, dim) > _accurate(plain.phase, truth, dim) + 0.05
+        assert _accurate(out.phase, truth, dim) > 0.98
+
+
+@pytest.mark.parametrize("period, gamma", [(9.0, 1.0), (20.0, 1.0), (60.0, 1.0), (300.0, 1.0), (300.0, 1.3)])
+def test_a_harmonic_error_that_is_not_measured_is_not_taken_out(period: float, gamma: float) -> None:
+    # without a ripple nothing is found; at 300 px (a 100 px ripple, which even the widest window
+    # follows) the regression has too little to go on and, rather than a wrong correction, nothing is taken out
+    _, frames, classic, _ = _half_dim(period, gamma, seed=6)
+    eligible = torch.ones(classic.shape, dtype=torch.bool)
+    out = refine_phase(classic, phase_noise_std(frames), eligible, steps=3)
+    plain = refine_phase(classic, phase_noise_std(frames), eligible, PhaseRefineOptions(harmonic=False), steps=3)
+    assert out.harmonic is None
+    assert torch.equal(out.phase, plain.phase)
+
+
 def test_phase_noise_std_follows_the_camera_model() -> None:
     values = np.array([0.2, 0.1, 0.3])
     shifts = 2 * np.pi * np.arange(3) / 3
@@ -384,6 +449,9 @@ def test_bad_input_is_refused() -> None:
         refine_phase(phase, torch.zeros(8, 9), torch.ones(8, 8, dtype=torch.bool))
     with pytest.raises(ValueError, match=r"phase must be \(H, W\)"):
         refine_phase(phase[None], phase[None], torch.ones(1, 8, 8, dtype=torch.bool))
+    for steps in (2, True, 3.0):
+        with pytest.raises(ValueError, match=r"steps must be null or an int >= 3"):
+            refine_phase(phase, phase, torch.ones(8, 8, dtype=torch.bool), steps=steps)
 
 
 @pytest.mark.parametrize("config, message", [
@@ -405,6 +473,7 @@ def test_bad_input_is_refused() -> None:
     ({"agree_gap": 0}, r"refine\.agree_gap: expected null or a finite number > 0"),
     ({"agree_max_std": float("inf")}, r"refine\.agree_max_std: expected a finite number > 0"),
     ({"agree_precise": 1}, r"refine\.agree_precise: expected true or false"),
+    ({"harmonic": "yes"}, r"refine\.harmonic: expected true or false"),
     ({"weight_floor": -0.1}, r"refine\.weight_floor: expected a number in \[0, 10\] \(rad\)"),
     ({"weight_floor": True}, r"refine\.weight_floor: expected a number in \[0, 10\]"),
     ({"weight_floor": float("nan")}, r"refine\.weight_floor: expected a number in \[0, 10\]"),

@@ -29,6 +29,8 @@ agree_precise: true    # with a model: the precise pixels (noise <= min_noise, n
 weight_floor: 0.15     # rad, added in quadrature to each neighbour's calibrated noise in the fit's weights, so a few bright
                        # neighbours (beside highlights, where glare and blooming bias the phase) do not settle a dim
                        # pixel's fit alone; the fit's std stays its own under the noise (0: weights 1 / sigma^2)
+harmonic: true         # estimate the N-step decode's harmonic phase error a sin(N phi) + b cos(N phi) (residual projector gamma)
+                       # from the fits' residuals and take it out of the phase the fits read; unrefined pixels keep theirs
 camera:                # noise model sigma_I^2 = read_noise^2 + shot_noise * A, grey levels (its scale is calibrated per scan)
   read_noise: 1.0
   shot_noise: 0.03

@@ -187,7 +187,9 @@ def refine_kept_phase(phase: Tensor, captured: Tensor, min_modulation: float, op
     """``phase_refine.refine_phase`` of the absolute ``phase (H, W)`` on the pixels whose phase is the capture's
     own: ``reliable_pixels`` of the ``captured (N, H, W)`` frames at ``min_modulation`` (what ``keep_reliable``
     keeps as captured), the noise the captured frames' own (``phase_noise_std``). ``model_phase (H, W)``: the
-    phase the net's own output decodes to, the second estimate of the agreement rule (``agree_gap``)."""
+    phase the net's own output decodes to, the second estimate of the agreement rule (``agree_gap``). The
+    step count ``N`` sets the harmonic error the refinement takes out (``PhaseRefineOptions.harmonic``)."""
     captured = captured.float()
     eligible = reliable_pixels(captured, min_modulation, saturation_level, full_scale) & torch.isfinite(phase)
-    return refine_phase(phase, phase_noise_std(captured, options.camera), eligible, options, other=model_phase)
+    return refine_phase(phase, phase_noise_std(captured, options.camera), eligible, options, other=model_phase,
+                        steps=captured.shape[0])

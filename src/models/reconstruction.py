@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import sys
 import time
 from contextlib import contextmanager
@@ -235,11 +236,15 @@ def _refine(cfg: DictConfig, restorer, captured: torch.Tensor, phase: torch.Tens
     floor = kept_modulation(options.min_modulation, restorer is not None, getattr(restorer, "keep_reliable", None),
                             getattr(restorer, "harm_bound", None) is not None)
     if floor is None:
-        return phase, (refine, {"refined": 0, "noise_scale": None, "skipped": "the model's output reaches every pixel"})
+        return phase, (refine, {"refined": 0, "noise_scale": None, "harmonic_error": None,
+                                "skipped": "the model's output reaches every pixel"})
     other = model_phase() if model_phase is not None and refine.agree_gap is not None else None
     out = refine_kept_phase(phase, captured, floor, refine, options.saturation_level, options.full_scale, other)
+    harmonic = None if out.harmonic is None else {
+        "steps": int(captured.shape[0]), "sin": out.harmonic[0], "cos": out.harmonic[1],
+        "amplitude_rad": math.hypot(*out.harmonic)}
     return out.phase, (refine, {"refined": int(out.refined.sum()), "agreed": int(out.agreed.sum()),
-                                "noise_scale": out.noise_scale})
+                                "noise_scale": out.noise_scale, "harmonic_error": harmonic})
 
 
 def _decode_options(cfg: DictConfig, restorer, level: float) -> DecodeOptions:

@@ -49,6 +49,19 @@ weights, so that a few bright neighbours do not settle a dim pixel's fit alone. 
 that of this estimator under the noise model (``(X'WX)^-1 X'W S W X (X'WX)^-1``, ``S`` the noise
 variances), so the sureness tests keep their meaning.
 
+The N-step decode's own systematic error is taken out first where it can be measured (``harmonic``,
+with the capture's step count): a projector's residual gamma (and any other intensity nonlinearity)
+puts a ripple ``a sin(N phi) + b cos(N phi)`` on every pixel's phase, the same over the whole scan.
+Its two coefficients are regressed on the residuals of plain fits at spread pixels, bright ones
+included, against the two terms passed through the same fits: a quadratic follows part of a ripple
+1/N of the fringe long, so the fits run over a window about 0.7 ripple lengths wide (from the
+median phase gradient; 9x9 up to 33x33 px), and the regression counts only what they leave. The
+terms are evaluated at the phase smoothed over 1.5 px, so that a pixel's own noise is not on both
+sides of the regression. Only an amplitude measured to ``HARMONIC_SIGMAS`` standard errors (a
+delete-one-tile jackknife over the image), from residuals that keep ``HARMONIC_MIN_SHARE`` of the
+terms (not where even the widest window follows the ripple), is taken out, and only from the phase
+the fits read: every pixel the fits do not refine keeps its own phase.
+
 The noise model's scale is calibrated on the scan itself: the median reduced chi-square of the
 fits is the ratio of the true to the modelled noise variance (``noise_scale`` its square root),
 so the thresholds hold for a camera noisier or quieter than ``CameraNoise`` says. A quadratic
@@ -76,6 +89,12 @@ __all__ = ["CameraNoise", "PhaseRefineOptions", "PhaseRefinement", "phase_noise_
 
 TERMS = 6  # quadratic surface: 1, x, y, x^2, x y, y^2
 CALIBRATION_FITS = 20000  # fits the noise scale is calibrated on: its median's error is well under 1 %
+MIN_HARMONIC_FITS = 200  # windows the harmonic error is regressed on, at the least (2 unknowns)
+HARMONIC_SIGMAS = 4.0  # the harmonic error is taken out only where its amplitude exceeds this many standard errors
+HARMONIC_MIN_SHARE = 0.05  # ... and where the fits leave at least this share of the terms in their residuals
+HARMONIC_FITS = 8000  # windows it is regressed on, at the most (evenly spread)
+HARMONIC_MAX_RADIUS = 16  # the widest window it is measured over
+HARMONIC_TILES = 4  # the jackknife of that standard error leaves out one of 4 x 4 tiles of the image at a time
 FIT_DTYPE = torch.float32  # float64 gives the same refined pixels at twice the time (docs/structured_light.md)
 
 
@@ -138,6 +157,9 @@ class PhaseRefineOptions:
         (modelled noise ``<= min_noise``) and the other estimate where they differ by less than ``agree_gap``.
     weight_floor: rad, added in quadrature to each neighbour's calibrated noise in the fit's weights
         (``1 / (sigma^2 + weight_floor^2)``; module docstring); 0: weights ``1 / sigma^2``.
+    harmonic: with the capture's step count (``refine_phase(steps=...)``), estimate the N-step decode's
+        harmonic phase error (``a sin(N phi) + b cos(N phi)``: residual projector gamma) from the fits'
+        residuals and take it out of the phase the fits read (module docstring).
     camera: the noise model of ``phase_noise_std`` (its scale is calibrated on the scan).
     chunk: centre pixels fitted at once (memory: about 3 KB each).
     """
@@ -162,13 +184,14 @@ class PhaseRefineOptions:
     agree_max_std: float = 0.05
     agree_precise: bool = True
     weight_floor: float = 0.15
+    harmonic: bool = True
     camera: CameraNoise = CameraNoise()
     chunk: int = 16384
 
     def __post_init__(self) -> None:
         if not isinstance(self.camera, CameraNoise):
             raise ValueError(f"PhaseRefineOptions.camera: expected a CameraNoise, got {self.camera!r}")
-        for key in ("enabled", "agree_precise"):
+        for key in ("enabled", "agree_precise", "harmonic"):
             if not isinstance(getattr(self, key), bool):
                 raise ValueError(f"PhaseRefineOptions.{key}: expected true or false, got {getattr(self, key)!r}")
         if not (is_int(self.radius) and 1 <= self.radius <= 16):
@@ -242,12 +265,14 @@ class PhaseRefineOptions:
 class PhaseRefinement:
     """What ``refine_phase`` did: the ``phase (H, W)``, the ``refined (H, W)`` pixels (all it changed), of
     them the ``agreed (H, W)`` ones (the mean of the other estimate and the fit or, on a precise pixel,
-    its own phase) and the calibrated ``noise_scale`` (true / modelled phase noise)."""
+    its own phase), the calibrated ``noise_scale`` (true / modelled phase noise) and the ``harmonic``
+    error taken out of the phase the fits read (``PhaseRefineOptions.harmonic``)."""
 
     phase: Tensor
     refined: Tensor
     agreed: Tensor
     noise_scale: float
+    harmonic: tuple[float, float] | None = None  # (a, b) rad of a sin(N phi) + b cos(N phi); None: not estimated
 
 
 def _window(radius: int) -> tuple[Tensor, Tensor, Tensor]:
@@ -398,6 +423,119 @@ def _noise_scale(phase: Tensor, noise: Tensor, eligible: Tensor, centres: Tensor
     return math.sqrt(ratio) if math.isfinite(ratio) and ratio > 0 else 1.0
 
 
+def _harmonic_terms(phase: Tensor, steps: int) -> Tensor:
+    """``(..., 2)`` terms ``sin(N phi), cos(N phi)`` of the N-step decode's harmonic phase error."""
+    return torch.stack([torch.sin(steps * phase), torch.cos(steps * phase)], -1)
+
+
+def _smoothed(phase: Tensor, eligible: Tensor, sigma: float = 1.5) -> Tensor:
+    """``phase (H, W)`` blurred by a Gaussian of ``sigma`` px over the ``eligible`` pixels alone (0 elsewhere)."""
+    radius = max(1, math.ceil(3 * sigma))
+    kernel = torch.exp(-0.5 * (torch.arange(-radius, radius + 1, dtype=FIT_DTYPE) / sigma) ** 2)
+    conv2d = torch.nn.functional.conv2d
+    maps = torch.stack([torch.where(eligible, phase, 0.0).to(FIT_DTYPE), eligible.to(FIT_DTYPE)])[:, None]
+    maps = conv2d(conv2d(maps, kernel.view(1, 1, 1, -1), padding=(0, radius)), kernel.view(1, 1, -1, 1), padding=(radius, 0))
+    total, weight = maps[:, 0]
+    return torch.where(eligible, total / weight.clamp_min(1e-12), 0.0)
+
+
+def _jackknife_error(x: Tensor, y: Tensor, pixels: Tensor, shape: tuple[int, int], coef: Tensor) -> float:
+    """Standard error of the amplitude ``|coef|`` of the least squares ``x (P, 2) coef ~ y (P,)``, by the
+    delete-one-tile jackknife over ``HARMONIC_TILES x HARMONIC_TILES`` tiles of the image (``pixels``: the
+    flat index of each row): neighbouring windows share their neighbours' noise, and a bias that only
+    some of the scan carries (glare, interreflection) should not pass for the projector's ripple;
+    inf with fewer than 4 tiles."""
+    height, width = shape
+    tile = (pixels // width) * HARMONIC_TILES // height * HARMONIC_TILES + (pixels % width) * HARMONIC_TILES // width
+    normal = torch.zeros(HARMONIC_TILES ** 2, 2, 2, dtype=x.dtype).index_add_(0, tile, x[:, :, None] * x[:, None, :])
+    moment = torch.zeros(HARMONIC_TILES ** 2, 2, dtype=x.dtype).index_add_(0, tile, x * y[:, None])
+    filled = torch.bincount(tile, minlength=HARMONIC_TILES ** 2) > 0
+    if int(filled.sum()) < 4:
+        return math.inf
+    normal, moment = normal[filled], moment[filled]
+    left_out = torch.linalg.lstsq(normal.sum(0) - normal, (moment.sum(0) - moment)[..., None]).solution[..., 0]
+    count = left_out.shape[0]
+    direction = coef / coef.norm().clamp_min(1e-12)
+    spread = (left_out - left_out.mean(0)) @ direction
+    return math.sqrt((count - 1) / count * float(spread.square().sum()))
+
+
+def _ripple_window(phase: Tensor, eligible: Tensor, opts: PhaseRefineOptions, steps: int) -> PhaseRefineOptions:
+    """``opts`` with the window the harmonic error is measured over: about 0.7 of the ripple's length
+    ``2 pi / (N |grad phi|)`` (median phase gradient over adjacent eligible pixels), at least the
+    refinement's own radius and at most ``HARMONIC_MAX_RADIUS``, so that the fits leave most of a long
+    fringe's ripple in their residuals."""
+    along = [(phase[:, 1:] - phase[:, :-1])[eligible[:, 1:] & eligible[:, :-1]],
+             (phase[1:] - phase[:-1])[eligible[1:] & eligible[:-1]]]
+    if min(a.numel() for a in along) == 0:
+        return opts
+    gradient = math.hypot(*(float(a.abs().median()) for a in along))
+    ripple = 2 * math.pi / (steps * gradient) if gradient > 0 else math.inf
+    radius = int(min(HARMONIC_MAX_RADIUS, max(opts.radius, round(0.7 * ripple))))
+    return dataclasses.replace(opts, radius=radius, max_correlation=None,
+                               chunk=max(1, min(opts.chunk, opts.chunk * (2 * opts.radius + 1) ** 2 // (2 * radius + 1) ** 2)))
+
+
+def _harmonic_error(phase: Tensor, noise: Tensor, eligible: Tensor, opts: PhaseRefineOptions, scale: float,
+                    steps: int) -> tuple[float, float] | None:
+    """``(a, b)`` rad of the error ``a sin(N phi) + b cos(N phi)`` (N = ``steps``) in ``phase (H, W)``, or None
+    where it is not measured (module docstring).
+
+    Regressed on the residuals ``phi - fit`` at up to ``HARMONIC_FITS`` evenly spread eligible pixels, bright
+    ones included (their error is mostly this ripple), of plain linear fits over the ``_ripple_window``
+    (no neighbour left out and no sureness test: a test that reads the centre's residual would select on
+    the ripple itself), against the two terms minus their own fitted values (the part of the ripple the
+    quadratic does not follow). Windows the error model does not describe (edges, fringe-order errors)
+    are trimmed by their regression residual."""
+    pixels = torch.nonzero(eligible.reshape(-1)).squeeze(1)
+    chosen = pixels[::max(1, pixels.numel() // HARMONIC_FITS)]
+    floor = opts.weight_floor / scale
+    opts = _ripple_window(phase, eligible, opts, steps)
+    zero = torch.zeros(chosen.numel(), dtype=FIT_DTYPE)
+    at = _terms_at(zero, zero)
+
+    def residual(values: Tensor) -> tuple[Tensor, Tensor]:
+        fit = _fit_all(values, noise, eligible, chosen, opts, math.inf, 0, floor)
+        value, _ = _at(fit["coef"], fit["inverse"], at)
+        return values.reshape(-1)[chosen].to(FIT_DTYPE) - value, fit["enough"] & (fit["fill"] >= opts.min_fill)
+
+    target, usable = residual(phase)
+    terms = _harmonic_terms(_smoothed(phase, eligible), steps)
+    design = torch.stack([residual(terms[..., k])[0] for k in range(2)], 1)
+    sigma = noise.reshape(-1)[chosen].to(FIT_DTYPE) * scale
+    weight = (sigma.square() + opts.weight_floor ** 2).rsqrt()
+    fitted = _robust_regression(design * weight[:, None], target * weight,
+                                usable & torch.isfinite(target) & torch.isfinite(design).all(1))
+    if fitted is None:
+        return None
+    coef, used = fitted
+    x, y = (design[used] * weight[used, None]).double(), (target[used] * weight[used]).double()
+    # where the window follows the ripple (a fringe far longer than the widest window) the terms' residuals
+    # are a sliver of the terms, and the surface's own shape outweighs the ripple in the regression
+    raw = (terms.reshape(-1, 2)[chosen][used] * weight[used, None]).double()
+    if float(x.square().sum() / raw.square().sum().clamp_min(1e-30)) < HARMONIC_MIN_SHARE:
+        return None
+    amplitude = float(coef.norm())
+    if not amplitude > HARMONIC_SIGMAS * _jackknife_error(x, y, chosen[used], phase.shape, coef):
+        return None
+    return float(coef[0]), float(coef[1])
+
+
+def _robust_regression(design: Tensor, target: Tensor, keep: Tensor) -> tuple[Tensor, Tensor] | None:
+    """``(coef (2,), rows used (P,))`` of the least squares ``design (P, 2) coef ~ target (P,)`` over the ``keep``
+    rows, refitted twice without the rows off by more than 4 robust sigmas; None (or a non-finite fit)
+    with fewer than ``MIN_HARMONIC_FITS`` rows."""
+    coef, used = None, keep
+    for _ in range(3):
+        if int(keep.sum()) < MIN_HARMONIC_FITS:
+            return None
+        used = keep
+        coef = torch.linalg.lstsq(design[used].double(), target[used].double()[:, None]).solution[:, 0]
+        misfit = (target - design @ coef.to(design.dtype)).abs()
+        keep = keep & (misfit < 4 * 1.4826 * misfit[keep].median())
+    return (coef, used) if bool(torch.isfinite(coef).all()) else None
+
+
 def _precise(fit: dict, std: Tensor, sigma: Tensor, opts: PhaseRefineOptions) -> Tensor:
     """The sureness tests that ``_consistent`` leaves out: the pixel is noisy (calibrated ``sigma``), the
     fit's calibrated ``std`` is small against the tolerance and against ``sigma``, its window is balanced."""
@@ -496,7 +634,8 @@ def _agree_precise(out: Tensor, other: Tensor, precise: Tensor, gap: float, refi
 
 
 def refine_phase(phase: Tensor, noise: Tensor, eligible: Tensor,
-                 options: PhaseRefineOptions = PhaseRefineOptions(), other: Tensor | None = None) -> PhaseRefinement:
+                 options: PhaseRefineOptions = PhaseRefineOptions(), other: Tensor | None = None,
+                 steps: int | None = None) -> PhaseRefinement:
     """Refine the absolute ``phase (H, W)`` (rad, NaN where none) of the noisy ``eligible (H, W)`` pixels
     by local quadratic fits over eligible neighbours (module docstring).
 
@@ -507,7 +646,12 @@ def refine_phase(phase: Tensor, noise: Tensor, eligible: Tensor,
     phase a restoration network's output decodes to; where no fit is sure, the agreement rule
     (``agree_gap``) may take the mean of the fit and it, and a precise pixel the mean of its phase and it
     (``agree_precise``).
+    ``steps``: the phase-shift step count N of the capture; with ``options.harmonic``, the N-step decode's
+    harmonic error is estimated and taken out of the phase the fits read (the pixels no fit refines keep
+    their phase as given); None: no such step.
     """
+    if steps is not None and not (is_int(steps) and steps >= 3):
+        raise ValueError(f"refine_phase: steps must be null or an int >= 3 (the capture's phase-shift steps), got {steps!r}")
     tensors = (("phase", phase), ("noise", noise), ("eligible", eligible)) + ((("other", other),) if other is not None else ())
     for name, tensor in tensors:
         if tensor.dim() != 2:
@@ -526,6 +670,13 @@ def refine_phase(phase: Tensor, noise: Tensor, eligible: Tensor,
     if centres.numel() == 0:
         return PhaseRefinement(out.view(phase.shape), refined.view(phase.shape), agreed.view(phase.shape), float("nan"))
     scale = _noise_scale(phase, noise, eligible, centres, options)
+    harmonic = None
+    if steps is not None and options.harmonic:
+        harmonic = _harmonic_error(phase, noise, eligible, options, scale, steps)
+        if harmonic is not None:  # the fits read the phase without it; out keeps the pixels' own
+            ripple = _harmonic_terms(phase.to(FIT_DTYPE), steps) @ torch.tensor(harmonic, dtype=FIT_DTYPE)
+            phase = torch.where(eligible, phase - ripple.to(phase.dtype), phase)
+            scale = _noise_scale(phase, noise, eligible, centres, options)
     fit = _fit_calibrated(phase, noise, eligible, centres, options, scale)
     sigma, centre = noise.reshape(-1)[centres].to(FIT_DTYPE), phase.reshape(-1)[centres].to(FIT_DTYPE)
     zero = torch.zeros(centres.numel(), dtype=FIT_DTYPE)
@@ -561,4 +712,4 @@ def refine_phase(phase: Tensor, noise: Tensor, eligible: Tensor,
                  & ((second - value).abs() < options.agree_gap))
         out[centres[agree]] = ((value[agree] + second[agree]) / 2).to(phase.dtype)
         refined[centres[agree]] = agreed[centres[agree]] = True
-    return PhaseRefinement(out.view(phase.shape), refined.view(phase.shape), agreed.view(phase.shape), scale)
+    return PhaseRefinement(out.view(phase.shape), refined.view(phase.shape), agreed.view(phase.shape), scale, harmonic)
