@@ -84,9 +84,11 @@ def test_mafusionnet_gradients_reach_every_parameter(kwargs):
     net = MAFusionNet(phase_dropout=0.0, **{**TINY, **kwargs})
     perturb_heads(net)
     channels = kwargs.get("channels", 1)
-    fringe = torch.rand(2, channels, 32, 32)
+    # 64 px: the deepest stage then attends over 2x2 tokens; over a single one (32 px) the query has no
+    # effect on the output, so its gradient is zero up to rounding, which some CPUs' kernels round to 0
+    fringe = torch.rand(2, channels, 64, 64)
     fringe[:, :, 5:12, 5:12] = 1.0  # a saturated patch so the gate sees both cases
-    out = net(fringe, torch.rand(2, 1, 32, 32) * 50)
+    out = net(fringe, torch.rand(2, 1, 64, 64) * 50)
     assert_all_grads(net, ((out - 0.3) ** 2).mean())
 
 
