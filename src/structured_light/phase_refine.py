@@ -504,12 +504,13 @@ def _harmonic_error(phase: Tensor, noise: Tensor, eligible: Tensor, opts: PhaseR
     design = torch.stack([residual(terms[..., k])[0] for k in range(2)], 1)
     sigma = noise.reshape(-1)[chosen].to(FIT_DTYPE) * scale
     weight = (sigma.square() + opts.weight_floor ** 2).rsqrt()
-    fitted = _robust_regression(design * weight[:, None], target * weight,
+    weighted_design, weighted_target = design * weight[:, None], target * weight
+    fitted = _robust_regression(weighted_design, weighted_target,
                                 usable & torch.isfinite(target) & torch.isfinite(design).all(1))
     if fitted is None:
         return None
     coef, used = fitted
-    x, y = (design[used] * weight[used, None]).double(), (target[used] * weight[used]).double()
+    x, y = weighted_design[used].double(), weighted_target[used].double()
     # where the window follows the ripple (a fringe far longer than the widest window) the terms' residuals
     # are a sliver of the terms, and the surface's own shape outweighs the ripple in the regression
     raw = (terms.reshape(-1, 2)[chosen][used] * weight[used, None]).double()
