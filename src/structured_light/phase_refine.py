@@ -473,7 +473,7 @@ def _ripple_window(phase: Tensor, eligible: Tensor, opts: PhaseRefineOptions, st
     ripple = 2 * math.pi / (steps * gradient) if gradient > 0 else math.inf
     radius = int(min(HARMONIC_MAX_RADIUS, max(opts.radius, round(0.7 * ripple))))
     return dataclasses.replace(opts, radius=radius, max_correlation=None,
-                               chunk=max(1, min(opts.chunk, opts.chunk * (2 * opts.radius + 1) ** 2 // (2 * radius + 1) ** 2)))
+                               chunk=max(1, opts.chunk * (2 * opts.radius + 1) ** 2 // (2 * radius + 1) ** 2))
 
 
 def _harmonic_error(phase: Tensor, noise: Tensor, eligible: Tensor, opts: PhaseRefineOptions, scale: float,
