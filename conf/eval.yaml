@@ -7,6 +7,7 @@
 defaults:
   - _self_
   - data: synthetic
+  - simulate: main             # the main job's twin: its test split (simulate=default, simulate=wide as trained)
   - logger: mlflow
   - paths: default
   - hydra: default

@@ -12,7 +12,7 @@ defaults:
   - paths: default
   - hydra: default
   - decode@evaluate.decode: paper   # conf/decode/: the test's decode rules (evaluate.decode.min_modulation=... to change one)
-  - simulate: null             # simulate=wide: train on the widened twin (conf/simulate/, docs/simulate.md)
+  - simulate: main             # the twin, camera periods 7-18 px; simulate=wide: the widened twin (conf/simulate/, docs/simulate.md)
   - _self_                     # after the groups: the settings below win over theirs
   - hparams_search: null       # after _self_: a search sets optimized_metric and evaluate
   - sweep: null                # sweep=paper_tables: the paper's study (conf/sweep/, docs/results.md)

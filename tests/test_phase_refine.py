@@ -351,11 +351,12 @@ def test_a_few_bright_biased_neighbours_do_not_settle_a_dim_pixels_fit() -> None
     assert floored_accurate > plain_accurate + 0.3, results  # measured: 51 % and 99.9 % within 0.1 rad
 
 
-def _gamma_capture(truth: torch.Tensor, amplitude: torch.Tensor, gamma: float, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """``_capture`` through a projector of residual ``gamma``: ``level + 2 amplitude (p^gamma - 1/2)``, ``p`` the
-    pattern ``(1 + cos(phi + shift)) / 2``; its 3-step phase carries the harmonic error ``~ sin(3 phi)``."""
+def _gamma_capture(truth: torch.Tensor, amplitude: torch.Tensor, gamma: float, seed: int,
+                   steps: int = 3) -> tuple[torch.Tensor, torch.Tensor]:
+    """``_capture`` (``steps`` frames) through a projector of residual ``gamma``: ``level + 2 amplitude (p^gamma - 1/2)``,
+    ``p`` the pattern ``(1 + cos(phi + shift)) / 2``; its N-step phase carries the harmonic error ``~ sin(N phi)``."""
     gen = torch.Generator().manual_seed(seed)
-    shifts = torch.arange(3, dtype=torch.float64).view(3, 1, 1) * 2 * math.pi / 3
+    shifts = torch.arange(steps, dtype=torch.float64).view(steps, 1, 1) * 2 * math.pi / steps
     pattern = (1 + torch.cos(truth + shifts)) / 2
     clean = amplitude + 6.0 + 2 * amplitude * (pattern ** gamma - 0.5)
     camera = CameraNoise()
@@ -365,12 +366,13 @@ def _gamma_capture(truth: torch.Tensor, amplitude: torch.Tensor, gamma: float, s
     return frames.float(), (wrapped + 2 * math.pi * torch.round((truth - wrapped) / (2 * math.pi))).float()
 
 
-def _half_dim(period: float, gamma: float, seed: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+def _half_dim(period: float, gamma: float, seed: int,
+              steps: int = 3) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """``(truth, frames, classic, bright)``: ``_surface`` through ``_gamma_capture``, its left half dim."""
     truth = _surface(period, 2e-4)
     amplitude = torch.full(truth.shape, 40.0, dtype=torch.float64)
     amplitude[:, : SIZE // 2] = 6.0
-    frames, classic = _gamma_capture(truth, amplitude, gamma, seed)
+    frames, classic = _gamma_capture(truth, amplitude, gamma, seed, steps)
     return truth, frames, classic, amplitude > 20
 
 
@@ -402,6 +404,28 @@ def test_the_harmonic_error_of_a_residual_gamma_is_measured_and_taken_out_of_the
     if period > 9:
         assert _accurate(out.phase, truth, dim) > _accurate(plain.phase, truth, dim) + 0.05
         assert _accurate(out.phase, truth, dim) > 0.98
+
+
+@pytest.mark.parametrize("period", [9.0, 20.0, 60.0])
+def test_a_4_step_captures_ripple_is_measured_at_4_times_the_fringe_frequency(period: float) -> None:
+    # reconstruct decodes ps4 by default without a checkpoint: through an uncompensated projector (gamma 2.2)
+    # the 3rd and 5th pattern harmonics alias into a ~0.01 rad ripple at 4 phi; found, and nothing lost by it
+    truth, frames, classic, bright = _half_dim(period, 2.2, seed=4, steps=4)
+    terms = torch.stack([torch.sin(4 * truth), torch.cos(4 * truth)], -1)[bright]
+    expected = torch.linalg.lstsq(terms, (classic.double() - truth)[bright][:, None]).solution[:, 0]
+    eligible = torch.ones(truth.shape, dtype=torch.bool)
+    noise = phase_noise_std(frames)
+    out = refine_phase(classic, noise, eligible, steps=4)
+    plain = refine_phase(classic, noise, eligible, PhaseRefineOptions(harmonic=False), steps=4)
+    assert math.hypot(*expected.tolist()) > 0.008
+    assert out.harmonic is not None and math.dist(out.harmonic, expected.tolist()) < 0.3 * math.hypot(*expected.tolist())
+    assert torch.equal(out.phase[~out.refined], classic[~out.refined])
+    dim = torch.zeros_like(eligible)
+    dim[5:-5, 5:SIZE // 2 - 5] = True
+    right = ((classic.double() - truth).abs() < TOL) & dim
+    kept = float((((out.phase.double() - truth).abs() < TOL) & right).sum() / right.sum())
+    assert kept >= 0.995
+    assert _accurate(out.phase, truth, dim) >= _accurate(plain.phase, truth, dim) - 0.002
 
 
 @pytest.mark.parametrize("period, gamma", [(9.0, 1.0), (20.0, 1.0), (60.0, 1.0), (300.0, 1.0), (300.0, 1.3)])

@@ -263,7 +263,11 @@ def test_train_selects_the_wide_twin_with_simulate_wide():
     def plain_dict(node):
         return OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
 
-    assert plain_dict(plain) == {}  # the default twin, as before
+    main = plain_dict(plain)  # the main job's twin: the default bench over 0.8-2x its projected period
+    expected = OmegaConf.to_container(OmegaConf.load(ROOT / "conf/simulate/default.yaml"))
+    expected["sequence"].update(bits=6, period_scale=[0.8, 2.0])
+    assert main == expected
+    assert SyntheticScenes(n=2, size=(32, 32), cache="none", simulator=main).renderer.varied
     settings = plain_dict(wide)
     assert settings == wide_config()
     assert SyntheticScenes(n=2, size=(32, 32), cache="none", simulator=settings).renderer.varied
