@@ -27,6 +27,9 @@ harm_bound: null         # ckpt, with keep_reliable: null keeps those pixels' ca
                          # noise (grey levels; src.models.do_no_harm, docs/deploy.md)
 clipped_share: 0.5       # ckpt, scan shrunk to the trained camera period: a sample whose footprint is clipped over more
                          # than this share is full scale, as clipping looked in training; null: the plain anti-aliased shrink
+shrink_period: null      # ckpt, scan of longer fringes than the net was trained on: the camera period (px, inside the
+                         # checkpoint's camera_period range) to shrink it to; shorter: fewer pixels to restore, faster,
+                         # less detail (docs/deploy.md); null: the range's longest
 device: null             # torch device for ckpt inference; null: the restorer's choice
 overwrite: false         # replace a previous reconstruct output in out, nothing else (the old result stays until the new one is complete)
 progress: auto           # rich progress on stderr: auto (when stderr is a terminal), true, false

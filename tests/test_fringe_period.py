@@ -60,6 +60,13 @@ def test_training_range_and_zoom():
     # the least resampling that brings a scan into the range: to its nearer end
     assert zoom_for(40.0, trained) == pytest.approx(trained.high / 40.0)
     assert zoom_for(4.0, trained) == pytest.approx(trained.low / 4.0)
+    # shrink_to: longer fringes go to that period instead (speed over detail); nothing else changes
+    assert zoom_for(40.0, trained, shrink_to=trained.median) == pytest.approx(trained.median / 40.0)
+    assert zoom_for(9.5, trained, shrink_to=trained.low) == 1.0
+    assert zoom_for(4.0, trained, shrink_to=trained.high) == pytest.approx(trained.low / 4.0)
+    for outside in (trained.low - 1.0, trained.high + 1.0):
+        with pytest.raises(ValueError, match=r"shrink_to=.*inside the trained"):
+            zoom_for(40.0, trained, shrink_to=outside)
     with pytest.raises(ValueError, match="low <= median <= high"):
         PeriodRange.from_dict({"low": 5.0, "high": 4.0, "median": 4.5})
     with pytest.raises(ValueError, match="no 64-px tile"):

@@ -254,6 +254,27 @@ def test_clipped_share_is_recorded_and_checked(tmp_path):
     assert not (tmp_path / "bad").exists()
 
 
+def test_shrink_period_is_recorded_and_checked(tmp_path):
+    """``shrink_period``: a scan of longer fringes than the net's is shrunk to that period instead of the
+    trained range's longest (a smaller image to restore); recorded in summary.json; a period outside the
+    checkpoint's range or a bad value is refused naming the key, before anything is written."""
+    fine = make_checkpoint(tmp_path / "fine.ckpt", sequence="ps3", frames="N", randomize=True,
+                           camera_period={"low": 4.0, "high": 6.0, "median": 5.0, "tile": 64})  # finer than the example's
+    longest = run(load_config(scan=str(EXAMPLE), out=str(tmp_path / "longest"), ckpt=str(fine)))
+    shorter = run(load_config(scan=str(EXAMPLE), out=str(tmp_path / "shorter"), ckpt=str(fine), shrink_period=4.5))
+    assert longest["options"]["shrink_period"] is None and shorter["options"]["shrink_period"] == 4.5
+    measured = longest["camera_period"]["measured_px"]
+    assert longest["camera_period"]["zoom"] == pytest.approx(6.0 / measured)
+    assert shorter["camera_period"]["zoom"] == pytest.approx(4.5 / measured)
+    assert all(a < b for a, b in zip(shorter["camera_period"]["restored_size"], longest["camera_period"]["restored_size"]))
+    with pytest.raises(ReconstructError, match=r"shrink_period=7: expected a camera period inside the range .*4\.0-6\.0 px"):
+        run(load_config(scan=str(EXAMPLE), out=str(tmp_path / "bad"), ckpt=str(fine), shrink_period=7))
+    for bad in (0, -2.0, "short", True, float("nan")):
+        with pytest.raises(ReconstructError, match=r"shrink_period: expected null or a camera period > 0 px"):
+            run(load_config(scan=str(EXAMPLE), out=str(tmp_path / "bad"), ckpt=str(fine), shrink_period=bad))
+    assert not (tmp_path / "bad").exists()
+
+
 def test_harm_bound_moves_reliable_pixels_within_the_phase_noise(trained_ckpt, tmp_path):
     """``harm_bound``: reliable pixels take the model's phase only within k sigma of their own phase
     noise; the summary records the bound; a bad bound is refused naming the key."""

@@ -81,14 +81,20 @@ def camera_period_range(pool: Sequence[Mapping[str, Tensor]], key: str, tile: in
     return PeriodRange(low, high, float(values.median()), int(tile))
 
 
-def zoom_for(period: float, trained: PeriodRange) -> float:
+def zoom_for(period: float, trained: PeriodRange, shrink_to: float | None = None) -> float:
     """Scale factor (new size / old size) that brings a scan of camera ``period`` into ``trained``:
     1 inside the range, else the least resampling that does, to the nearer end of the range. A
     shrunk scan keeps the most camera pixels per fringe the net was trained on (detail lost in
-    shrinking is lost for good); an enlarged one gains no detail from a larger zoom, only pixels."""
+    shrinking is lost for good); an enlarged one gains no detail from a larger zoom, only pixels.
+    ``shrink_to``: the period (px, inside ``trained``) a scan of longer fringes is shrunk to instead
+    of the range's longest: fewer pixels to restore, at the detail lost."""
+    if shrink_to is not None and not trained.contains(shrink_to):
+        raise ValueError(f"shrink_to={shrink_to!r}: expected a camera period inside the trained {trained}")
     if trained.contains(period):
         return 1.0
-    return (trained.high if period > trained.high else trained.low) / float(period)
+    if period > trained.high:
+        return (trained.high if shrink_to is None else float(shrink_to)) / float(period)
+    return trained.low / float(period)
 
 
 def resampled_size(size: tuple[int, int], zoom: float) -> tuple[int, int]:

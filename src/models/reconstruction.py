@@ -286,11 +286,23 @@ def clipped_share(cfg: DictConfig) -> float | None:
     return float(value)
 
 
+def shrink_period(cfg: DictConfig) -> float | None:
+    """``cfg.shrink_period``: null, or a camera period > 0 px (checked against the trained range once the
+    checkpoint is read); ``ReconstructError`` naming the key for anything else."""
+    value = cfg.get("shrink_period")
+    if value is None:
+        return None
+    if not is_number(value) or not math.isfinite(float(value)) or float(value) <= 0:
+        raise ReconstructError(f"shrink_period: expected null or a camera period > 0 px, got {value!r}")
+    return float(value)
+
+
 def _load_restorer(ckpt: str, device: str | None, confidence_floor: float | None = None, self_ensemble: bool = False,
                    order_ensemble: bool = False, keep_reliable: float | None = 1.5, keep_fittable: bool = False,
-                   bound: NoiseBound | None = None, shrink_clipped_share: float | None = CLIPPED_SHARE):
+                   bound: NoiseBound | None = None, shrink_clipped_share: float | None = CLIPPED_SHARE,
+                   shrink_to: float | None = None):
     """The checkpoint's ``FringeRestorer`` (with ``confidence_floor`` overriding its gate, and the
-    ``clipped_share`` of its shrink to the trained period); errors name the file."""
+    ``clipped_share`` and period ``shrink_to`` of its shrink to the trained period); errors name the file."""
     try:
         restorer = FringeRestorer.from_checkpoint(ckpt, device=device, self_ensemble=self_ensemble,
                                                   order_ensemble=order_ensemble, keep_reliable=keep_reliable,
@@ -298,6 +310,10 @@ def _load_restorer(ckpt: str, device: str | None, confidence_floor: float | None
         if confidence_floor is not None:
             restorer.confidence_floor = float(confidence_floor)
         restorer.clipped_share = shrink_clipped_share
+        if shrink_to is not None and not restorer.camera_period.contains(shrink_to):
+            raise ReconstructError(f"shrink_period={shrink_to:g}: expected a camera period inside the range "
+                                   f"{ckpt} was trained on, {restorer.camera_period}")
+        restorer.shrink_period = shrink_to
         return restorer
     except CheckpointError as err:
         raise ReconstructError(f"ckpt: {err}") from None
@@ -379,7 +395,8 @@ def reconstruct(cfg: DictConfig, stages: Stages | None = None) -> Reconstruction
                                                                        bool(cfg.get("order_ensemble", False)),
                                                                        cfg.get("keep_reliable", 1.5),
                                                                        cfg.decode.get("saturated") == "fit",
-                                                                       harm_bound(cfg), clipped_share(cfg))
+                                                                       harm_bound(cfg), clipped_share(cfg),
+                                                                       shrink_period(cfg))
         # with a model, default to the sequence it was trained to restore when the scan has it
         wanted = cfg.sequence
         if wanted is None and restorer is not None and restorer.sequence in scan.phase_shift:
@@ -435,6 +452,7 @@ def reconstruct(cfg: DictConfig, stages: Stages | None = None) -> Reconstruction
         summary["options"]["keep_fittable"] = restorer.keep_fittable
         summary["options"]["harm_bound"] = None if restorer.harm_bound is None else dataclasses.asdict(restorer.harm_bound)
         summary["options"]["clipped_share"] = restorer.clipped_share
+        summary["options"]["shrink_period"] = restorer.shrink_period
         summary["camera_period"] = restorer.last_period  # measured, trained, and the resampling it chose
     reference = _reference(scan, sequence, capture, cfg, level)
     if reference is not None:

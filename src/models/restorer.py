@@ -130,7 +130,9 @@ class FringeRestorer:
     ``overlap``, ``size_multiple``, ``device``, ``path``, ``camera_period``
     (``PeriodRange`` trained on), ``last_period`` (what the last ``restore`` measured and did),
     ``clipped_share`` (a scan shrunk to the trained period is clipped where most of a sample's
-    footprint is: ``period_scale.shrink_frames``; None: a plain anti-aliased shrink).
+    footprint is: ``period_scale.shrink_frames``; None: a plain anti-aliased shrink),
+    ``shrink_period`` (the camera period inside ``camera_period`` that a scan of longer fringes is
+    shrunk to; None: the range's longest, the most detail).
     """
 
     def __init__(self, net: torch.nn.Module, hparams: dict, path: Path, device: torch.device,
@@ -157,6 +159,7 @@ class FringeRestorer:
         self.keep_fittable = bool(keep_fittable)
         self.harm_bound = harm_bound
         self.clipped_share = CLIPPED_SHARE  # shrinking keeps clipping hard (period_scale.shrink_frames); None: off
+        self.shrink_period = None  # camera px a scan of longer fringes is shrunk to; None: the trained range's longest
         self.last_period: dict = {}
         if self.frames not in (1, self.steps):
             raise CheckpointError(f"{path}: hyper_parameters.frames={self.frames}; expected 1 or steps={self.steps}")
@@ -241,7 +244,7 @@ class FringeRestorer:
             period = float(FringePeriod()(frames[None], name="scan frames")[0])
         except PeriodError as err:
             raise ScanPeriodError(f"{self.path}: {err}") from None
-        zoom = zoom_for(period, self.camera_period)
+        zoom = zoom_for(period, self.camera_period, self.shrink_period)
         size = resampled_size(tuple(frames.shape[-2:]), zoom)
         self.last_period = {"measured_px": period, "trained_px": self.camera_period.as_dict(), "zoom": zoom,
                             "restored_size": list(size)}
