@@ -88,10 +88,10 @@ def _filter_compensated(b_cos: Tensor, b_sin: Tensor, weights: Tensor, size: int
     padded_sin = F.pad(b_sin, (radius, radius, radius, radius))
     height, width = b_cos.shape[-2:]
     out_cos = out_sin = None
-    for dy in range(size):
+    # One split, not a slice per row: a slice's backward zero-fills a (B, K*K, H, W) gradient each time.
+    for dy, w in enumerate(weights.split(size, dim=1)):
         n_cos = torch.cat([padded_cos[..., dy : dy + height, dx : dx + width] for dx in range(size)], 1)
         n_sin = torch.cat([padded_sin[..., dy : dy + height, dx : dx + width] for dx in range(size)], 1)
-        w = weights[:, dy * size : (dy + 1) * size]
         row_cos = ((n_cos * x_cos - n_sin * x_sin) * w).sum(1, keepdim=True)
         row_sin = ((n_cos * x_sin + n_sin * x_cos) * w).sum(1, keepdim=True)
         y_cos, y_sin = along_y[dy]
