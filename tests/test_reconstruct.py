@@ -292,9 +292,9 @@ def test_phase_refinement_changes_only_dim_unclipped_pixels_and_is_recorded(clas
 
 def test_the_conservative_refinement_takes_a_subset_of_the_plain_weighted_fits(classic3_refined_and_plain,
                                                                               tmp_path: Path) -> None:
-    # refine=conservative: local_fit with the cross-scale test on, no agreement rule and plain 1 / sigma^2
-    # weights; without a network, its refined pixels are some of those of local_fit with plain weights,
-    # with the same values
+    # refine=conservative: local_fit with the cross-scale test on, no agreement rule, plain 1 / sigma^2
+    # weights and a tighter bound on the fit's std; without a network, its refined pixels are some of
+    # those of local_fit with plain weights, with the same values
     default, _, _, c = classic3_refined_and_plain
     reconstruct(EXAMPLE, tmp_path / "a", decode="paper", sequence="ps3", fuse_exposures=False,
                 refine={"weight_floor": 0.0})
@@ -302,7 +302,7 @@ def test_the_conservative_refinement_takes_a_subset_of_the_plain_weighted_fits(c
                            refine="conservative")
     options = cautious["options"]["refine"]
     assert options["check_radius"] == 3 and options["agree_gap"] is None and options["agree_precise"] is False
-    assert options["weight_floor"] == 0.0
+    assert options["weight_floor"] == 0.0 and options["max_std"] < default["options"]["refine"]["max_std"]
     assert options["radius"] == default["options"]["refine"]["radius"]  # the rest is local_fit's
     a, b = np.load(tmp_path / "a" / "phase.npy"), np.load(tmp_path / "b" / "phase.npy")
     by_default, by_cautious = np.isfinite(a) & (a != c), np.isfinite(b) & (b != c)
