@@ -522,3 +522,48 @@ def test_options_from_the_config_group() -> None:
     assert PhaseRefineOptions.from_config(None) is None
     assert np.isclose(PhaseRefineOptions.from_config({"max_std": 0.05}).max_std, 0.05)
     assert PhaseRefineOptions.from_config({"agree_gap": None}).agree_gap is None
+
+
+def _widened_twin_scenes(seed: int, scenes: int, size: int):
+    """``(frames (3, H, W), classic phase, truth, eligible)`` of widened-twin scenes (conf/simulate/wide.yaml at
+    the widened suites' periods): classic 3-step unwrapped with the true fringe order, so that only the
+    refinement is measured; eligible: unclipped with modulation >= 1.5 grey levels, on the object."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from src.models.do_no_harm import reliable_pixels
+    from src.models.reconstruction import CONFIG_DIR
+    from src.simulate.config import SimConfig
+    from src.simulate.render import TwinRenderer
+
+    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
+        cfg = compose("generate", overrides=["simulate=wide", "simulate.sequence.period_scale=[0.7,1.5]"])
+    settings = OmegaConf.to_container(cfg.simulate, resolve=True)
+    out = TwinRenderer(SimConfig.from_dict(settings), (size, size)).render(seed, list(range(scenes)), keys=["shiny/ps3"])
+    for b in range(scenes):
+        frames, truth = out["shiny/ps3"][b].float(), out["truth/phase"][b].double()
+        wrapped = wrapped_phase(frames[None])[0].double()
+        phase = (wrapped + 2 * math.pi * torch.round((truth - wrapped) / (2 * math.pi))).float()
+        eligible = out["truth/mask"][b].bool() & reliable_pixels(frames, 1.5)
+        yield frames, phase, truth, eligible
+
+
+def test_the_conservative_preset_keeps_classics_right_pixels_on_the_widened_twin() -> None:
+    # refine=conservative is the preset for glare-heavy rigs: on scenes of the widened twin (glare, blooming,
+    # interreflection, other lobes and noise; a seed no test suite uses) it keeps >= 99.5 % of the pixels
+    # classic 3-step decodes within 0.1 rad, and still gains accuracy
+    from src.models.reconstruction import CONFIG_DIR
+    from src.utils.config import load_group_config
+    from omegaconf import OmegaConf
+
+    options = PhaseRefineOptions.from_config(OmegaConf.to_container(load_group_config(CONFIG_DIR, "refine", "conservative")))
+    right = kept = before = after = total = 0
+    for frames, phase, truth, eligible in _widened_twin_scenes(seed=41, scenes=4, size=256):
+        refined = refine_phase(phase, phase_noise_std(frames, options.camera), eligible, options, steps=3).phase
+        ok_before = ((phase.double() - truth).abs() < TOL) & eligible
+        ok_after = ((refined.double() - truth).abs() < TOL) & eligible
+        right, kept = right + int(ok_before.sum()), kept + int((ok_before & ok_after).sum())
+        before, after, total = before + int(ok_before.sum()), after + int(ok_after.sum()), total + int(eligible.sum())
+    assert right > 10_000
+    assert kept / right >= 0.995, f"conservative kept {kept / right:.4f} of classic's right pixels"
+    assert after / total >= before / total + 0.02, (before / total, after / total)
