@@ -552,18 +552,19 @@ def test_the_conservative_preset_keeps_classics_right_pixels_on_the_widened_twin
     # refine=conservative is the preset for glare-heavy rigs: on scenes of the widened twin (glare, blooming,
     # interreflection, other lobes and noise; a seed no test suite uses) it keeps >= 99.5 % of the pixels
     # classic 3-step decodes within 0.1 rad, and still gains accuracy
-    from src.models.reconstruction import CONFIG_DIR
-    from src.utils.config import load_group_config
     from omegaconf import OmegaConf
 
+    from src.models.reconstruction import CONFIG_DIR
+    from src.utils.config import load_group_config
+
     options = PhaseRefineOptions.from_config(OmegaConf.to_container(load_group_config(CONFIG_DIR, "refine", "conservative")))
-    right = kept = before = after = total = 0
+    right = kept = refined_right = total = 0
     for frames, phase, truth, eligible in _widened_twin_scenes(seed=41, scenes=4, size=256):
         refined = refine_phase(phase, phase_noise_std(frames, options.camera), eligible, options, steps=3).phase
         ok_before = ((phase.double() - truth).abs() < TOL) & eligible
         ok_after = ((refined.double() - truth).abs() < TOL) & eligible
         right, kept = right + int(ok_before.sum()), kept + int((ok_before & ok_after).sum())
-        before, after, total = before + int(ok_before.sum()), after + int(ok_after.sum()), total + int(eligible.sum())
+        refined_right, total = refined_right + int(ok_after.sum()), total + int(eligible.sum())
     assert right > 10_000
     assert kept / right >= 0.995, f"conservative kept {kept / right:.4f} of classic's right pixels"
-    assert after / total >= before / total + 0.02, (before / total, after / total)
+    assert refined_right / total >= right / total + 0.02, (right / total, refined_right / total)
