@@ -528,17 +528,13 @@ def _widened_twin_scenes(seed: int, scenes: int, size: int):
     """``(frames (3, H, W), classic phase, truth, eligible)`` of widened-twin scenes (conf/simulate/wide.yaml at
     the widened suites' periods): classic 3-step unwrapped with the true fringe order, so that only the
     refinement is measured; eligible: unclipped with modulation >= 1.5 grey levels, on the object."""
-    from hydra import compose, initialize_config_dir
-    from omegaconf import OmegaConf
-
     from src.models.do_no_harm import reliable_pixels
-    from src.models.reconstruction import CONFIG_DIR
     from src.simulate.config import SimConfig
     from src.simulate.render import TwinRenderer
+    from tests.test_simulate_wide import wide_config
 
-    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
-        cfg = compose("generate", overrides=["simulate=wide", "simulate.sequence.period_scale=[0.7,1.5]"])
-    settings = OmegaConf.to_container(cfg.simulate, resolve=True)
+    settings = wide_config()
+    settings["sequence"]["period_scale"] = [0.7, 1.5]
     out = TwinRenderer(SimConfig.from_dict(settings), (size, size)).render(seed, list(range(scenes)), keys=["shiny/ps3"])
     for b in range(scenes):
         frames, truth = out["shiny/ps3"][b].float(), out["truth/phase"][b].double()
